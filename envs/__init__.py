@@ -1,0 +1,1 @@
+"""Gymnasium environments for hand pose search (filled in by the environments issue)."""

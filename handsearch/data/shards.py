@@ -1,0 +1,248 @@
+"""Shard files: frames stored as validated ``.npz`` arrays, and directories of shards.
+
+A shard holds ``depth (N,H,W) float32`` mm, ``joints (N,21,3) float32`` mm,
+``visible (N,21) bool``, ``parts (N,H,W) int8`` (-1 background), ``camera (4,)``
+float64 fx fy cx cy, and optionally ``shape (N,55) float32`` hand-shape records and
+``params (N,26) float32`` kinematic parameters. A data set directory holds shards
+``shard-00000.npz``, ... and ``dataset.json`` (frame counts, camera, how it was made).
+Files are written to a temporary name and renamed, so none is ever half-written;
+loading never unpickles.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import tempfile
+import zipfile
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from handsearch.camera import Camera
+from handsearch.data.frame import Frame
+from handsearch.hand.shape import SHAPE_VECTOR_SIZE, HandShape
+from handsearch.hand.skeleton import NUM_JOINTS
+
+__all__ = [
+    "DATASET_FILE",
+    "ShardDataset",
+    "ShardError",
+    "atomic_write_bytes",
+    "read_shard",
+    "write_dataset_index",
+    "write_shard",
+]
+
+DATASET_FILE = "dataset.json"
+FORMAT_NAME = "handsearch-shards"
+FORMAT_VERSION = 1
+
+
+class ShardError(ValueError):
+    """A shard or data set directory is missing, corrupt or not in the expected format."""
+
+
+# key -> (dtype, shape with N/H/W placeholders)
+_SCHEMA: dict[str, tuple[np.dtype, tuple[str | int, ...]]] = {
+    "depth": (np.dtype(np.float32), ("N", "H", "W")),
+    "joints": (np.dtype(np.float32), ("N", NUM_JOINTS, 3)),
+    "visible": (np.dtype(bool), ("N", NUM_JOINTS)),
+    "parts": (np.dtype(np.int8), ("N", "H", "W")),
+    "camera": (np.dtype(np.float64), (4,)),
+    "shape": (np.dtype(np.float32), ("N", SHAPE_VECTOR_SIZE)),
+    "params": (np.dtype(np.float32), ("N", 26)),
+}
+_REQUIRED = ("depth", "joints", "visible", "parts", "camera")
+
+
+def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file in the same directory and a rename."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as fh:
+            fh.write(data)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+
+
+def write_shard(path: str | os.PathLike[str], frames: Sequence[Frame]) -> None:
+    """Write labelled frames (same camera) to one compressed shard, atomically."""
+    if not frames:
+        raise ValueError(f"{path}: cannot write a shard with no frames")
+    camera = frames[0].camera
+    arrays: dict[str, np.ndarray] = {"camera": camera.to_array()}
+    for i, frame in enumerate(frames):
+        if frame.camera != camera:
+            raise ValueError(f"{path}: frame {i} has a different camera than frame 0")
+        for key in ("joints", "visible", "parts"):
+            if getattr(frame, key) is None:
+                raise ValueError(f"{path}: frame {i} has no {key}; shards store labelled frames")
+    arrays["depth"] = np.stack([f.depth for f in frames]).astype(np.float32)
+    arrays["joints"] = np.stack([f.joints for f in frames]).astype(np.float32)
+    arrays["visible"] = np.stack([f.visible for f in frames]).astype(bool)
+    arrays["parts"] = np.stack([f.parts for f in frames]).astype(np.int8)
+    if all(f.shape is not None for f in frames):
+        arrays["shape"] = np.stack([f.shape.to_vector() for f in frames])
+    if all(f.params is not None for f in frames):
+        arrays["params"] = np.stack([f.params for f in frames]).astype(np.float32)
+    buffer = io.BytesIO()
+    np.savez_compressed(buffer, **arrays)
+    atomic_write_bytes(path, buffer.getvalue())
+
+
+def _load_arrays(path: Path) -> dict[str, np.ndarray]:
+    if not path.is_file():
+        raise ShardError(f"{path}: shard file not found")
+    try:
+        with np.load(path, allow_pickle=False) as npz:
+            return {key: npz[key] for key in npz.files}
+    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as exc:
+        raise ShardError(f"{path}: not a readable .npz shard ({exc})") from exc
+
+
+def _validate(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    missing = [k for k in _REQUIRED if k not in arrays]
+    if missing:
+        raise ShardError(f"{path}: missing key(s) {', '.join(missing)}; a shard needs {_REQUIRED}")
+    depth = arrays["depth"]
+    if depth.ndim != 3:
+        raise ShardError(f"{path}: key 'depth' must have shape (N, H, W), got {depth.shape}")
+    dims = {"N": depth.shape[0], "H": depth.shape[1], "W": depth.shape[2]}
+    for key, arr in arrays.items():
+        if key not in _SCHEMA:
+            continue
+        dtype, spec = _SCHEMA[key]
+        if arr.dtype != dtype:
+            raise ShardError(f"{path}: key {key!r} has dtype {arr.dtype}, expected {dtype}")
+        expected = tuple(dims[s] if isinstance(s, str) else s for s in spec)
+        if arr.shape != expected:
+            raise ShardError(f"{path}: key {key!r} has shape {arr.shape}, expected {expected}")
+        if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+            raise ShardError(f"{path}: key {key!r} contains NaN or inf")
+    if np.any(depth < 0):
+        raise ShardError(f"{path}: key 'depth' has negative values")
+    parts = arrays["parts"]
+    if parts.size and (parts.min() < -1 or parts.max() >= NUM_JOINTS):
+        raise ShardError(f"{path}: key 'parts' has labels outside -1..{NUM_JOINTS - 1}")
+    try:
+        Camera.from_array(arrays["camera"], dims["W"], dims["H"])
+    except ValueError as exc:
+        raise ShardError(f"{path}: key 'camera' is not a valid camera: {exc}") from exc
+
+
+def read_shard(path: str | os.PathLike[str]) -> list[Frame]:
+    """The frames of one shard, after checking every key's dtype, shape and values."""
+    path = Path(path)
+    arrays = _load_arrays(path)
+    _validate(path, arrays)
+    n, h, w = arrays["depth"].shape
+    camera = Camera.from_array(arrays["camera"], w, h)
+    frames = []
+    for i in range(n):
+        frames.append(
+            Frame(
+                depth=arrays["depth"][i],
+                camera=camera,
+                joints=arrays["joints"][i],
+                visible=arrays["visible"][i],
+                parts=arrays["parts"][i],
+                shape=HandShape.from_vector(arrays["shape"][i]) if "shape" in arrays else None,
+                params=arrays["params"][i] if "params" in arrays else None,
+                meta={"source": f"{path}[{i}]"},
+            )
+        )
+    return frames
+
+
+def write_dataset_index(
+    directory: str | os.PathLike[str],
+    shards: Sequence[tuple[str, int]],
+    camera: Camera,
+    info: dict[str, Any] | None = None,
+) -> None:
+    """Write ``dataset.json`` listing the shards (file name, frame count) of a directory."""
+    index = {
+        "format": FORMAT_NAME,
+        "version": FORMAT_VERSION,
+        "frames": int(sum(n for _, n in shards)),
+        "shards": [{"file": name, "frames": int(n)} for name, n in shards],
+        "camera": [float(x) for x in camera.to_array()],
+        "width": camera.width,
+        "height": camera.height,
+        "info": info or {},
+    }
+    data = (json.dumps(index, indent=2) + "\n").encode()
+    atomic_write_bytes(Path(directory) / DATASET_FILE, data)
+
+
+class ShardDataset:
+    """A directory of shards read lazily: ``len``, indexing and iteration give `Frame`s."""
+
+    def __init__(self, directory: str | os.PathLike[str]) -> None:
+        self.directory = Path(directory)
+        index_path = self.directory / DATASET_FILE
+        if not self.directory.is_dir():
+            raise ShardError(f"{self.directory}: not a directory")
+        if not index_path.is_file():
+            raise ShardError(
+                f"{self.directory}: no {DATASET_FILE}; not a handsearch shard directory "
+                f"(make one with 'handsearch data synth')"
+            )
+        try:
+            index = json.loads(index_path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+            raise ShardError(f"{index_path}: not valid JSON ({exc})") from exc
+        if not isinstance(index, dict) or index.get("format") != FORMAT_NAME:
+            raise ShardError(f"{index_path}: not a {FORMAT_NAME} index")
+        if index.get("version") != FORMAT_VERSION:
+            raise ShardError(
+                f"{index_path}: format version {index.get('version')!r}, "
+                f"this handsearch reads version {FORMAT_VERSION}"
+            )
+        try:
+            self._shards = [(str(s["file"]), int(s["frames"])) for s in index["shards"]]
+            self.camera = Camera.from_array(index["camera"], index["width"], index["height"])
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ShardError(f"{index_path}: malformed index ({exc})") from exc
+        self.info: dict[str, Any] = dict(index.get("info", {}))
+        self._starts = np.cumsum([0] + [n for _, n in self._shards])
+        self._cache: tuple[int, list[Frame]] | None = None
+
+    def __len__(self) -> int:
+        return int(self._starts[-1])
+
+    def _shard(self, k: int) -> list[Frame]:
+        if self._cache is None or self._cache[0] != k:
+            name, count = self._shards[k]
+            frames = read_shard(self.directory / name)
+            if len(frames) != count:
+                raise ShardError(
+                    f"{self.directory / name}: has {len(frames)} frames, "
+                    f"{DATASET_FILE} says {count}"
+                )
+            self._cache = (k, frames)
+        return self._cache[1]
+
+    def __getitem__(self, index: int) -> Frame:
+        n = len(self)
+        if not -n <= index < n:
+            raise IndexError(f"frame index {index} out of range for {n} frames in {self.directory}")
+        index %= n
+        k = int(np.searchsorted(self._starts, index, side="right") - 1)
+        frame = self._shard(k)[index - self._starts[k]]
+        frame.meta.setdefault("index", index)
+        return frame
+
+    def __iter__(self) -> Iterator[Frame]:
+        for k in range(len(self._shards)):
+            yield from self._shard(k)

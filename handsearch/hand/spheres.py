@@ -1,0 +1,98 @@
+"""The sphere model of Chapter 3.2, built from joint positions.
+
+A sphere sits on every joint with radius half the joint's thickness; spheres are
+interpolated (centres and radii) along every bone; the palm between the metacarpal
+lines is filled; an optional forearm extends the wrist. Each sphere carries the part
+label of its bone: a bone's spheres are labelled with the joint the bone ends in
+(the thesis' "bone corresponding to a joint"), a joint's own sphere with that joint.
+Every centre is a fixed linear blend of the joints, so the model of P poses is one
+matrix product.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numpy as np
+
+from handsearch.hand.shape import HandShape
+from handsearch.hand.skeleton import BONES, NUM_JOINTS
+
+__all__ = ["SphereSet", "build_spheres", "sphere_layout"]
+
+
+@dataclass(frozen=True)
+class SphereSet:
+    """Spheres of P poses: centres ``(P, S, 3)`` mm, radii ``(P, S)`` mm, labels ``(S,)``."""
+
+    centers: np.ndarray
+    radii: np.ndarray
+    labels: np.ndarray
+
+    @property
+    def count(self) -> int:
+        """Number of spheres per pose."""
+        return int(self.labels.shape[0])
+
+
+@lru_cache(maxsize=8)
+def sphere_layout(
+    between: int = 2, forearm: bool = False
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Blend weights of the model: centres ``(S, 21)``, radii ``(S, 21)`` and labels ``(S,)``.
+
+    ``between`` spheres are interpolated along each bone.
+    """
+    centre_rows: list[np.ndarray] = []
+    radius_rows: list[np.ndarray] = []
+    labels: list[int] = []
+
+    def add(weights: dict[int, float], label: int, radius: dict[int, float] | None = None) -> None:
+        row = np.zeros(NUM_JOINTS)
+        for j, w in weights.items():
+            row[j] += w
+        rrow = np.zeros(NUM_JOINTS)
+        for j, w in (radius or weights).items():
+            rrow[j] += w
+        centre_rows.append(row)
+        radius_rows.append(rrow)
+        labels.append(label)
+
+    for j in range(NUM_JOINTS):
+        add({j: 1.0}, j)
+    for parent, child in BONES:
+        for k in range(1, between + 1):
+            t = k / (between + 1)
+            add({parent: 1 - t, child: t}, child)
+    # Palm fill: spheres between neighbouring metacarpal lines (index-middle, middle-ring,
+    # ring-pinky) and in the thenar web between thumb root and index MCP.
+    for a, b in ((2, 3), (3, 4), (4, 5)):
+        for t in (0.35, 0.65, 0.9):
+            add({0: 1 - t, a: t / 2, b: t / 2}, a)
+    for t in (0.5, 0.8):
+        add({0: 1 - t, 1: t / 2, 2: t / 2}, 1)
+    if forearm:
+        # Extend the wrist away from the middle MCP, keeping the wrist's radius.
+        for k in (1, 2, 3):
+            s = 0.3 * k
+            add({0: 1 + s, 3: -s}, 0, radius={0: 1.0})
+    return np.array(centre_rows), np.array(radius_rows), np.array(labels, dtype=np.int8)
+
+
+def build_spheres(
+    joints: np.ndarray, shape: HandShape | None = None, *, between: int = 2, forearm: bool = False
+) -> SphereSet:
+    """The sphere model of poses ``(P, 21, 3)`` (or one ``(21, 3)``) of a hand shape."""
+    shape = shape or HandShape.default()
+    joints = np.asarray(joints, dtype=np.float64)
+    if joints.ndim == 2:
+        joints = joints[None]
+    if joints.ndim != 3 or joints.shape[1:] != (NUM_JOINTS, 3):
+        raise ValueError(f"joints must have shape (P, {NUM_JOINTS}, 3), got {joints.shape}")
+    if not np.all(np.isfinite(joints)):
+        raise ValueError("joints contain NaN or inf")
+    wc, wr, labels = sphere_layout(between, forearm)
+    centers = np.einsum("sj,pjk->psk", wc, joints)
+    radii = wr @ (shape.thickness / 2)
+    return SphereSet(centers, np.broadcast_to(radii, (joints.shape[0], radii.shape[0])), labels)
