@@ -72,6 +72,10 @@ _UPPER = np.array(
 )
 
 
+# Abduction (rad) of each finger when the hand is spread wide; positive = little-finger side.
+_FAN = np.array([0.0, -0.3, -0.05, 0.15, 0.35])
+
+
 def joint_limits() -> tuple[np.ndarray, np.ndarray]:
     """Lower and upper bounds ``(26,)`` of every parameter (±inf where unbounded)."""
     lower = np.concatenate([np.full(6, -np.inf), _LOWER.ravel()])
@@ -175,8 +179,8 @@ def sample_articulations(n: int, rng: np.random.Generator | int | None) -> np.nd
     Each finger gets a curl in [0, 1]; curls of neighbouring fingers are correlated
     (an AR(1) chain around a hand-wide grip), a few fingers are independently
     extended or curled to give pointing and counting poses, the DIP follows about
-    two thirds of the PIP (the tendon coupling of real fingers), and spread shrinks
-    as fingers curl.
+    two thirds of the PIP (the tendon coupling of real fingers), and the fingers fan
+    out together by a hand-wide spread that closes as they curl.
     """
     rng = np.random.default_rng(rng)
     if n < 0:
@@ -196,7 +200,11 @@ def sample_articulations(n: int, rng: np.random.Generator | int | None) -> np.nd
     out[..., 0] = curl * hi[..., 0] * rng.uniform(0.5, 1.0, size=(n, 5)) + rng.normal(
         0, 0.12, (n, 5)
     )
-    out[..., 1] = rng.normal(0, 0.4, (n, 5)) * (hi[..., 1] - lo[..., 1]) / 2 * (1.2 - curl)
+    # Fingers fan out together (index towards the thumb, ring and pinky away), so
+    # neighbours do not cross; the spread closes as a finger curls. The thumb moves freely.
+    spread = rng.uniform(-0.2, 1.0, size=(n, 1)) * _FAN[None]
+    out[..., 1] = (spread + rng.normal(0, 0.05, (n, 5))) * (1.0 - 0.7 * curl)
+    out[:, 0, 1] = rng.uniform(lo[0, 0, 1], hi[0, 0, 1], size=n)
     out[..., 2] = curl * hi[..., 2] * rng.uniform(0.75, 1.05, size=(n, 5)) + rng.normal(
         0, 0.08, (n, 5)
     )
