@@ -19,7 +19,7 @@ import numpy as np
 from handsearch.hand.shape import HandShape
 from handsearch.hand.skeleton import BONES, NUM_JOINTS
 
-__all__ = ["SphereSet", "build_spheres", "sphere_layout"]
+__all__ = ["SphereSet", "build_spheres", "sparse_layout", "sphere_layout"]
 
 
 @dataclass(frozen=True)
@@ -80,6 +80,24 @@ def sphere_layout(
     return np.array(centre_rows), np.array(radius_rows), np.array(labels, dtype=np.int8)
 
 
+@lru_cache(maxsize=8)
+def sparse_layout(between: int = 2, forearm: bool = False) -> tuple[np.ndarray, np.ndarray]:
+    """The centre blend of :func:`sphere_layout` as at most 3 (joint, weight) pairs per sphere.
+
+    Returns joint ids ``(S, 3)`` int64 and weights ``(S, 3)`` (unused slots: joint 0,
+    weight 0), for kernels that compute sphere centres on the fly.
+    """
+    wc, _, _ = sphere_layout(between, forearm)
+    idx = np.zeros((wc.shape[0], 3), dtype=np.int64)
+    wts = np.zeros((wc.shape[0], 3))
+    for s, row in enumerate(wc):
+        (nz,) = np.nonzero(row)
+        assert nz.size <= 3
+        idx[s, : nz.size] = nz
+        wts[s, : nz.size] = row[nz]
+    return idx, wts
+
+
 def build_spheres(
     joints: np.ndarray, shape: HandShape | None = None, *, between: int = 2, forearm: bool = False
 ) -> SphereSet:
@@ -93,6 +111,9 @@ def build_spheres(
     if not np.all(np.isfinite(joints)):
         raise ValueError("joints contain NaN or inf")
     wc, wr, labels = sphere_layout(between, forearm)
-    centers = np.einsum("sj,pjk->psk", wc, joints)
+    n = joints.shape[0]
+    # One matrix product for all poses: (S, 21) @ (21, P*3).
+    flat = np.ascontiguousarray(joints.transpose(1, 0, 2)).reshape(joints.shape[1], n * 3)
+    centers = np.ascontiguousarray((wc @ flat).reshape(wc.shape[0], n, 3).transpose(1, 0, 2))
     radii = wr @ (shape.thickness / 2)
     return SphereSet(centers, np.broadcast_to(radii, (joints.shape[0], radii.shape[0])), labels)

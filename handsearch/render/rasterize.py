@@ -108,7 +108,7 @@ def _validate(
     if not np.issubdtype(labels.dtype, np.integer):
         raise TypeError(f"labels must be an integer array (part labels), got dtype {labels.dtype}")
 
-    centers = _kernel_array(centers, np.float64)
+    centers = kernel_array(centers, np.float64)
     if not np.all(np.isfinite(centers)):
         raise ValueError("centers must be finite (found NaN or inf)")
     radii = np.asarray(radii, dtype=np.float64)
@@ -121,11 +121,11 @@ def _validate(
             f"labels must be part labels in 0..{MAX_PART_LABEL},"
             f" found values in {labels.min()}..{labels.max()}"
         )
-    radii = _kernel_array(np.broadcast_to(radii, (n_hyp, n_sph)), np.float64)
-    return centers, radii, _kernel_array(labels, np.int8)
+    radii = kernel_array(np.broadcast_to(radii, (n_hyp, n_sph)), np.float64)
+    return centers, radii, kernel_array(labels, np.int8)
 
 
-def _kernel_array(arr: np.ndarray, dtype: type) -> np.ndarray:
+def kernel_array(arr: np.ndarray, dtype: type) -> np.ndarray:
     """C-contiguous, aligned, writeable ``dtype`` array (a copy only where needed).
 
     Read-only inputs (broadcasts, memory-mapped shards) would otherwise make Numba
@@ -134,7 +134,7 @@ def _kernel_array(arr: np.ndarray, dtype: type) -> np.ndarray:
     return np.require(arr, dtype=dtype, requirements=("C", "A", "W"))
 
 
-def _pixel_rays(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
+def pixel_rays(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
     """Pixel-centre rays: the ray of pixel (u, v) is ``(a[u], b[v], 1)``, ``a (W,)``, ``b (H,)``.
 
     Shared by both methods, which then evaluate the same floating-point expressions
@@ -148,93 +148,116 @@ def _pixel_rays(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
 # --- fast kernel ------------------------------------------------------------------
 
 
+@numba.njit(cache=True, fastmath=False, inline="always")
+def sphere_boxes(c, rad, fx, fy, cx, cy, width, height, box):
+    """Exact projected pixel bounding box ``(u_lo, u_hi, v_lo, v_hi)`` of each sphere into ``box``.
+
+    The planes x = k z (resp. y = k z) tangent to the sphere have
+    k = (x z ± ρ sqrt(x² + z² - ρ²)) / (z² - ρ²). A sphere with z <= ρ gets an
+    empty box (skipped). Boxes are clamped to the image.
+    """
+    margin = _BOX_MARGIN_PX
+    u_last = width - 1.0
+    v_last = height - 1.0
+    for s in range(c.shape[0]):
+        x = c[s, 0]
+        y = c[s, 1]
+        z = c[s, 2]
+        rho = rad[s]
+        ok = z > rho
+        den = z * z - rho * rho
+        den = den if ok else 1.0
+        inv_den = 1.0 / den
+        sx = rho * math.sqrt(max(x * x + den, 0.0))
+        sy = rho * math.sqrt(max(y * y + den, 0.0))
+        xz = x * z
+        yz = y * z
+        u_lo = max(np.ceil(fx * ((xz - sx) * inv_den) + cx - margin), 0.0)
+        u_hi = min(np.floor(fx * ((xz + sx) * inv_den) + cx + margin), u_last)
+        box[s, 0] = u_lo if ok else 1.0
+        box[s, 1] = u_hi if ok else 0.0
+        box[s, 2] = max(np.ceil(fy * ((yz - sy) * inv_den) + cy - margin), 0.0)
+        box[s, 3] = min(np.floor(fy * ((yz + sy) * inv_den) + cy + margin), v_last)
+
+
+@numba.njit(cache=True, fastmath=False, inline="always")
+def zbuffer_spheres(c, rad, labels, a, b, box, zb, lab_img):
+    """Keep the nearest front intersection per pixel in ``zb`` and its label in ``lab_img``.
+
+    ``lab_img`` may be None (depth only, for the golden energy). The caller
+    initialises ``zb`` to inf and ``lab_img`` to -1, at least inside the boxes.
+    Spheres in index order with a strict "<", so ties go to the lowest index.
+    Indices are unsigned so that Numba emits no negative-index wraparound and the
+    pixel loop stays branch-free.
+    """
+    for s in range(c.shape[0]):
+        u_lo = box[s, 0]
+        u_hi = box[s, 1]
+        v_lo = box[s, 2]
+        v_hi = box[s, 3]
+        if u_lo > u_hi or v_lo > v_hi:
+            continue
+        x = c[s, 0]
+        y = c[s, 1]
+        z = c[s, 2]
+        rho = rad[s]
+        q = (x * x + y * y + z * z) - rho * rho
+        lab = labels[s]
+        u0 = numba.uint64(u_lo)
+        u1 = numba.uint64(u_hi) + numba.uint64(1)
+        for vi in range(int(v_lo), int(v_hi) + 1):
+            v = numba.uint64(vi)
+            bv = b[v]
+            row = bv * y + z
+            bb = bv * bv
+            zb_row = zb[v]
+            if lab_img is None:  # depth only: Numba prunes this branch at compile time
+                for u in range(u0, u1):
+                    au = a[u]
+                    rc = au * x + row
+                    r2 = (au * au + bb) + 1.0
+                    disc = rc * rc - r2 * q
+                    t = (rc - math.sqrt(max(disc, 0.0))) / r2
+                    old = zb_row[u]
+                    zb_row[u] = t if (disc >= 0.0) & (t < old) else old
+            else:
+                lab_row = lab_img[v]
+                for u in range(u0, u1):
+                    au = a[u]
+                    rc = au * x + row
+                    r2 = (au * au + bb) + 1.0
+                    disc = rc * rc - r2 * q
+                    t = (rc - math.sqrt(max(disc, 0.0))) / r2
+                    old = zb_row[u]
+                    take = (disc >= 0.0) & (t < old)
+                    zb_row[u] = t if take else old
+                    lab_row[u] = lab if take else lab_row[u]
+
+
 @numba.njit(parallel=True, cache=True, fastmath=False)
 def _render_kernel(centers, radii, labels, a, b, fx, fy, cx, cy, zbuf, boxes, depth, parts):
     """Z-buffer rasteriser over blocks of hypotheses, one ``prange`` iteration per block.
 
     ``zbuf`` (float64 ``(n_workers, H, W)``) and ``boxes`` (float64 ``(n_workers, S, 4)``)
     are per-block scratch, so nothing is allocated inside the loop. Per hypothesis:
-    pass 1 computes every sphere's pixel bounding box (a branch-free loop), pass 2
-    visits the pixels of each box and keeps the nearest front intersection, pass 3
-    writes the float32 depth (0 where nothing was hit). Indices are unsigned so that
-    Numba emits no negative-index wraparound and the pixel loop stays branch-free.
+    pass 1 computes every sphere's pixel bounding box, pass 2 keeps the nearest front
+    intersection per pixel, pass 3 writes the float32 depth (0 where nothing was hit).
     """
     n_hyp = centers.shape[0]
-    n_sph = centers.shape[1]
     height = depth.shape[1]
     width = depth.shape[2]
     n_workers = zbuf.shape[0]
     inf = np.inf
-    margin = _BOX_MARGIN_PX
-    u_last = width - 1.0
-    v_last = height - 1.0
     for w in numba.prange(n_workers):
         start = (n_hyp * w) // n_workers
         stop = (n_hyp * (w + 1)) // n_workers
         zb = zbuf[w]
         box = boxes[w]
         for p in range(start, stop):
-            c = centers[p]
-            rad = radii[p]
-            # Pass 1: exact projected bounding boxes. The planes x = k z (resp. y = k z)
-            # tangent to the sphere have k = (x z ± ρ sqrt(x² + z² - ρ²)) / (z² - ρ²).
-            # A sphere with z <= ρ gets an empty box (skipped).
-            for s in range(n_sph):
-                x = c[s, 0]
-                y = c[s, 1]
-                z = c[s, 2]
-                rho = rad[s]
-                ok = z > rho
-                den = z * z - rho * rho
-                den = den if ok else 1.0
-                inv_den = 1.0 / den
-                sx = rho * math.sqrt(max(x * x + den, 0.0))
-                sy = rho * math.sqrt(max(y * y + den, 0.0))
-                xz = x * z
-                yz = y * z
-                u_lo = max(np.ceil(fx * ((xz - sx) * inv_den) + cx - margin), 0.0)
-                u_hi = min(np.floor(fx * ((xz + sx) * inv_den) + cx + margin), u_last)
-                box[s, 0] = u_lo if ok else 1.0
-                box[s, 1] = u_hi if ok else 0.0
-                box[s, 2] = max(np.ceil(fy * ((yz - sy) * inv_den) + cy - margin), 0.0)
-                box[s, 3] = min(np.floor(fy * ((yz + sy) * inv_den) + cy + margin), v_last)
-            # Pass 2: z-buffer over the boxes, spheres in index order, strict "<".
+            sphere_boxes(centers[p], radii[p], fx, fy, cx, cy, width, height, box)
             zb[:, :] = inf
-            lab_img = parts[p]
-            lab_img[:, :] = -1
-            for s in range(n_sph):
-                u_lo = box[s, 0]
-                u_hi = box[s, 1]
-                v_lo = box[s, 2]
-                v_hi = box[s, 3]
-                if u_lo > u_hi or v_lo > v_hi:
-                    continue
-                x = c[s, 0]
-                y = c[s, 1]
-                z = c[s, 2]
-                rho = rad[s]
-                q = (x * x + y * y + z * z) - rho * rho
-                lab = labels[s]
-                u0 = numba.uint64(u_lo)
-                u1 = numba.uint64(u_hi) + numba.uint64(1)
-                for vi in range(int(v_lo), int(v_hi) + 1):
-                    v = numba.uint64(vi)
-                    bv = b[v]
-                    row = bv * y + z
-                    bb = bv * bv
-                    zb_row = zb[v]
-                    lab_row = lab_img[v]
-                    for u in range(u0, u1):
-                        au = a[u]
-                        rc = au * x + row
-                        r2 = (au * au + bb) + 1.0
-                        disc = rc * rc - r2 * q
-                        t = (rc - math.sqrt(max(disc, 0.0))) / r2
-                        old = zb_row[u]
-                        take = (disc >= 0.0) & (t < old)
-                        zb_row[u] = t if take else old
-                        lab_row[u] = lab if take else lab_row[u]
-            # Pass 3: float32 depth, 0 where no sphere was hit.
+            parts[p][:, :] = -1
+            zbuffer_spheres(centers[p], radii[p], labels, a, b, box, zb, parts[p])
             out = depth[p]
             for v in range(height):
                 for u in range(width):
@@ -280,7 +303,7 @@ def _render_fast(centers, radii, labels, camera, depth, parts) -> None:
     n_hyp = centers.shape[0]
     if n_hyp == 0:
         return
-    a, b = _pixel_rays(camera)
+    a, b = pixel_rays(camera)
     n_workers = max(1, min(n_hyp, numba.get_num_threads()))
     zbuf = np.empty((n_workers, camera.height, camera.width), dtype=np.float64)
     boxes = np.empty((n_workers, centers.shape[1], 4), dtype=np.float64)
@@ -293,7 +316,7 @@ def _render_fast(centers, radii, labels, camera, depth, parts) -> None:
 def _render_reference(centers, radii, labels, camera) -> tuple[np.ndarray, np.ndarray]:
     """All pixels × all spheres in NumPy; running (min, argmin) over blocks of spheres."""
     n_hyp, n_sph = centers.shape[:2]
-    a, b = _pixel_rays(camera)
+    a, b = pixel_rays(camera)
     shape = (camera.height, camera.width)
     depth = np.zeros((n_hyp, *shape), dtype=np.float32)
     parts = np.full((n_hyp, *shape), -1, dtype=np.int8)

@@ -1,0 +1,174 @@
+"""The golden energy E_Au (Sharp et al. 2015, Chapter 5): render the full pose, compare.
+
+For each full-pose hypothesis the sphere model is rendered and compared with the
+observed depth, pixel by pixel: where both are hand, the absolute depth difference
+truncated at ``tau_mm``; where exactly one is hand, the fixed cost ``tau_mm``; where
+neither, 0. Sensor holes inside the observed silhouette carry no information and
+cost nothing either way. The energy is the mean over the image's pixels (mm).
+
+Rendering and comparison are fused in one Numba kernel: each worker renders one
+hypothesis into a scratch z-buffer, scores it and moves on, so P hypotheses never
+materialise P images. :meth:`GoldenEnergy.reference` computes the same number from
+the renderer's images, for tests.
+"""
+
+from __future__ import annotations
+
+import numba
+import numpy as np
+
+from handsearch.camera import Crop
+from handsearch.data.frame import Frame
+from handsearch.energy.observation import Observation
+from handsearch.hand.shape import HandShape
+from handsearch.hand.skeleton import NUM_JOINTS
+from handsearch.hand.spheres import build_spheres, sparse_layout, sphere_layout
+from handsearch.render.rasterize import (
+    kernel_array,
+    pixel_rays,
+    render_spheres,
+    sphere_boxes,
+    zbuffer_spheres,
+)
+
+__all__ = ["GoldenEnergy"]
+
+_HOLE = -1.0  # observed value of a pixel that is not compared
+
+
+@numba.njit(parallel=True, cache=True, fastmath=False)
+def _golden_kernel(joints, idx, wts, radii, a, b, fx, fy, cx, cy, observed, base, tau, cbuf, zbuf,
+                   boxes, out):  # fmt: skip
+    """Build, render and score each hypothesis in a worker's scratch buffers.
+
+    Sphere centres are blended from the pose's joints on the fly (``idx``, ``wts``),
+    so no ``(P, S, 3)`` array is made. Only the bounding box of the rendered hand is
+    visited: ``base`` is the cost of rendering nothing (``tau`` per observed hand
+    pixel), and each rendered pixel corrects it — to the truncated difference on
+    observed hand, to ``tau`` on observed background, to 0 on a hole.
+    """
+    n_hyp = joints.shape[0]
+    height, width = observed.shape
+    n_workers = zbuf.shape[0]
+    n_sph = idx.shape[0]
+    inf = np.inf
+    for w in numba.prange(n_workers):
+        start = (n_hyp * w) // n_workers
+        stop = (n_hyp * (w + 1)) // n_workers
+        zb = zbuf[w]
+        box = boxes[w]
+        c = cbuf[w]
+        for p in range(start, stop):
+            jp = joints[p]
+            for s in range(n_sph):
+                for k in range(3):
+                    c[s, k] = (wts[s, 0] * jp[idx[s, 0], k] + wts[s, 1] * jp[idx[s, 1], k]
+                               + wts[s, 2] * jp[idx[s, 2], k])  # fmt: skip
+            sphere_boxes(c, radii, fx, fy, cx, cy, width, height, box)
+            u_lo, u_hi, v_lo, v_hi = width, -1, height, -1
+            for s in range(n_sph):
+                if box[s, 0] <= box[s, 1] and box[s, 2] <= box[s, 3]:
+                    u_lo = min(u_lo, int(box[s, 0]))
+                    u_hi = max(u_hi, int(box[s, 1]))
+                    v_lo = min(v_lo, int(box[s, 2]))
+                    v_hi = max(v_hi, int(box[s, 3]))
+            total = base
+            if u_lo <= u_hi:
+                for v in range(v_lo, v_hi + 1):
+                    for u in range(u_lo, u_hi + 1):
+                        zb[v, u] = inf
+                zbuffer_spheres(c, radii, idx[:, 0], a, b, box, zb, None)
+                for v in range(v_lo, v_hi + 1):
+                    for u in range(u_lo, u_hi + 1):
+                        r = zb[v, u]
+                        if r != inf:
+                            o = observed[v, u]
+                            if o > 0.0:
+                                total += min(abs(r - o), tau) - tau
+                            elif o == 0.0:
+                                total += tau
+            out[p] = total / (height * width)
+
+
+class GoldenEnergy:
+    """Golden energy of full poses against one frame: ``energy(poses (P, 21, 3)) -> (P,)``.
+
+    ``space`` is ``"crop"`` (default: render directly in the 64×64 cube crop) or
+    ``"sensor"`` (the full image, slower); ``shape`` is the hand shape of the sphere
+    model (the default hand unless given); ``tau_mm`` the truncation and the cost of
+    a silhouette mismatch.
+    """
+
+    def __init__(
+        self,
+        frame: Frame,
+        *,
+        space: str = "crop",
+        crop: Crop | None = None,
+        shape: HandShape | None = None,
+        tau_mm: float = 50.0,
+        forearm: bool = False,
+    ) -> None:
+        if not (np.isfinite(tau_mm) and tau_mm > 0):
+            raise ValueError(f"tau_mm must be positive, got {tau_mm}")
+        self.observation = Observation.from_frame(frame, space=space, crop=crop)
+        self.shape = shape or HandShape.default()
+        self.tau_mm = float(tau_mm)
+        self.forearm = forearm
+        obs = self.observation
+        observed = np.where(obs.holes, _HOLE, obs.depth).astype(np.float64)
+        self._observed = kernel_array(observed, np.float64)
+        self._base = self.tau_mm * float(np.count_nonzero(observed > 0))
+        self._rays = pixel_rays(obs.camera)
+        self._layout = sparse_layout(forearm=forearm)
+        _, radius_weights, _ = sphere_layout(forearm=forearm)
+        self._radii = kernel_array(radius_weights @ (self.shape.thickness / 2), np.float64)
+
+    @property
+    def crop(self) -> Crop:
+        """The crop of the frame this energy uses."""
+        return self.observation.crop
+
+    def _poses(self, poses: np.ndarray) -> np.ndarray:
+        poses = np.asarray(poses, dtype=np.float64)
+        if poses.ndim == 2:
+            poses = poses[None]
+        if poses.ndim != 3 or poses.shape[1:] != (NUM_JOINTS, 3):
+            raise ValueError(f"poses must have shape (P, {NUM_JOINTS}, 3), got {poses.shape}")
+        if not np.all(np.isfinite(poses)):
+            raise ValueError("golden energy: poses contain NaN or inf")
+        return kernel_array(poses, np.float64)
+
+    def __call__(self, poses: np.ndarray) -> np.ndarray:
+        """Golden energy ``(P,)`` in mm (mean truncated per-pixel difference) of poses."""
+        poses = self._poses(poses)
+        n = poses.shape[0]
+        out = np.empty(n, dtype=np.float64)
+        if n == 0:
+            return out
+        cam = self.observation.camera
+        idx, wts = self._layout
+        workers = max(1, min(n, numba.get_num_threads()))
+        h, w = self._observed.shape
+        cbuf = np.empty((workers, idx.shape[0], 3), dtype=np.float64)
+        zbuf = np.empty((workers, h, w), dtype=np.float64)
+        boxes = np.empty((workers, idx.shape[0], 4), dtype=np.float64)
+        _golden_kernel(
+            poses, idx, wts, self._radii, *self._rays, cam.fx, cam.fy, cam.cx, cam.cy,
+            self._observed, self._base, self.tau_mm, cbuf, zbuf, boxes, out,
+        )  # fmt: skip
+        return out
+
+    def reference(self, poses: np.ndarray, *, method: str = "reference") -> np.ndarray:
+        """The same energy from rendered images (unfused; for tests and benchmarks)."""
+        spheres = build_spheres(self._poses(poses), self.shape, forearm=self.forearm)
+        depth, _ = render_spheres(
+            spheres.centers, spheres.radii, spheres.labels, self.observation.camera, method=method
+        )
+        rendered = depth.astype(np.float64)
+        obs = self._observed[None]
+        hand_r, hand_o = rendered > 0, obs > 0
+        cost = np.where(hand_r & hand_o, np.minimum(np.abs(rendered - obs), self.tau_mm), 0.0)
+        cost = np.where(hand_r ^ hand_o, self.tau_mm, cost)
+        cost = np.where(obs == _HOLE, 0.0, cost)
+        return cost.mean(axis=(1, 2))

@@ -1,0 +1,124 @@
+"""The silver energy E_Ag (Chapter 4.6, eq. 4.6): cheap scoring of partial poses.
+
+For each hypothesised joint ``y``, ``E_Ag = Σ_y [B(y) + D(y)]`` with
+
+* ``B`` — the background term: the joint's distance (mm, at the joint's depth)
+  outside the hand silhouette, from a distance transform computed once per frame;
+* ``D`` — the depth term: how far (mm) the joint lies in front of the observed
+  surface, plus how far it lies deeper behind the surface than the joint's
+  thickness (capped at ``behind_cap_mm``, so a joint hidden behind a finger is
+  not punished without bound — occlusion is possible).
+
+The observed surface depth at a pixel is that of the nearest measured pixel, so a
+sensor hole inside the hand neither rewards nor punishes a joint that projects into
+it: it is scored like its neighbourhood. Joints projecting outside the image are
+scored by their distance to it plus the background distance at the border.
+Everything is precomputed per frame; a call is a handful of array operations over
+``P × K`` joints.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+
+import numpy as np
+from scipy import ndimage
+
+from handsearch.camera import Crop
+from handsearch.data.frame import Frame
+from handsearch.energy.observation import Observation
+from handsearch.hand.shape import HandShape
+from handsearch.hand.skeleton import NUM_JOINTS
+
+__all__ = ["SilverEnergy"]
+
+
+class SilverEnergy:
+    """Silver energy of partial poses against one frame: ``energy(joints, joint_ids) -> (P,)``.
+
+    ``joints`` is ``(P, K, 3)`` in mm (camera frame) and ``joint_ids`` the K joint ids
+    (they pick each joint's thickness). ``space`` is ``"crop"`` (the default: the
+    64×64 cube crop) or ``"sensor"`` (the full image); ``shape`` gives the joint
+    thickness (default hand unless given).
+    """
+
+    def __init__(
+        self,
+        frame: Frame,
+        *,
+        space: str = "crop",
+        crop: Crop | None = None,
+        shape: HandShape | None = None,
+        behind_cap_mm: float = 40.0,
+    ) -> None:
+        self.observation = Observation.from_frame(frame, space=space, crop=crop)
+        self.shape = shape or HandShape.default()
+        if not behind_cap_mm >= 0:
+            raise ValueError(f"behind_cap_mm must be >= 0, got {behind_cap_mm}")
+        self.behind_cap_mm = float(behind_cap_mm)
+        obs = self.observation
+        # Background distance in pixels to the nearest silhouette pixel (0 inside).
+        self._bg_px = ndimage.distance_transform_edt(~obs.silhouette).astype(np.float64)
+        # Depth of the nearest measured pixel, for every pixel.
+        _, (iy, ix) = ndimage.distance_transform_edt(~obs.foreground, return_indices=True)
+        self._surface = obs.depth[iy, ix].astype(np.float64)
+        cam = obs.camera
+        self._cam = (cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height)
+
+    @property
+    def crop(self) -> Crop:
+        """The crop of the frame this energy uses (also in sensor space, for crop coordinates)."""
+        return self.observation.crop
+
+    def terms(self, joints: np.ndarray, joint_ids: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+        """Per-joint background and depth terms ``(P, K)`` each, in mm."""
+        joints = np.asarray(joints, dtype=np.float64)
+        ids = np.asarray(joint_ids, dtype=np.int64).reshape(-1)
+        if joints.ndim == 2:
+            joints = joints[None]
+        if joints.ndim != 3 or joints.shape[2] != 3 or joints.shape[1] != ids.size:
+            raise ValueError(
+                f"joints must have shape (P, K, 3) with K = {ids.size} joint ids, "
+                f"got {joints.shape}"
+            )
+        if ids.size and (ids.min() < 0 or ids.max() >= NUM_JOINTS):
+            raise ValueError(f"joint ids must be in 0..{NUM_JOINTS - 1}, got {ids.tolist()}")
+        if not np.all(np.isfinite(joints)):
+            raise ValueError("silver energy: joints contain NaN or inf")
+        fx, fy, cx, cy, width, height = self._cam
+        z = np.maximum(joints[..., 2], 1.0)  # a joint at or behind the camera plane: clamp
+        u = fx * joints[..., 0] / z + cx
+        v = fy * joints[..., 1] / z + cy
+        iu = np.clip(np.rint(u), 0, width - 1)
+        iv = np.clip(np.rint(v), 0, height - 1)
+        off = np.hypot(u - iu, v - iv) * (
+            (u < -0.5) | (u > width - 0.5) | (v < -0.5) | (v > height - 0.5)
+        )
+        iu, iv = iu.astype(np.int64), iv.astype(np.int64)
+        background = (self._bg_px[iv, iu] + off) * z / fx
+        surface = self._surface[iv, iu]
+        thickness = self.shape.thickness[ids][None, :]
+        front = np.maximum(surface - joints[..., 2], 0.0)
+        behind = np.minimum(
+            np.maximum(joints[..., 2] - surface - thickness, 0.0), self.behind_cap_mm
+        )
+        return background, front + behind
+
+    def per_joint(self, joints: np.ndarray, joint_ids: Sequence[int]) -> np.ndarray:
+        """``B + D`` per joint ``(P, K)`` in mm."""
+        background, depth = self.terms(joints, joint_ids)
+        return background + depth
+
+    def __call__(self, joints: np.ndarray, joint_ids: Sequence[int]) -> np.ndarray:
+        """Silver energy ``(P,)`` of partial poses ``(P, K, 3)``: the sum over their joints."""
+        return self.per_joint(joints, joint_ids).sum(axis=1)
+
+    def partial(self, joint_ids: Sequence[int]) -> Callable[[np.ndarray], np.ndarray]:
+        """The energy of flat partial poses ``X (P, 3K)`` (joint-position search space)."""
+        ids = list(joint_ids)
+
+        def energy(x: np.ndarray) -> np.ndarray:
+            x = np.asarray(x, dtype=np.float64)
+            return self(x.reshape(x.shape[0], len(ids), 3), ids)
+
+        return energy
