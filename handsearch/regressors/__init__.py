@@ -1,0 +1,25 @@
+"""Regressors that propose distributions over partial poses, and the proposals themselves."""
+
+from handsearch.regressors.base import Context, Regressor
+from handsearch.regressors.forest import HierForest, HolisticForest
+from handsearch.regressors.inputs import CropBatch
+from handsearch.regressors.proposals import (
+    Empirical,
+    Gaussian,
+    GaussianMixture,
+    Independent,
+    Proposal,
+)
+
+__all__ = [
+    "Context",
+    "CropBatch",
+    "Empirical",
+    "Gaussian",
+    "GaussianMixture",
+    "HierForest",
+    "HolisticForest",
+    "Independent",
+    "Proposal",
+    "Regressor",
+]

@@ -1,0 +1,440 @@
+"""Random-forest regressors (Chapter 5, after Tang et al. 2015) with leaf-sample proposals.
+
+Features are depth differences ``I(p + R·o1) - I(p + R·o2)`` in the normalised crop
+(whose cube normalisation already scales offsets by depth) around a reference point
+``p``: the crop centre for the holistic forest and the palm, the parent joint for a
+finger joint, with the offsets rotated by the palm's in-plane angle θ (``R``) so that
+every finger is seen upright. Trees are grown by scikit-learn; each leaf keeps the
+training targets that reach it, and the proposal for an input is the empirical
+distribution of the targets in the leaves it reaches (each tree weighted equally).
+
+A forest is stored as plain arrays (node tables, leaf sample lists, targets,
+offsets) and traversed by a Numba kernel that computes only the features on its
+path; nothing is unpickled on load.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numba
+import numpy as np
+from sklearn.ensemble import RandomForestRegressor
+
+from handsearch.hand.skeleton import FINGERS, LAYERS, NUM_JOINTS
+from handsearch.regressors.base import Context, Regressor
+from handsearch.regressors.inputs import CropBatch, in_plane_angle, rotation_2d
+from handsearch.regressors.proposals import Empirical, Independent, Proposal
+
+__all__ = ["Forest", "HierForest", "HolisticForest", "depth_features"]
+
+FORMAT = "handsearch-forest"
+VERSION = 1
+
+
+# --- features -----------------------------------------------------------------------
+def _pixel_values(images: np.ndarray, img_idx: np.ndarray, uv: np.ndarray) -> np.ndarray:
+    """Nearest-pixel values at normalised crop coordinates ``uv (n, F, 2)``; outside = 1."""
+    size = images.shape[1]
+    col = np.floor((uv[..., 0] + 1.0) * 0.5 * size).astype(np.int64)
+    row = np.floor((uv[..., 1] + 1.0) * 0.5 * size).astype(np.int64)
+    inside = (col >= 0) & (col < size) & (row >= 0) & (row < size)
+    values = np.ones(col.shape, dtype=np.float32)
+    b = np.broadcast_to(img_idx[:, None], col.shape)
+    values[inside] = images[b[inside], row[inside], col[inside]]
+    return values
+
+
+def depth_features(
+    images: np.ndarray,
+    img_idx: np.ndarray,
+    refs: np.ndarray,
+    rots: np.ndarray,
+    offsets: np.ndarray,
+) -> np.ndarray:
+    """Depth-difference features ``(n, F)`` float32 of references ``refs (n, 2)``.
+
+    ``offsets`` ``(F, 2, 2)`` are the two probe offsets of each feature in normalised
+    crop units, rotated by ``rots (n, 2, 2)``; the probes read ``images[img_idx]``.
+    """
+    probe1 = refs[:, None, :] + np.einsum("nij,fj->nfi", rots, offsets[:, 0])
+    probe2 = refs[:, None, :] + np.einsum("nij,fj->nfi", rots, offsets[:, 1])
+    return _pixel_values(images, img_idx, probe1) - _pixel_values(images, img_idx, probe2)
+
+
+@numba.njit(parallel=True, cache=True)
+def _apply_kernel(left, right, feature, threshold, roots, offsets, images, img_idx, refs, rots,
+                  out):  # fmt: skip
+    n = refs.shape[0]
+    size = images.shape[1]
+    for i in numba.prange(n):
+        img = images[img_idx[i]]
+        pu = refs[i, 0]
+        pv = refs[i, 1]
+        r00, r01, r10, r11 = rots[i, 0, 0], rots[i, 0, 1], rots[i, 1, 0], rots[i, 1, 1]
+        for t in range(roots.shape[0]):
+            node = roots[t]
+            while left[node] >= 0:
+                f = feature[node]
+                vals = np.empty(2, dtype=np.float32)
+                for k in range(2):
+                    ou = offsets[f, k, 0]
+                    ov = offsets[f, k, 1]
+                    u = pu + (r00 * ou + r01 * ov)
+                    v = pv + (r10 * ou + r11 * ov)
+                    col = int(np.floor((u + 1.0) * 0.5 * size))
+                    row = int(np.floor((v + 1.0) * 0.5 * size))
+                    if 0 <= col < size and 0 <= row < size:
+                        vals[k] = img[row, col]
+                    else:
+                        vals[k] = 1.0
+                value = vals[0] - vals[1]
+                node = left[node] if value <= threshold[node] else right[node]
+            out[i, t] = node
+
+
+# --- one forest as arrays -------------------------------------------------------------
+@dataclass
+class Forest:
+    """One forest as arrays: node tables of all trees, leaf sample lists and targets."""
+
+    left: np.ndarray  # (nodes,) int32, -1 at leaves
+    right: np.ndarray  # (nodes,) int32
+    feature: np.ndarray  # (nodes,) int32
+    threshold: np.ndarray  # (nodes,) float64
+    roots: np.ndarray  # (trees,) int64
+    leaf_start: np.ndarray  # (nodes,) int64 into sample_ids
+    leaf_count: np.ndarray  # (nodes,) int64
+    sample_ids: np.ndarray  # (total,) int32 rows of targets
+    targets: np.ndarray  # (n_train, dim) float32
+    offsets: np.ndarray  # (F, 2, 2) float64
+
+    FIELDS = ("left", "right", "feature", "threshold", "roots", "leaf_start", "leaf_count",
+              "sample_ids", "targets", "offsets")  # fmt: skip
+
+    @classmethod
+    def fit(
+        cls,
+        features: np.ndarray,
+        targets: np.ndarray,
+        offsets: np.ndarray,
+        *,
+        trees: int,
+        depth: int,
+        min_leaf: int,
+        seed: int,
+        bootstrap: bool = True,
+    ) -> Forest:
+        """Grow trees on ``features (n, F)`` -> ``targets (n, dim)``; keep the leaf samples."""
+        model = RandomForestRegressor(
+            n_estimators=trees, max_depth=depth, min_samples_leaf=min_leaf,
+            max_features=0.3, bootstrap=bootstrap, random_state=seed, n_jobs=1,
+        )  # fmt: skip
+        model.fit(features, targets)
+        leaves = model.apply(features)  # (n, trees) leaf node ids of every training sample
+        parts = {k: [] for k in ("left", "right", "feature", "threshold", "start", "count", "ids")}
+        roots, node_base, id_base = [], 0, 0
+        for t, est in enumerate(model.estimators_):
+            tree = est.tree_
+            nodes = tree.node_count
+            roots.append(node_base)
+            is_leaf = tree.children_left < 0
+            parts["left"].append(np.where(is_leaf, -1, tree.children_left + node_base))
+            parts["right"].append(np.where(is_leaf, -1, tree.children_right + node_base))
+            parts["feature"].append(np.where(is_leaf, 0, tree.feature))
+            parts["threshold"].append(tree.threshold)
+            order = np.argsort(leaves[:, t], kind="stable")
+            counts = np.bincount(leaves[:, t], minlength=nodes)
+            parts["count"].append(counts)
+            parts["start"].append(np.concatenate([[0], np.cumsum(counts)[:-1]]) + id_base)
+            parts["ids"].append(order)
+            node_base += nodes
+            id_base += len(order)
+        cat = {k: np.concatenate(v) for k, v in parts.items()}
+        return cls(
+            cat["left"].astype(np.int32), cat["right"].astype(np.int32),
+            cat["feature"].astype(np.int32), cat["threshold"].astype(np.float64),
+            np.array(roots, dtype=np.int64), cat["start"].astype(np.int64),
+            cat["count"].astype(np.int64), cat["ids"].astype(np.int32),
+            targets.astype(np.float32), offsets.astype(np.float64),
+        )  # fmt: skip
+
+    def apply(
+        self, images: np.ndarray, img_idx: np.ndarray, refs: np.ndarray, rots: np.ndarray
+    ) -> np.ndarray:
+        """Leaf node ``(n, trees)`` reached by each reference."""
+        out = np.empty((refs.shape[0], self.roots.shape[0]), dtype=np.int64)
+        if refs.shape[0]:
+            _apply_kernel(
+                self.left, self.right, self.feature, self.threshold, self.roots, self.offsets,
+                np.ascontiguousarray(images, dtype=np.float32),
+                np.ascontiguousarray(img_idx, dtype=np.int64),
+                np.ascontiguousarray(refs, dtype=np.float64),
+                np.ascontiguousarray(rots, dtype=np.float64), out,
+            )  # fmt: skip
+        return out
+
+    def leaf_samples(self, leaves: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Targets ``(n, L, dim)`` in the reached leaves and their weights ``(n, L)``.
+
+        Each tree's leaf shares weight 1/trees among its samples; rows are padded to
+        the largest union with zero weight.
+        """
+        counts = self.leaf_count[leaves]  # (n, T)
+        width = int(counts.sum(axis=1).max())
+        n, trees = leaves.shape
+        samples = np.zeros((n, width, self.targets.shape[1]), dtype=np.float64)
+        weights = np.zeros((n, width))
+        for i in range(n):
+            pos = 0
+            for t in range(trees):
+                c = counts[i, t]
+                start = self.leaf_start[leaves[i, t]]
+                rows = self.sample_ids[start : start + c]
+                samples[i, pos : pos + c] = self.targets[rows]
+                weights[i, pos : pos + c] = 1.0 / (trees * c)
+                pos += c
+        return samples, weights
+
+    def arrays(self, prefix: str) -> dict[str, np.ndarray]:
+        """The forest's arrays keyed ``prefix/field`` for an ``.npz`` file."""
+        return {f"{prefix}/{k}": getattr(self, k) for k in self.FIELDS}
+
+    @classmethod
+    def from_arrays(cls, arrays: dict[str, np.ndarray], prefix: str, where: str) -> Forest:
+        """Rebuild a forest from ``arrays``, checking that every table is present and sized."""
+        try:
+            parts = {k: arrays[f"{prefix}/{k}"] for k in cls.FIELDS}
+        except KeyError as exc:
+            raise ValueError(f"{where}: forest file lacks array {exc.args[0]!r}") from None
+        nodes = parts["left"].shape[0]
+        for k in ("right", "feature", "threshold", "leaf_start", "leaf_count"):
+            if parts[k].shape != (nodes,):
+                raise ValueError(f"{where}: array {prefix}/{k} has shape {parts[k].shape}")
+        if parts["targets"].ndim != 2 or parts["offsets"].shape[1:] != (2, 2):
+            raise ValueError(f"{where}: forest {prefix} has malformed targets or offsets")
+        forest = cls(**parts)
+        inner = forest.left >= 0
+        if (
+            np.any(forest.left[inner] >= nodes) or np.any(forest.right[inner] >= nodes)
+            or np.any(forest.feature[inner] >= len(forest.offsets))
+            or np.any(forest.sample_ids >= len(forest.targets))
+            or np.any(forest.roots >= nodes)
+        ):  # fmt: skip
+            raise ValueError(f"{where}: forest {prefix} has out-of-range node or sample indices")
+        return forest
+
+
+def _random_offsets(rng: np.random.Generator, count: int, radius: float) -> np.ndarray:
+    """``count`` probe-offset pairs within ``radius``; half of them probe the reference itself."""
+    offsets = rng.uniform(-radius, radius, size=(count, 2, 2))
+    offsets[rng.random(count) < 0.5, 1] = 0.0
+    return offsets
+
+
+# --- the regressors -----------------------------------------------------------------
+class _ForestRegressor(Regressor):
+    """Shared fitting options, saving and loading of the two forest regressors."""
+
+    kind = ""
+
+    def __init__(
+        self,
+        *,
+        trees: int = 3,
+        depth: int = 15,
+        min_leaf: int = 5,
+        features: int = 400,
+        bootstrap: bool = True,
+        seed: int = 0,
+    ) -> None:
+        self.trees, self.depth, self.min_leaf = trees, depth, min_leaf
+        self.features, self.bootstrap, self.seed = features, bootstrap, seed
+        self.forests_: dict[str, Forest] = {}
+
+    def _options(self) -> dict:
+        return {"trees": self.trees, "depth": self.depth, "min_leaf": self.min_leaf,
+                "features": self.features, "bootstrap": self.bootstrap,
+                "seed": self.seed}  # fmt: skip
+
+    def _tree_options(self, seed: int) -> dict:
+        return {"trees": self.trees, "depth": self.depth, "min_leaf": self.min_leaf,
+                "seed": seed, "bootstrap": self.bootstrap}  # fmt: skip
+
+    def _check_fitted(self) -> None:
+        if not self.forests_:
+            raise ValueError(f"{type(self).__name__} is not fitted; call fit() or load a model")
+
+    def save(self, path: str | Path) -> None:
+        """Write the forests and options to an ``.npz`` of plain arrays, atomically."""
+        self._check_fitted()
+        import io
+
+        from handsearch.data.shards import atomic_write_bytes
+
+        meta = {"format": FORMAT, "version": VERSION, "kind": self.kind, "options": self._options()}
+        arrays = {"meta": np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)}
+        for key, forest in self.forests_.items():
+            arrays.update(forest.arrays(key))
+        buffer = io.BytesIO()
+        np.savez_compressed(buffer, **arrays)
+        atomic_write_bytes(path, buffer.getvalue())
+
+    @classmethod
+    def load(cls, path: str | Path) -> _ForestRegressor:
+        """Load a forest file written by :meth:`save` (no unpickling)."""
+        path = Path(path)
+        try:
+            with np.load(path, allow_pickle=False) as npz:
+                arrays = {k: npz[k] for k in npz.files}
+        except (OSError, ValueError, EOFError) as exc:
+            raise ValueError(f"{path}: not a readable forest file ({exc})") from exc
+        if "meta" not in arrays:
+            raise ValueError(f"{path}: not a handsearch forest file (no 'meta')")
+        try:
+            meta = json.loads(arrays.pop("meta").tobytes().decode())
+        except (UnicodeDecodeError, json.JSONDecodeError) as exc:
+            raise ValueError(f"{path}: corrupt forest metadata ({exc})") from exc
+        if meta.get("format") != FORMAT:
+            raise ValueError(f"{path}: not a handsearch forest file")
+        if meta.get("version") != VERSION:
+            raise ValueError(
+                f"{path}: forest format version {meta.get('version')}, expected {VERSION}"
+            )
+        if meta.get("kind") != cls.kind:
+            raise ValueError(f"{path}: holds a {meta.get('kind')!r} model, not {cls.kind!r}")
+        model = cls(**meta["options"])
+        prefixes = sorted({k.split("/")[0] for k in arrays})
+        model.forests_ = {p: Forest.from_arrays(arrays, p, str(path)) for p in prefixes}
+        model._validate_loaded(str(path))
+        return model
+
+    def _validate_loaded(self, where: str) -> None:
+        """Check that every forest the regressor needs is there."""
+
+
+class HolisticForest(_ForestRegressor):
+    """One forest from the whole crop to all 21 joints; proposals ignore earlier layers."""
+
+    name = "forest-holistic"
+    kind = "forest-holistic"
+    hierarchical = False
+
+    def fit(self, batch: CropBatch, rng: np.random.Generator | int | None = None) -> HolisticForest:
+        if batch.joints is None:
+            raise ValueError("fitting needs labelled crops (joints)")
+        rng = np.random.default_rng(self.seed if rng is None else rng)
+        n = len(batch)
+        offsets = _random_offsets(rng, self.features, 0.8)
+        refs, rots = np.zeros((n, 2)), np.broadcast_to(np.eye(2), (n, 2, 2))
+        x = depth_features(batch.images, np.arange(n), refs, rots, offsets)
+        y = batch.joints.reshape(n, NUM_JOINTS * 3)
+        self.forests_ = {"all": Forest.fit(x, y, offsets, **self._tree_options(self.seed))}
+        return self
+
+    def _validate_loaded(self, where: str) -> None:
+        if set(self.forests_) != {"all"}:
+            raise ValueError(f"{where}: a holistic forest file must hold exactly the forest 'all'")
+
+    def propose(self, batch: CropBatch, context: Context) -> Proposal:
+        self._check_fitted()
+        n, chains = len(batch), context.chains(len(batch))
+        forest = self.forests_["all"]
+        leaves = forest.apply(batch.images, np.arange(n), np.zeros((n, 2)),
+                              np.broadcast_to(np.eye(2), (n, 2, 2)))  # fmt: skip
+        samples, weights = forest.leaf_samples(leaves)
+        cols = np.array([[3 * j, 3 * j + 1, 3 * j + 2] for j in LAYERS[context.layer]]).ravel()
+        samples = np.broadcast_to(samples[:, None, :, cols], (n, chains, *samples.shape[1:2],
+                                                               len(cols)))  # fmt: skip
+        return Empirical(samples, np.broadcast_to(weights[:, None], (n, chains, weights.shape[1])))
+
+
+class HierForest(_ForestRegressor):
+    """The palm from the whole crop, then one forest per finger joint around its parent.
+
+    Finger forests see the crop rotated upright by the palm's in-plane angle θ and
+    regress the child's offset from its parent (u, v rotated, d not). During fitting,
+    parents and θ are the ground truth plus noise (``parent_noise`` in normalised
+    units, ``angle_noise`` rad), so the forests tolerate imperfect earlier layers.
+    """
+
+    name = "forest"
+    kind = "forest"
+    hierarchical = True
+
+    def __init__(self, *, parent_noise: float = 0.03, angle_noise: float = 0.1, **options) -> None:
+        super().__init__(**options)
+        self.parent_noise, self.angle_noise = parent_noise, angle_noise
+
+    def _options(self) -> dict:
+        return {**super()._options(), "parent_noise": self.parent_noise,
+                "angle_noise": self.angle_noise}  # fmt: skip
+
+    def _validate_loaded(self, where: str) -> None:
+        expected = {"palm"} | {f"L{layer}F{f}" for layer in (1, 2, 3) for f in range(5)}
+        if set(self.forests_) != expected:
+            raise ValueError(f"{where}: a hierarchical forest file must hold {sorted(expected)}")
+
+    def fit(self, batch: CropBatch, rng: np.random.Generator | int | None = None) -> HierForest:
+        if batch.joints is None:
+            raise ValueError("fitting needs labelled crops (joints)")
+        rng = np.random.default_rng(self.seed if rng is None else rng)
+        n = len(batch)
+        joints = batch.joints.astype(np.float64)
+        idx = np.arange(n)
+        forests = {}
+        offsets = _random_offsets(rng, self.features, 0.8)
+        x = depth_features(batch.images, idx, np.zeros((n, 2)),
+                           np.broadcast_to(np.eye(2), (n, 2, 2)), offsets)  # fmt: skip
+        y = joints[:, list(LAYERS[0])].reshape(n, -1)
+        forests["palm"] = Forest.fit(x, y, offsets, **self._tree_options(self.seed))
+        theta = in_plane_angle(joints) + rng.normal(0, self.angle_noise, n)
+        rots = rotation_2d(theta)
+        for layer in (1, 2, 3):
+            for f, chain in enumerate(FINGERS):
+                parent = joints[:, chain[layer - 1]] + rng.normal(0, self.parent_noise, (n, 3))
+                offsets = _random_offsets(rng, self.features, 0.4)
+                x = depth_features(batch.images, idx, parent[:, :2], rots, offsets)
+                y = self._to_local(joints[:, chain[layer]], parent, rots)
+                seed = self.seed + 10 * layer + f
+                forests[f"L{layer}F{f}"] = Forest.fit(x, y, offsets, **self._tree_options(seed))
+        self.forests_ = forests
+        return self
+
+    @staticmethod
+    def _to_local(child: np.ndarray, parent: np.ndarray, rots: np.ndarray) -> np.ndarray:
+        uv = np.einsum("nji,nj->ni", rots, child[:, :2] - parent[:, :2])  # R^T (child - parent)
+        return np.concatenate([uv, child[:, 2:3] - parent[:, 2:3]], axis=1)
+
+    def propose(self, batch: CropBatch, context: Context) -> Proposal:
+        self._check_fitted()
+        n = len(batch)
+        if context.layer == 0:
+            chains = context.chains(n)
+            forest = self.forests_["palm"]
+            leaves = forest.apply(batch.images, np.arange(n), np.zeros((n, 2)),
+                                  np.broadcast_to(np.eye(2), (n, 2, 2)))  # fmt: skip
+            samples, weights = forest.leaf_samples(leaves)
+            return Empirical(
+                np.broadcast_to(samples[:, None], (n, chains, *samples.shape[1:])),
+                np.broadcast_to(weights[:, None], (n, chains, weights.shape[1])),
+            )
+        fixed = context.require_fixed(n)
+        chains = fixed.shape[1]
+        flat = fixed.reshape(n * chains, NUM_JOINTS, 3)
+        rots = rotation_2d(in_plane_angle(flat))
+        img_idx = np.repeat(np.arange(n), chains)
+        parts = []
+        for f, chain in enumerate(FINGERS):
+            forest = self.forests_[f"L{context.layer}F{f}"]
+            parent = flat[:, chain[context.layer - 1]]
+            leaves = forest.apply(batch.images, img_idx, parent[:, :2], rots)
+            local, weights = forest.leaf_samples(leaves)  # (n*chains, L, 3)
+            world = np.empty_like(local)
+            world[..., :2] = parent[:, None, :2] + np.einsum("nij,nlj->nli", rots, local[..., :2])
+            world[..., 2] = parent[:, None, 2] + local[..., 2]
+            parts.append(Empirical(world.reshape(n, chains, *world.shape[1:]),
+                                   weights.reshape(n, chains, -1)))  # fmt: skip
+        return Independent(parts)
