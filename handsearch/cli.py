@@ -156,6 +156,47 @@ def _cmd_show(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- train --------------------------------------------------------------------------
+def _cmd_train(args: argparse.Namespace) -> int:
+    from handsearch.regressors.train_job import run_training
+
+    if args.data is None and args.frames < 10:
+        raise UsageError("handsearch train: --frames must be >= 10 for synthetic training data")
+    command = "handsearch " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["train"] else ""
+    card = run_training(
+        args.regressor,
+        args.out,
+        data=args.data,
+        frames=args.frames,
+        epochs=args.epochs,
+        seed=args.seed,
+        command=command,
+        quiet=args.quiet,
+    )
+    layers = ", ".join(f"{x:.1f}" for x in card["validation_mm_per_layer"])
+    print(
+        f"wrote {args.out} ({card['size_bytes'] / 1e6:.1f} MB); validation error per layer "
+        f"{layers} mm (mean {card['validation_mm_mean']:.1f}); card {args.out}.card.json"
+    )
+    return 0
+
+
+# --- optimizers ---------------------------------------------------------------------
+def _cmd_optimizers(args: argparse.Namespace) -> int:
+    from handsearch.optimizers import describe
+
+    infos = describe()
+    if args.json:
+        rows = [{"name": i.name, "origin": i.origin, "description": i.description} for i in infos]
+        print(json.dumps(rows, indent=2))
+        return 0
+    name_w = max(len(i.name) for i in infos)
+    origin_w = max(len(i.origin) for i in infos)
+    for info in infos:
+        print(f"{info.name:<{name_w}}  {info.origin:<{origin_w}}  {info.description}")
+    return 0
+
+
 # --- parser -------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     """The full argument parser of the ``handsearch`` command."""
@@ -233,6 +274,45 @@ def build_parser() -> argparse.ArgumentParser:
     show.add_argument("--out", required=True, metavar="FILE.png", help="PNG to write")
     show.add_argument("--full", action="store_true", help="whole image, not zoomed to the hand")
     show.set_defaults(func=_cmd_show)
+
+    optimizers = jobs.add_parser(
+        "optimizers",
+        help="list the registered optimizers",
+        formatter_class=fmt,
+        description="Every registered optimizer with a one-line description and where it "
+        "comes from: built-in, an installed distribution's entry point (group "
+        "handsearch.optimizers) or registered at runtime.",
+    )
+    optimizers.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    optimizers.set_defaults(func=_cmd_optimizers)
+
+    from handsearch.regressors.zoo import REGRESSORS
+
+    train = jobs.add_parser(
+        "train", help="train a regressor", formatter_class=fmt,
+        description="Train a regressor on labelled frames (a shard directory, or synthetic "
+                    "third-person frames generated on the fly) and write the model file with "
+                    "FILE.val.png (validation error per epoch) and FILE.card.json (model card). "
+                    "CNNs are checkpointed atomically after every improvement and stop early.",
+    )  # fmt: skip
+    train.add_argument("regressor", choices=sorted(REGRESSORS), help="which regressor")
+    train.add_argument(
+        "--data",
+        metavar="DIR",
+        default=None,
+        help="shard directory (default: synthetic third-person frames)",
+    )
+    train.add_argument(
+        "--frames",
+        type=_nonnegative_int,
+        default=10000,
+        help="frames to use (synthetic: to generate; 0 = all of --data)",
+    )
+    train.add_argument("--epochs", type=_positive_int, default=30, help="CNN epochs at most")
+    train.add_argument("--seed", type=_nonnegative_int, default=0, help="random seed")
+    train.add_argument("--out", required=True, metavar="FILE", help="model file to write")
+    train.add_argument("--quiet", action="store_true", help="no progress bars")
+    train.set_defaults(func=_cmd_train)
     return parser
 
 

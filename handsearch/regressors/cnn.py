@@ -1,0 +1,329 @@
+"""CNN regressors: HolisticCNN (Chapter 4.7's Holi) and the spatial-attention HierCNN (4.5).
+
+Both read the multi-resolution input of the thesis (the 64×64 crop and its /2 and /4
+down-samplings) and output Gaussian proposals: the mean from the network, the spread
+estimated per layer, joint and coordinate from the residuals on held-out frames
+(calibrated by construction and independent of the loss; a learned variance would
+need a NLL loss that trades accuracy of the mean for it on small training runs).
+
+HierCNN:
+
+* layer 0 — all palm joints from the whole crop, then one cascaded refinement stage
+  (K₀ = 1): the initial stage's feature maps are read in a patch per joint, rotated by
+  the palm's θ, centred on the joint's estimate, half-width ``b0`` (eq. 4.1), and a
+  residual is regressed in that frame and mapped back by the inverse transform
+  (eqs. 4.3-4.4);
+* layers 1-3 — for each finger, patches of the input at three scales (``b, 2b, 4b``)
+  around the parent joint, rotated by θ (eq. 4.5); the network regresses the child's
+  offset in that frame (u, v rotated, d not) and it is mapped back. ``b`` comes from
+  the offset range of the training set (its 99th percentile, as Chapter 4.5.3
+  advises: the finest patch must contain the child).
+
+Models are saved as a ``state_dict`` plus plain metadata and loaded with
+``torch.load(weights_only=True)``.
+"""
+
+from __future__ import annotations
+
+from abc import abstractmethod
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from handsearch.hand.skeleton import FINGERS, LAYERS, NUM_JOINTS
+from handsearch.regressors.base import Context, Regressor
+from handsearch.regressors.inputs import CropBatch, in_plane_angle
+from handsearch.regressors.proposals import Gaussian, Proposal
+from handsearch.regressors.transforms import from_patch, sample_patches
+
+__all__ = ["HierCNN", "HolisticCNN", "MultiResTrunk"]
+
+FORMAT = "handsearch-cnn"
+VERSION = 1
+PATCH = 16
+#: Half-widths of the three finger patches, relative to the layer's ``b``.
+SCALES = (0.5, 1.0, 2.0)
+
+
+def _pyramid(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    return x, F.avg_pool2d(x, 2), F.avg_pool2d(x, 4)
+
+
+class MultiResTrunk(nn.Module):
+    """Three convolutional branches over the crop at full, half and quarter resolution."""
+
+    def __init__(self, width: int = 8) -> None:
+        super().__init__()
+        w = width
+        self.full_res = nn.Sequential(
+            nn.Conv2d(1, w, 5, padding=2), nn.ReLU(), nn.MaxPool2d(2),
+            nn.Conv2d(w, 2 * w, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
+            nn.Conv2d(2 * w, 4 * w, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
+        )  # fmt: skip
+        self.half_res = nn.Sequential(
+            nn.Conv2d(1, w, 5, padding=2), nn.ReLU(), nn.MaxPool2d(2),
+            nn.Conv2d(w, 2 * w, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
+        )  # fmt: skip
+        self.quarter_res = nn.Sequential(
+            nn.Conv2d(1, w, 3, padding=1), nn.ReLU(),
+            nn.Conv2d(w, 2 * w, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
+        )  # fmt: skip
+        self.features = (4 * w + 2 * w + 2 * w) * 8 * 8
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Flat features ``(B, features)`` and the first full-resolution feature map."""
+        full, half, quarter = _pyramid(x)
+        first = self.full_res[:3](full)  # (B, w, 32, 32), read by the refinement stage
+        f = self.full_res[3:](first)
+        return torch.cat([f.flatten(1), self.half_res(half).flatten(1),
+                          self.quarter_res(quarter).flatten(1)], 1), first  # fmt: skip
+
+
+class _GlobalNet(nn.Module):
+    """Trunk + fully connected head: the crop to ``joints`` joints (normalised uvd)."""
+
+    def __init__(self, joints: int, width: int = 8, hidden: int = 256) -> None:
+        super().__init__()
+        self.trunk = MultiResTrunk(width)
+        self.head = nn.Sequential(nn.Linear(self.trunk.features, hidden), nn.ReLU(),
+                                  nn.Linear(hidden, joints * 3))  # fmt: skip
+        self.joints = joints
+
+    def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        feats, first = self.trunk(x)
+        return self.head(feats).view(-1, self.joints, 3), first
+
+
+class _PatchNet(nn.Module):
+    """A small CNN on ``channels × 16 × 16`` patches plus a one-hot id -> 3 offsets."""
+
+    def __init__(self, channels: int, ids: int, width: int = 8, hidden: int = 128) -> None:
+        super().__init__()
+        self.conv = nn.Sequential(
+            nn.Conv2d(channels, width, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
+            nn.Conv2d(width, 2 * width, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
+        )  # fmt: skip
+        self.head = nn.Sequential(nn.Linear(2 * width * 16 + ids, hidden), nn.ReLU(),
+                                  nn.Linear(hidden, 3))  # fmt: skip
+        self.ids = ids
+
+    def forward(self, patches: torch.Tensor, ids: torch.Tensor) -> torch.Tensor:
+        onehot = F.one_hot(ids, self.ids).to(patches.dtype)
+        return self.head(torch.cat([self.conv(patches).flatten(1), onehot], 1))
+
+
+def theta_of(joints: torch.Tensor) -> torch.Tensor:
+    """In-plane angle θ of poses ``(n, 21, 3)`` (torch twin of :func:`in_plane_angle`)."""
+    vec = joints[:, 3, :2] - joints[:, 0, :2]
+    return torch.atan2(vec[:, 0], -vec[:, 1])
+
+
+class HierNet(nn.Module):
+    """All networks of HierCNN: the palm stage, its refinement, one patch net per layer."""
+
+    def __init__(self, b: tuple[float, float, float], b0: float = 0.15, width: int = 8) -> None:
+        super().__init__()
+        self.palm = _GlobalNet(len(LAYERS[0]), width)
+        self.refine = _PatchNet(width, len(LAYERS[0]), width)
+        self.fingers = nn.ModuleList([_PatchNet(3, 5, width) for _ in range(3)])
+        self.b = tuple(float(x) for x in b)
+        self.b0 = float(b0)
+
+    def palm_forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Initial and refined palm joints ``(B, 6, 3)``."""
+        initial, first = self.palm(x)
+        est = initial.detach()  # cascade: the refinement stage reads where stage 0 points
+        n, k = est.shape[:2]
+        pose = torch.zeros(n, NUM_JOINTS, 3, dtype=est.dtype)
+        pose[:, list(LAYERS[0])] = est
+        theta = theta_of(pose).repeat_interleave(k)
+        center = est.reshape(n * k, 3)
+        index = torch.arange(n).repeat_interleave(k)
+        patches = sample_patches(first, index, center[:, :2], theta, self.b0, PATCH)
+        ids = torch.arange(k).repeat(n)
+        residual = self.refine(patches, ids)
+        refined = from_patch(residual, center, theta, self.b0).view(n, k, 3)
+        return initial, refined
+
+    def finger_forward(
+        self, x: torch.Tensor, index: torch.Tensor, parent: torch.Tensor, theta: torch.Tensor,
+        finger: torch.Tensor, layer: int,
+    ) -> torch.Tensor:  # fmt: skip
+        """Child joints ``(n, 3)`` from parents ``(n, 3)`` of images ``x[index]``."""
+        b = self.b[layer - 1]
+        scales = [sample_patches(x, index, parent[:, :2], theta, b * s, PATCH) for s in SCALES]
+        offset = self.fingers[layer - 1](torch.cat(scales, 1), finger)
+        return from_patch(offset, parent, theta, b)
+
+
+def _images(batch: CropBatch) -> torch.Tensor:
+    return torch.from_numpy(np.ascontiguousarray(batch.images, dtype=np.float32))[:, None]
+
+
+class _CNNRegressor(Regressor):
+    """Saving, loading and the Gaussian spread shared by the two CNN regressors."""
+
+    kind = ""
+
+    def __init__(self, *, width: int = 8, seed: int = 0) -> None:
+        self.width, self.seed = width, seed
+        self.net_: nn.Module | None = None
+        self.std_: np.ndarray | None = None  # (21, 3) held-out residual std, crop units
+
+    def _check_fitted(self) -> nn.Module:
+        if self.net_ is None or self.std_ is None:
+            raise ValueError(f"{type(self).__name__} is not trained; train it or load a model")
+        return self.net_
+
+    def _meta(self) -> dict:
+        return {"format": FORMAT, "version": VERSION, "kind": self.kind, "width": self.width,
+                "seed": self.seed}  # fmt: skip
+
+    def save(self, path: str | Path) -> None:
+        """``state_dict``, spread and plain metadata via ``torch.save``, atomically."""
+        import io
+
+        from handsearch.data.shards import atomic_write_bytes
+
+        net = self._check_fitted()
+        self.std_ = self.std_.astype(np.float32).astype(np.float64)  # as stored
+        buffer = io.BytesIO()
+        # Weights are stored as float16 (half the size). The in-memory weights are rounded
+        # the same way first, so the model in hand is exactly the model on disk.
+        state = {k: v.half() if v.is_floating_point() else v for k, v in net.state_dict().items()}
+        net.load_state_dict(
+            {k: v.float() if v.is_floating_point() else v for k, v in state.items()}
+        )
+        torch.save({"meta": self._meta(), "state": state,
+                    "std": torch.from_numpy(self.std_.astype(np.float32))}, buffer)  # fmt: skip
+        atomic_write_bytes(path, buffer.getvalue())
+
+    @classmethod
+    def load(cls, path: str | Path) -> _CNNRegressor:
+        """Load a model written by :meth:`save`; refuses other kinds, versions and shapes."""
+        path = Path(path)
+        try:
+            blob = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as exc:  # torch raises many types for corrupt files
+            raise ValueError(f"{path}: not a readable handsearch CNN file ({exc})") from exc
+        meta = blob.get("meta") if isinstance(blob, dict) else None
+        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
+            raise ValueError(f"{path}: not a handsearch CNN file")
+        if meta.get("version") != VERSION:
+            raise ValueError(
+                f"{path}: CNN format version {meta.get('version')}, expected {VERSION}"
+            )
+        if meta.get("kind") != cls.kind:
+            raise ValueError(f"{path}: holds a {meta.get('kind')!r} model, not {cls.kind!r}")
+        model = cls._from_meta(meta)
+        net = model._build()
+        try:
+            state = {k: v.float() if v.is_floating_point() else v for k, v in blob["state"].items()}
+            net.load_state_dict(state)
+        except (RuntimeError, KeyError) as exc:
+            raise ValueError(f"{path}: weights do not fit the {cls.kind} network ({exc})") from exc
+        std = np.asarray(blob.get("std"), dtype=np.float64)
+        if std.shape != (NUM_JOINTS, 3):
+            raise ValueError(f"{path}: spread has shape {std.shape}, expected (21, 3)")
+        model.net_, model.std_ = net.eval(), std
+        return model
+
+    @classmethod
+    def _from_meta(cls, meta: dict) -> _CNNRegressor:
+        return cls(width=int(meta["width"]), seed=int(meta["seed"]))
+
+    @abstractmethod
+    def _build(self) -> nn.Module:
+        """A fresh (untrained) network of this regressor's kind and options."""
+
+    def _gaussian(self, mean: np.ndarray, layer: int) -> Gaussian:
+        std = self.std_[list(LAYERS[layer])].reshape(-1)
+        return Gaussian(mean, np.broadcast_to(std, mean.shape))
+
+    def fit(self, batch: CropBatch, rng: np.random.Generator | int | None = None) -> Regressor:
+        """Train with the defaults of :func:`handsearch.regressors.training.train_cnn`."""
+        from handsearch.regressors.training import train_cnn
+
+        self.log_ = train_cnn(self, batch, seed=self.seed if rng is None else rng)
+        return self
+
+
+class HolisticCNN(_CNNRegressor):
+    """One network from the multi-resolution crop to all 21 joints."""
+
+    name = "cnn-holistic"
+    kind = "cnn-holistic"
+    hierarchical = False
+
+    def _build(self) -> nn.Module:
+        return _GlobalNet(NUM_JOINTS, self.width)
+
+    @torch.no_grad()
+    def predict_all(self, batch: CropBatch) -> np.ndarray:
+        """Network output ``(B, 21, 3)`` in normalised crop uvd."""
+        net = self._check_fitted().eval()
+        out, _ = net(_images(batch))
+        return out.numpy().astype(np.float64)
+
+    def propose(self, batch: CropBatch, context: Context) -> Proposal:
+        chains = context.chains(len(batch))
+        mean = self.predict_all(batch)[:, list(LAYERS[context.layer])].reshape(len(batch), 1, -1)
+        return self._gaussian(np.broadcast_to(mean, (len(batch), chains, mean.shape[-1])),
+                              context.layer)  # fmt: skip
+
+
+class HierCNN(_CNNRegressor):
+    """The spatial-attention hierarchical network Hier_SA of Chapter 4.5."""
+
+    name = "cnn"
+    kind = "cnn"
+    hierarchical = True
+
+    def __init__(
+        self,
+        *,
+        width: int = 8,
+        seed: int = 0,
+        b: tuple[float, float, float] = (0.3, 0.2, 0.2),
+        b0: float = 0.15,
+    ) -> None:
+        super().__init__(width=width, seed=seed)
+        self.b, self.b0 = tuple(float(x) for x in b), float(b0)
+
+    def _meta(self) -> dict:
+        return {**super()._meta(), "b": list(self.b), "b0": self.b0}
+
+    @classmethod
+    def _from_meta(cls, meta: dict) -> HierCNN:
+        return cls(width=int(meta["width"]), seed=int(meta["seed"]), b=tuple(meta["b"]),
+                   b0=float(meta["b0"]))  # fmt: skip
+
+    def _build(self) -> nn.Module:
+        return HierNet(self.b, self.b0, self.width)
+
+    @torch.no_grad()
+    def propose(self, batch: CropBatch, context: Context) -> Proposal:
+        net = self._check_fitted().eval()
+        n = len(batch)
+        x = _images(batch)
+        if context.layer == 0:
+            chains = context.chains(n)
+            _, refined = net.palm_forward(x)
+            mean = refined.numpy().astype(np.float64).reshape(n, 1, -1)
+            return self._gaussian(np.broadcast_to(mean, (n, chains, mean.shape[-1])), 0)
+        fixed = context.require_fixed(n)
+        chains = fixed.shape[1]
+        flat = torch.from_numpy(fixed.reshape(n * chains, NUM_JOINTS, 3).astype(np.float32))
+        theta = torch.from_numpy(in_plane_angle(fixed.reshape(-1, NUM_JOINTS, 3))).float()
+        index = torch.arange(n).repeat_interleave(chains)
+        parents = [chain[context.layer - 1] for chain in FINGERS]
+        parent = flat[:, parents].reshape(-1, 3)  # (n*chains*5, 3), finger fastest
+        child = net.finger_forward(
+            x, index.repeat_interleave(5), parent, theta.repeat_interleave(5),
+            torch.arange(5).repeat(n * chains), context.layer,
+        )  # fmt: skip
+        mean = child.numpy().astype(np.float64).reshape(n, chains, 15)
+        return self._gaussian(mean, context.layer)

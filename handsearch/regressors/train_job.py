@@ -1,0 +1,103 @@
+"""A training job as the ``handsearch train`` command runs it: data, fit, figure, model card.
+
+The model file is written atomically (CNNs after every improvement on the
+validation frames); next to it go ``FILE.val.png`` (validation error per layer per
+epoch) and ``FILE.card.json`` (training data, options, the command, validation
+error per layer) — the model card the README quotes.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import asdict
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+from handsearch.data.shards import ShardDataset, atomic_write_bytes
+from handsearch.data.synthetic import SyntheticConfig, generate_frames
+from handsearch.regressors.inputs import CropBatch
+from handsearch.regressors.training import TrainConfig, layer_errors_mm, train_cnn
+from handsearch.regressors.zoo import make_regressor
+from handsearch.report.training import plot_validation
+
+__all__ = ["run_training", "training_data"]
+
+
+def training_data(
+    data: str | None, frames: int, seed: int, quiet: bool = False
+) -> tuple[CropBatch, dict]:
+    """Labelled crops from a shard directory, or ``frames`` synthetic third-person frames."""
+    if data:
+        dataset = ShardDataset(data)
+        n = len(dataset) if frames <= 0 else min(frames, len(dataset))
+        source = {"data": str(data), "frames": n}
+        iterator = (dataset[i] for i in range(n))
+    else:
+        n = frames
+        source = {"data": "synthetic:third (generated on the fly)", "frames": n, "seed": seed}
+        iterator = generate_frames(n, SyntheticConfig(view="third"), seed)
+    frames_iter = tqdm(iterator, total=n, desc="crops", unit="frame", disable=quiet)
+    return CropBatch.from_frames(frames_iter), source
+
+
+def run_training(
+    name: str,
+    out: str | Path,
+    *,
+    data: str | None = None,
+    frames: int = 10000,
+    epochs: int = 30,
+    seed: int = 0,
+    command: str = "",
+    quiet: bool = False,
+) -> dict:
+    """Train regressor ``name`` and write the model, its validation figure and card."""
+    out = Path(out)
+    batch, source = training_data(data, frames, seed, quiet)
+    rng = np.random.default_rng(seed)
+    order = rng.permutation(len(batch))
+    n_val = max(1, len(batch) // 10)
+    val, train = batch.subset(order[:n_val]), batch.subset(order[n_val:])
+    model = make_regressor(name, seed=seed)
+    started = time.perf_counter()
+    figure = out.with_name(out.name + ".val.png")
+    options: dict = {}
+    if name.startswith("cnn"):
+        config = TrainConfig(epochs=epochs)
+        options = asdict(config)
+        bar = tqdm(total=epochs, desc=f"train {name}", unit="epoch", disable=quiet)
+        history: list[list[float]] = []
+
+        def progress(epoch: int, loss: float, val_mm: np.ndarray) -> None:
+            history.append(val_mm.tolist())
+            plot_validation(history, figure, f"{name}: validation error per epoch")
+            bar.set_postfix(loss=f"{loss:.4f}", val_mm=f"{val_mm.mean():.1f}")
+            bar.update(1)
+
+        log = train_cnn(model, train, val=val, config=config, seed=rng, progress=progress,
+                        checkpoint=out)  # fmt: skip
+        bar.close()
+        best_epoch = log.best_epoch + 1
+    else:
+        model.fit(train, rng)
+        model.save(out)
+        best_epoch = None
+    val_mm = layer_errors_mm(model.predict(val), val)
+    card = {
+        "regressor": name,
+        "file": out.name,
+        "training_data": {**source, "train_frames": len(train), "validation_frames": len(val)},
+        "options": options,
+        "command": command,
+        "best_epoch": best_epoch,
+        "validation_mm_per_layer": [round(float(x), 2) for x in val_mm],
+        "validation_mm_mean": round(float(val_mm.mean()), 2),
+        "train_seconds": round(time.perf_counter() - started, 1),
+        "size_bytes": out.stat().st_size,
+    }
+    atomic_write_bytes(out.with_name(out.name + ".card.json"),
+                       (json.dumps(card, indent=2) + "\n").encode())  # fmt: skip
+    return card

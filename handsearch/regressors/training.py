@@ -1,0 +1,203 @@
+"""Training of the CNN regressors: augmentation, the loop, early stop, spread estimation.
+
+Augmentation (Chapter 6.6.2): in-plane rotation, translation and scale of the crop,
+applied to the image (nearest-neighbour, so no depth is invented at the silhouette)
+and to the joints alike. HierCNN's finger networks are trained on ground-truth
+parents and θ perturbed by noise, so that they tolerate imperfect earlier layers.
+After training, the Gaussian spread of every joint coordinate is the standard
+deviation of the one-step residuals on the held-out frames (earlier layers at the
+ground truth), i.e. the spread of the conditional distribution HSO samples from.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from handsearch.hand.skeleton import FINGERS, LAYERS, NUM_JOINTS
+from handsearch.regressors.base import Context
+from handsearch.regressors.inputs import CropBatch, in_plane_angle, rotation_2d
+from handsearch.regressors.transforms import rotation, to_patch
+
+__all__ = ["TrainConfig", "TrainLog", "layer_errors_mm", "train_cnn"]
+
+
+@dataclass
+class TrainConfig:
+    """Options of a training run (defaults sized for a 2-core CPU)."""
+
+    epochs: int = 30
+    batch_size: int = 64
+    lr: float = 1e-3
+    val_fraction: float = 0.1
+    patience: int = 5
+    rotate_deg: float = 30.0
+    translate: float = 0.08
+    scale: tuple[float, float] = (0.9, 1.1)
+    parent_noise: float = 0.03
+    angle_noise: float = 0.1
+
+
+@dataclass
+class TrainLog:
+    """Per-epoch training loss and validation error per layer (mm)."""
+
+    loss: list[float] = field(default_factory=list)
+    val_mm: list[list[float]] = field(default_factory=list)
+    best_epoch: int = -1
+
+
+def layer_errors_mm(pred: np.ndarray, batch: CropBatch) -> np.ndarray:
+    """Mean 3D joint error (mm) of each layer for predictions ``(B, 21, 3)`` in crop uvd."""
+    err = np.linalg.norm(batch.to_xyz(pred) - batch.to_xyz(batch.joints), axis=-1)
+    return np.array([err[:, list(layer)].mean() for layer in LAYERS])
+
+
+def _augment(images: torch.Tensor, joints: torch.Tensor, cfg: TrainConfig,
+             gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+    n = images.shape[0]
+    angle = (torch.rand(n, generator=gen) * 2 - 1) * math.radians(cfg.rotate_deg)
+    lo, hi = cfg.scale
+    scale = lo + torch.rand(n, generator=gen) * (hi - lo)
+    shift = (torch.rand(n, 2, generator=gen) * 2 - 1) * cfg.translate
+    rot = rotation(angle)  # x' = s R x + t
+    inv = rot.transpose(1, 2) / scale[:, None, None]
+    affine = torch.cat([inv, -(inv @ shift[:, :, None])], dim=2)
+    grid = F.affine_grid(affine, images.shape, align_corners=False)
+    warped = F.grid_sample(images - 1, grid, mode="nearest", padding_mode="zeros",
+                           align_corners=False) + 1  # fmt: skip
+    uv = scale[:, None, None] * torch.einsum("nij,nkj->nki", rot, joints[..., :2]) + shift[:, None]
+    return warped, torch.cat([uv, joints[..., 2:]], dim=-1)
+
+
+def _finger_loss(net, x, joints, cfg: TrainConfig, gen: torch.Generator) -> torch.Tensor:
+    n = x.shape[0]
+    theta = torch.atan2(joints[:, 3, 0] - joints[:, 0, 0], -(joints[:, 3, 1] - joints[:, 0, 1]))
+    loss = x.new_zeros(())
+    index = torch.arange(n).repeat_interleave(5)
+    finger = torch.arange(5).repeat(n)
+    for layer in (1, 2, 3):
+        parents = [c[layer - 1] for c in FINGERS]
+        children = [c[layer] for c in FINGERS]
+        parent = joints[:, parents].reshape(-1, 3)
+        parent = parent + torch.randn(parent.shape, generator=gen) * cfg.parent_noise
+        th = theta.repeat_interleave(5) + torch.randn(5 * n, generator=gen) * cfg.angle_noise
+        pred = net.finger_forward(x, index, parent, th, finger, layer)
+        b = net.b[layer - 1]
+        target = to_patch(joints[:, children].reshape(-1, 3), parent, th, b)
+        loss = loss + F.mse_loss(to_patch(pred, parent, th, b), target)
+    return loss
+
+
+def _offset_ranges(joints: np.ndarray) -> tuple[float, float, float]:
+    """Half-width b of each finger layer: the 99th percentile of |child - parent| in θ's frame."""
+    rots = rotation_2d(in_plane_angle(joints))
+    out = []
+    for layer in (1, 2, 3):
+        values = []
+        for chain in FINGERS:
+            d = joints[:, chain[layer]] - joints[:, chain[layer - 1]]
+            uv = np.einsum("nji,nj->ni", rots, d[:, :2])
+            values.append(np.abs(np.concatenate([uv, d[:, 2:]], axis=1)))
+        out.append(float(np.percentile(np.concatenate(values), 99) * 1.1))
+    return tuple(out)
+
+
+def _one_step_residuals(model, batch: CropBatch) -> np.ndarray:
+    """Residuals ``(B, 21, 3)`` of each layer's proposal mean given the true earlier layers."""
+    fixed = batch.joints[:, None].astype(np.float64)
+    res = np.zeros((len(batch), NUM_JOINTS, 3))
+    for layer in range(4):
+        ids = list(LAYERS[layer])
+        mean = model.propose(batch, Context(layer, fixed)).mean.reshape(len(batch), len(ids), 3)
+        res[:, ids] = mean - batch.joints[:, ids]
+    return res
+
+
+def train_cnn(
+    model,
+    batch: CropBatch,
+    *,
+    val: CropBatch | None = None,
+    config: TrainConfig | None = None,
+    seed: int | np.random.Generator = 0,
+    progress: Callable[[int, float, np.ndarray], None] | None = None,
+    checkpoint: str | Path | None = None,
+) -> TrainLog:
+    """Train a HolisticCNN or HierCNN in place on labelled crops; returns the log.
+
+    Holds out ``val_fraction`` of ``batch`` unless ``val`` is given; stops early after
+    ``patience`` epochs without a better mean validation error and keeps the best
+    weights; writes the best model to ``checkpoint`` after each improvement.
+    ``progress(epoch, loss, val_mm_per_layer)`` is called after every epoch.
+    """
+    from handsearch.regressors.cnn import HierCNN
+
+    cfg = config or TrainConfig()
+    if batch.joints is None:
+        raise ValueError("training needs labelled crops (joints)")
+    rng = np.random.default_rng(seed)
+    torch.manual_seed(int(rng.integers(2**31)))
+    gen = torch.Generator().manual_seed(int(rng.integers(2**31)))
+    if val is None:
+        order = rng.permutation(len(batch))
+        n_val = max(1, round(cfg.val_fraction * len(batch)))
+        val, batch = batch.subset(order[:n_val]), batch.subset(order[n_val:])
+    hier = isinstance(model, HierCNN)
+    if hier:
+        model.b = _offset_ranges(batch.joints.astype(np.float64))
+    net = model._build()
+    model.net_ = net
+    model.std_ = np.full((NUM_JOINTS, 3), 0.05)
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    images = torch.from_numpy(batch.images[:, None].astype(np.float32))
+    joints = torch.from_numpy(batch.joints.astype(np.float32))
+    log, best, best_state, stale = TrainLog(), math.inf, None, 0
+    for epoch in range(cfg.epochs):
+        net.train()
+        perm = torch.randperm(len(images), generator=gen)
+        total, count = 0.0, 0
+        for start in range(0, len(perm), cfg.batch_size):
+            idx = perm[start : start + cfg.batch_size]
+            x, y = _augment(images[idx], joints[idx], cfg, gen)
+            if hier:
+                initial, refined = net.palm_forward(x)
+                palm = y[:, list(LAYERS[0])]
+                loss = F.mse_loss(initial, palm) + F.mse_loss(refined, palm)
+                loss = loss + _finger_loss(net, x, y, cfg, gen)
+            else:
+                out, _ = net(x)
+                loss = F.mse_loss(out, y)
+            opt.zero_grad()
+            loss.backward()
+            opt.step()
+            total += float(loss.detach()) * len(idx)
+            count += len(idx)
+        net.eval()
+        val_mm = layer_errors_mm(model.predict(val), val)
+        log.loss.append(total / count)
+        log.val_mm.append(val_mm.tolist())
+        if val_mm.mean() < best:
+            best, stale, log.best_epoch = float(val_mm.mean()), 0, epoch
+            best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
+            if checkpoint is not None:
+                model.std_ = _one_step_residuals(model, val).std(axis=0) + 1e-4
+                model.save(checkpoint)
+        else:
+            stale += 1
+        if progress:
+            progress(epoch, total / count, val_mm)
+        if stale >= cfg.patience:
+            break
+    net.load_state_dict(best_state)
+    net.eval()
+    model.std_ = _one_step_residuals(model, val).std(axis=0) + 1e-4
+    if checkpoint is not None:
+        model.save(checkpoint)
+    return log

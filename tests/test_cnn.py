@@ -1,0 +1,106 @@
+import numpy as np
+import pytest
+import torch
+from hypothesis import given
+from hypothesis import strategies as st
+
+from handsearch.data.synthetic import SyntheticConfig, generate_frames
+from handsearch.hand import LAYERS
+from handsearch.regressors import Context, CropBatch
+from handsearch.regressors.cnn import HierCNN, HolisticCNN
+from handsearch.regressors.training import TrainConfig, train_cnn
+from handsearch.regressors.transforms import from_patch, sample_patches, to_patch
+from handsearch.regressors.zoo import load_regressor, make_regressor
+
+torch.set_num_threads(2)
+
+
+@pytest.fixture(scope="module")
+def crops():
+    return CropBatch.from_frames(generate_frames(24, SyntheticConfig(view="third"), seed=9))
+
+
+@given(
+    x=st.lists(st.floats(-1, 1), min_size=3, max_size=3),
+    c=st.lists(st.floats(-1, 1), min_size=3, max_size=3),
+    theta=st.floats(-np.pi, np.pi),
+    b=st.floats(0.05, 1.0),
+)
+def test_patch_transform_round_trips(x, c, theta, b):
+    x, c = torch.tensor([x], dtype=torch.float64), torch.tensor([c], dtype=torch.float64)
+    th = torch.tensor([theta], dtype=torch.float64)
+    back = from_patch(to_patch(x, c, th, b), c, th, b)
+    np.testing.assert_allclose(back.numpy(), x.numpy(), atol=1e-9)
+
+
+def test_patches_look_where_they_are_told():
+    img = torch.ones(1, 1, 64, 64)
+    img[0, 0, 10, 40] = -0.5  # pixel centre: u = (40.5/64)*2-1, v = (10.5/64)*2-1
+    centre = torch.tensor([[40.5 / 32 - 1, 10.5 / 32 - 1]])
+    patch = sample_patches(img, torch.tensor([0]), centre, torch.tensor([0.3]), 1e-4, 4)
+    np.testing.assert_allclose(patch.numpy(), -0.5, atol=0.01)
+    # rotated by 90°: the patch's "up" is the image's right
+    img2 = torch.ones(1, 1, 64, 64)
+    img2[0, 0, 32, 33:40] = -1.0  # a bar just to the right of the centre
+    p = sample_patches(img2, torch.tensor([0]), torch.zeros(1, 2), torch.tensor([np.pi / 2]),
+                       0.25, 16)  # fmt: skip
+    column = p[0, 0, :, 8]  # the patch's vertical centre line
+    assert column[:8].min() < 0 and column[8:].min() > 0  # the bar is in the upper half
+
+
+@pytest.mark.parametrize("cls", [HolisticCNN, HierCNN])
+def test_tiny_network_error_falls_and_proposals_have_the_right_shape(cls, crops):
+    model = cls(width=4, seed=0)
+    train = crops.subset(range(16))
+    cfg = TrainConfig(epochs=12, batch_size=8, lr=3e-3, patience=20, rotate_deg=0, translate=0,
+                      scale=(1.0, 1.0))  # fmt: skip
+    log = train_cnn(model, train, val=train, config=cfg, seed=0)
+    assert log.loss[-1] < 0.6 * log.loss[0]  # the training loss falls
+    assert np.mean(log.val_mm[log.best_epoch]) < np.mean(log.val_mm[0])
+    fixed = np.repeat(crops.joints[16:, None].astype(np.float64), 3, axis=1)
+    for layer in range(4):
+        p = model.propose(crops.subset(range(16, 24)), Context(layer, fixed))
+        assert p.batch_shape == (8, 3) and p.dim == 3 * len(LAYERS[layer])
+        assert np.all(np.isfinite(p.sample(5, 0)))
+
+
+@pytest.mark.parametrize("name", ["cnn", "cnn-holistic"])
+def test_save_load_gives_identical_proposals(name, crops, tmp_path):
+    model = make_regressor(name, width=4)
+    train_cnn(model, crops.subset(range(12)), val=crops.subset(range(12, 16)),
+              config=TrainConfig(epochs=1, batch_size=6), seed=1)  # fmt: skip
+    path = tmp_path / "m.pt"
+    model.save(path)
+    again = load_regressor(name, path)
+    test = crops.subset(range(16, 24))
+    fixed = np.repeat(test.joints[:, None].astype(np.float64), 2, axis=1)
+    for layer in range(4):
+        a, b = (
+            model.propose(test, Context(layer, fixed)),
+            again.propose(test, Context(layer, fixed)),
+        )
+        np.testing.assert_array_equal(a.mean, b.mean)
+        np.testing.assert_array_equal(a.sample(4, 3), b.sample(4, 3))
+
+
+def test_bad_model_files(crops, tmp_path):
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"\x00" * 100)
+    with pytest.raises(ValueError, match="not a readable handsearch CNN file"):
+        HierCNN.load(junk)
+    model = HolisticCNN(width=4)
+    train_cnn(model, crops.subset(range(8)), val=crops.subset(range(8, 10)),
+              config=TrainConfig(epochs=1), seed=0)  # fmt: skip
+    path = tmp_path / "holi.pt"
+    model.save(path)
+    with pytest.raises(ValueError, match="holds a 'cnn-holistic' model, not 'cnn'"):
+        HierCNN.load(path)
+    blob = torch.load(path, weights_only=True)
+    blob["meta"]["width"] = 8
+    torch.save(blob, path)
+    with pytest.raises(ValueError, match="weights do not fit"):
+        HolisticCNN.load(path)
+    with pytest.raises(ValueError, match="known regressors"):
+        make_regressor("svm")
+    with pytest.raises(FileNotFoundError, match="check the path"):
+        load_regressor("cnn", tmp_path / "absent.pt")
