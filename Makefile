@@ -26,6 +26,9 @@ test: $(STAMP)
 
 bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_render.py --json
+	$(BIN)/python benchmarks/bench_energy.py --json
+	$(BIN)/python benchmarks/bench_optimizers.py --json
+	$(BIN)/python benchmarks/bench_regressors.py --json
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -23,8 +23,12 @@ import time
 
 import numba
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from handsearch.camera import Camera, Crop
+from handsearch.hand.kinematics import NUM_PARAMS, forward_kinematics, sample_articulations
+from handsearch.hand.shape import HandShape
+from handsearch.hand.spheres import build_spheres
 from handsearch.render.rasterize import render_spheres, render_spheres_into
 
 DEPTH_MM = 400.0
@@ -33,66 +37,15 @@ DEPTH_MM = 400.0
 def hand_spheres(
     batch: int, rng: np.random.Generator
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray, str]:
-    """Sphere sets of ``batch`` hand poses centred at (0, 0, DEPTH_MM), and their source.
-
-    Uses the package's hand model when it imports; otherwise a synthetic stand-in.
-    """
-    try:
-        from handsearch.hand.kinematics import (
-            NUM_PARAMS,
-            forward_kinematics,
-            sample_articulations,
-        )
-        from handsearch.hand.shape import HandShape
-        from handsearch.hand.spheres import build_spheres
-    except ImportError:
-        return (*synthetic_spheres(batch, rng), "synthetic")
-    from scipy.spatial.transform import Rotation
-
+    """Sphere sets of ``batch`` random hand poses centred at (0, 0, DEPTH_MM), and their source."""
     shape = HandShape.default()
-    angles = sample_articulations(batch, rng)
     params = np.zeros((batch, NUM_PARAMS))
-    params[:, NUM_PARAMS - angles.shape[1] :] = angles  # (n, 20) finger angles or (n, 26)
-    params[:, :3] = Rotation.random(batch, random_state=rng).as_rotvec()
-    params[:, 3:6] = 0.0
+    params[:, 6:] = sample_articulations(batch, rng)
+    params[:, :3] = Rotation.random(batch, rng=rng).as_rotvec()
     joints = forward_kinematics(params, shape)
     joints += np.array([0.0, 0.0, DEPTH_MM]) - joints.mean(axis=1, keepdims=True)
     spheres = build_spheres(joints, shape)
     return spheres.centers, spheres.radii, spheres.labels, "handsearch.hand (build_spheres)"
-
-
-def synthetic_spheres(
-    batch: int, rng: np.random.Generator
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """~70 spheres of radius 5-12 mm per pose: a palm grid and five bent finger chains."""
-    palm = np.stack(np.meshgrid(np.linspace(-30, 30, 4), np.linspace(-35, 25, 4)), -1)
-    palm = np.concatenate([palm.reshape(-1, 2), np.zeros((16, 1))], axis=1)
-    base_x = np.array([-45.0, -27.0, -9.0, 9.0, 27.0])
-    n_per_finger = 10
-    step = np.array([6.5, 8.5, 9.0, 8.5, 7.0])
-    centers = np.empty((batch, 16 + 5 * n_per_finger + 4, 3))
-    radii = np.empty((batch, centers.shape[1]))
-    centers[:, :16] = palm
-    radii[:, :16] = rng.uniform(10.0, 12.0, size=(batch, 16))
-    bend = rng.uniform(0.0, 0.25, size=(batch, 5))  # flexion per sphere step, rad
-    for f in range(5):
-        angle = np.cumsum(np.repeat(bend[:, f : f + 1], n_per_finger, axis=1), axis=1)
-        y = -40.0 - np.cumsum(step[f] * np.cos(angle), axis=1)
-        z = -np.cumsum(step[f] * np.sin(angle), axis=1)
-        cols = slice(16 + f * n_per_finger, 16 + (f + 1) * n_per_finger)
-        centers[:, cols, 0] = base_x[f]
-        centers[:, cols, 1] = y
-        centers[:, cols, 2] = z
-        radii[:, cols] = np.linspace(9.0, 5.0, n_per_finger)
-    centers[:, -4:] = np.array([[-15.0, 45, 0], [0, 50, 0], [15, 45, 0], [0, 60, 0]])
-    radii[:, -4:] = 12.0
-    labels = np.concatenate(
-        [np.zeros(16, int), np.repeat(np.arange(1, 6) * 4 - 3, n_per_finger), np.zeros(4, int)]
-    )
-    rot = _random_rotations(batch, rng)
-    centers = np.einsum("pij,psj->psi", rot, centers)
-    centers += np.array([0.0, 0.0, DEPTH_MM]) + rng.normal(0.0, 10.0, size=(batch, 1, 3))
-    return centers, radii, labels
 
 
 def _random_rotations(n: int, rng: np.random.Generator) -> np.ndarray:

@@ -64,6 +64,18 @@ def depth_features(
     return _pixel_values(images, img_idx, probe1) - _pixel_values(images, img_idx, probe2)
 
 
+@numba.njit(cache=True, inline="always")
+def _probe(img, size, pu, pv, r00, r01, r10, r11, ou, ov):
+    """The crop value at the rotated offset ``(ou, ov)`` from ``(pu, pv)``; outside = 1."""
+    u = pu + (r00 * ou + r01 * ov)
+    v = pv + (r10 * ou + r11 * ov)
+    col = int(np.floor((u + 1.0) * 0.5 * size))
+    row = int(np.floor((v + 1.0) * 0.5 * size))
+    if 0 <= col < size and 0 <= row < size:
+        return img[row, col]
+    return np.float32(1.0)
+
+
 @numba.njit(parallel=True, cache=True)
 def _apply_kernel(left, right, feature, threshold, roots, offsets, images, img_idx, refs, rots,
                   out):  # fmt: skip
@@ -77,22 +89,30 @@ def _apply_kernel(left, right, feature, threshold, roots, offsets, images, img_i
         for t in range(roots.shape[0]):
             node = roots[t]
             while left[node] >= 0:
-                f = feature[node]
-                vals = np.empty(2, dtype=np.float32)
-                for k in range(2):
-                    ou = offsets[f, k, 0]
-                    ov = offsets[f, k, 1]
-                    u = pu + (r00 * ou + r01 * ov)
-                    v = pv + (r10 * ou + r11 * ov)
-                    col = int(np.floor((u + 1.0) * 0.5 * size))
-                    row = int(np.floor((v + 1.0) * 0.5 * size))
-                    if 0 <= col < size and 0 <= row < size:
-                        vals[k] = img[row, col]
-                    else:
-                        vals[k] = 1.0
-                value = vals[0] - vals[1]
+                o = offsets[feature[node]]
+                a = _probe(img, size, pu, pv, r00, r01, r10, r11, o[0, 0], o[0, 1])
+                b = _probe(img, size, pu, pv, r00, r01, r10, r11, o[1, 0], o[1, 1])
+                value = a - b
                 node = left[node] if value <= threshold[node] else right[node]
             out[i, t] = node
+
+
+@numba.njit(parallel=True, cache=True)
+def _gather_leaves(leaves, leaf_start, leaf_count, sample_ids, targets, samples, weights):
+    trees = leaves.shape[1]
+    for i in numba.prange(leaves.shape[0]):
+        pos = 0
+        for t in range(trees):
+            leaf = leaves[i, t]
+            c = leaf_count[leaf]
+            start = leaf_start[leaf]
+            w = 1.0 / (trees * c)
+            for k in range(c):
+                row = sample_ids[start + k]
+                for j in range(targets.shape[1]):
+                    samples[i, pos + k, j] = targets[row, j]
+                weights[i, pos + k] = w
+            pos += c
 
 
 # --- one forest as arrays -------------------------------------------------------------
@@ -184,18 +204,11 @@ class Forest:
         """
         counts = self.leaf_count[leaves]  # (n, T)
         width = int(counts.sum(axis=1).max())
-        n, trees = leaves.shape
+        n = leaves.shape[0]
         samples = np.zeros((n, width, self.targets.shape[1]), dtype=np.float64)
         weights = np.zeros((n, width))
-        for i in range(n):
-            pos = 0
-            for t in range(trees):
-                c = counts[i, t]
-                start = self.leaf_start[leaves[i, t]]
-                rows = self.sample_ids[start : start + c]
-                samples[i, pos : pos + c] = self.targets[rows]
-                weights[i, pos : pos + c] = 1.0 / (trees * c)
-                pos += c
+        _gather_leaves(leaves, self.leaf_start, self.leaf_count, self.sample_ids, self.targets,
+                       samples, weights)  # fmt: skip
         return samples, weights
 
     def arrays(self, prefix: str) -> dict[str, np.ndarray]:
@@ -254,7 +267,7 @@ class _ForestRegressor(Regressor):
         self.features, self.bootstrap, self.seed = features, bootstrap, seed
         self.forests_: dict[str, Forest] = {}
 
-    def _options(self) -> dict:
+    def get_params(self) -> dict:
         return {"trees": self.trees, "depth": self.depth, "min_leaf": self.min_leaf,
                 "features": self.features, "bootstrap": self.bootstrap,
                 "seed": self.seed}  # fmt: skip
@@ -274,7 +287,8 @@ class _ForestRegressor(Regressor):
 
         from handsearch.data.shards import atomic_write_bytes
 
-        meta = {"format": FORMAT, "version": VERSION, "kind": self.kind, "options": self._options()}
+        meta = {"format": FORMAT, "version": VERSION, "kind": self.kind,
+                "options": self.get_params()}  # fmt: skip
         arrays = {"meta": np.frombuffer(json.dumps(meta).encode(), dtype=np.uint8)}
         for key, forest in self.forests_.items():
             arrays.update(forest.arrays(key))
@@ -368,8 +382,8 @@ class HierForest(_ForestRegressor):
         super().__init__(**options)
         self.parent_noise, self.angle_noise = parent_noise, angle_noise
 
-    def _options(self) -> dict:
-        return {**super()._options(), "parent_noise": self.parent_noise,
+    def get_params(self) -> dict:
+        return {**super().get_params(), "parent_noise": self.parent_noise,
                 "angle_noise": self.angle_noise}  # fmt: skip
 
     def _validate_loaded(self, where: str) -> None:
@@ -433,7 +447,9 @@ class HierForest(_ForestRegressor):
             leaves = forest.apply(batch.images, img_idx, parent[:, :2], rots)
             local, weights = forest.leaf_samples(leaves)  # (n*chains, L, 3)
             world = np.empty_like(local)
-            world[..., :2] = parent[:, None, :2] + np.einsum("nij,nlj->nli", rots, local[..., :2])
+            lu, lv = local[..., 0], local[..., 1]
+            world[..., 0] = parent[:, None, 0] + rots[:, 0, 0, None] * lu + rots[:, 0, 1, None] * lv
+            world[..., 1] = parent[:, None, 1] + rots[:, 1, 0, None] * lu + rots[:, 1, 1, None] * lv
             world[..., 2] = parent[:, None, 2] + local[..., 2]
             parts.append(Empirical(world.reshape(n, chains, *world.shape[1:]),
                                    weights.reshape(n, chains, -1)))  # fmt: skip

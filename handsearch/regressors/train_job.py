@@ -84,6 +84,7 @@ def run_training(
     else:
         model.fit(train, rng)
         model.save(out)
+        options = model.get_params()
         best_epoch = None
     val_mm = layer_errors_mm(model.predict(val), val)
     card = {
