@@ -1,0 +1,56 @@
+import numpy as np
+import pytest
+
+from handsearch.data.synthetic import SyntheticConfig, generate_frames
+from handsearch.regressors import CropBatch, HierForest, HolisticForest
+from handsearch.search import HSO
+
+
+@pytest.fixture(scope="module")
+def setup():
+    frames = list(generate_frames(44, SyntheticConfig(view="third"), seed=21))
+    model = HierForest(trees=2, depth=8, features=80).fit(CropBatch.from_frames(frames[:40]))
+    return model, frames[40:]
+
+
+def test_hso_picks_the_golden_best_chain(setup):
+    model, frames = setup
+    estimates = HSO(model, "pso", chains=5, samples=12).estimate(frames, rng=0)
+    assert len(estimates) == 4
+    for est, frame in zip(estimates, frames):
+        assert est.chains.shape == (5, 21, 3) and est.pose.shape == (21, 3)
+        assert est.best == int(np.argmin(est.golden))
+        np.testing.assert_array_equal(est.pose, est.chains[est.best])
+        assert np.all(np.isfinite(est.silver))
+        assert set(est.seconds) == {"crop", "propose", "search", "golden"}
+        assert np.linalg.norm(est.pose - frame.joints, axis=1).mean() < 80
+
+
+def test_deterministic_mode_is_the_chained_mean(setup):
+    model, frames = setup
+    estimates = HSO(model, None).estimate(frames, rng=0)
+    batch = CropBatch.from_frames(frames)
+    expected = batch.to_xyz(model.predict(batch))
+    np.testing.assert_allclose(np.stack([e.pose for e in estimates]), expected, atol=1e-9)
+    assert all(e.chains.shape == (1, 21, 3) for e in estimates)
+
+
+def test_same_seed_same_estimate(setup):
+    model, frames = setup
+    a = HSO(model, "pso", chains=3, samples=12).estimate(frames[:2], rng=5)
+    b = HSO(model, "pso", chains=3, samples=12).estimate(frames[:2], rng=5)
+    c = HSO(model, "pso", chains=3, samples=12).estimate(frames[:2], rng=6)
+    np.testing.assert_array_equal(a[0].chains, b[0].chains)
+    assert not np.array_equal(a[0].chains, c[0].chains)
+    assert np.all(a[0].silver >= 0)
+
+
+def test_holistic_regressor_and_no_silver_mode(setup):
+    _, frames = setup
+    holistic = HolisticForest(trees=2, depth=6, features=60).fit(
+        CropBatch.from_frames(generate_frames(30, SyntheticConfig(view="third"), seed=2))
+    )
+    est = HSO(holistic, "pso", chains=4, samples=8, silver=False).estimate(frames[:2], rng=1)
+    assert np.all(np.isnan(est[0].silver)) and est[0].chains.shape == (4, 21, 3)
+    with pytest.raises(ValueError, match="chains and samples"):
+        HSO(holistic, "pso", chains=0)
