@@ -54,3 +54,20 @@ def test_holistic_regressor_and_no_silver_mode(setup):
     assert np.all(np.isnan(est[0].silver)) and est[0].chains.shape == (4, 21, 3)
     with pytest.raises(ValueError, match="chains and samples"):
         HSO(holistic, "pso", chains=0)
+
+
+def test_named_variants_and_pairs(setup):
+    from handsearch.search import VARIANTS, build
+
+    model, frames = setup
+    assert list(VARIANTS)[:8] == ["HolisticForest", "HierForest", "HolisticCNN", "HierCNN",
+                                  "HS_FO_N", "HS_FO_P", "HS_CO_N", "HS_CO_P"]  # fmt: skip
+    assert VARIANTS["HS_CO_P"].optimizer == "pso" and VARIANTS["HierCNN"].optimizer is None
+    assert VARIANTS["HolisticForest"].decomposition == "Holistic"
+    pipeline, spec = build(regressor=model, optimizer="random", chains=2, samples=6)
+    assert spec.name == "forest+random" and spec.sampling
+    assert len(pipeline.estimate(frames[:1], rng=0)) == 1
+    with pytest.raises(ValueError, match="known variants"):
+        build("HS_XX")
+    with pytest.raises(ValueError, match="not both"):
+        build("HierCNN", optimizer="pso")

@@ -1,0 +1,91 @@
+"""The named variants of Table 5.1 and their extensions, as (regressor, optimizer) pairs.
+
+``HolisticForest``, ``HierForest``, ``HolisticCNN`` and ``HierCNN`` are the
+deterministic baselines (no sampling: each layer's proposal mean, one chain);
+``HS_FO_N`` / ``HS_FO_P`` / ``HS_CO_N`` / ``HS_CO_P`` are HSO with the forest (F) or
+CNN (C) regressor and naive (N) or PSO (P) search; ``HS_FO_C`` / ``HS_CO_C`` use CMA-ES.
+Any other pair composes through :func:`build` with a regressor and an optimizer name.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+from handsearch.regressors.base import Regressor
+from handsearch.regressors.zoo import load_regressor
+from handsearch.search.hso import HSO
+
+__all__ = ["VARIANTS", "Variant", "build"]
+
+
+@dataclass(frozen=True)
+class Variant:
+    """One row of the grid: which regressor proposes, which optimizer searches."""
+
+    name: str
+    regressor: str
+    optimizer: str | None
+    decomposition: str
+    sampling: bool
+
+    @property
+    def regressor_kind(self) -> str:
+        """``Random forest`` or ``CNN``, as Table 5.1 writes it."""
+        return "CNN" if self.regressor.startswith("cnn") else "Random forest"
+
+
+def _variant(name: str, regressor: str, optimizer: str | None) -> Variant:
+    holistic = regressor.endswith("holistic")
+    return Variant(name, regressor, optimizer, "Holistic" if holistic else "Hierarchical",
+                   optimizer is not None)  # fmt: skip
+
+
+VARIANTS: dict[str, Variant] = {
+    v.name: v
+    for v in (
+        _variant("HolisticForest", "forest-holistic", None),
+        _variant("HierForest", "forest", None),
+        _variant("HolisticCNN", "cnn-holistic", None),
+        _variant("HierCNN", "cnn", None),
+        _variant("HS_FO_N", "forest", "naive"),
+        _variant("HS_FO_P", "forest", "pso"),
+        _variant("HS_CO_N", "cnn", "naive"),
+        _variant("HS_CO_P", "cnn", "pso"),
+        _variant("HS_FO_C", "forest", "cma"),
+        _variant("HS_CO_C", "cnn", "cma"),
+    )
+}
+
+
+def build(
+    variant: str | None = None,
+    *,
+    regressor: str | Regressor | None = None,
+    optimizer: str | None = None,
+    chains: int = 100,
+    samples: int = 150,
+    silver: bool = True,
+    options: dict[str, Any] | None = None,
+) -> tuple[HSO, Variant]:
+    """An HSO pipeline for a named variant, or for any regressor × optimizer pair.
+
+    With a variant name, ``regressor`` and ``optimizer`` must not be given; without
+    one, the pair is named ``<regressor>+<optimizer>`` (``optimizer=None``: the
+    deterministic regressor).
+    """
+    if variant is not None:
+        if regressor is not None or optimizer is not None:
+            raise ValueError("give either a variant or a regressor and optimizer, not both")
+        if variant not in VARIANTS:
+            raise ValueError(f"unknown variant {variant!r}; known variants: {', '.join(VARIANTS)}")
+        spec = VARIANTS[variant]
+    else:
+        if regressor is None:
+            raise ValueError("give a variant, or a regressor (and an optimizer)")
+        name = regressor if isinstance(regressor, str) else regressor.name
+        spec = _variant(f"{name}+{optimizer or 'mean'}", name, optimizer)
+    model = load_regressor(spec.regressor) if not isinstance(regressor, Regressor) else regressor
+    pipeline = HSO(model, spec.optimizer, chains=chains, samples=samples, silver=silver,
+                   optimizer_options=options)  # fmt: skip
+    return pipeline, spec
