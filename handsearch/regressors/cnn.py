@@ -34,7 +34,7 @@ import torch.nn.functional as F
 from torch import nn
 
 from handsearch.hand.skeleton import FINGERS, LAYERS, NUM_JOINTS
-from handsearch.regressors.base import Context, Regressor
+from handsearch.regressors.base import Context, Regressor, check_model_header
 from handsearch.regressors.inputs import CropBatch, in_plane_angle
 from handsearch.regressors.proposals import Gaussian, Proposal
 from handsearch.regressors.transforms import from_patch, sample_patches
@@ -210,14 +210,7 @@ class _CNNRegressor(Regressor):
         except Exception as exc:  # torch raises many types for corrupt files
             raise ValueError(f"{path}: not a readable handsearch CNN file ({exc})") from exc
         meta = blob.get("meta") if isinstance(blob, dict) else None
-        if not isinstance(meta, dict) or meta.get("format") != FORMAT:
-            raise ValueError(f"{path}: not a handsearch CNN file")
-        if meta.get("version") != VERSION:
-            raise ValueError(
-                f"{path}: CNN format version {meta.get('version')}, expected {VERSION}"
-            )
-        if meta.get("kind") != cls.kind:
-            raise ValueError(f"{path}: holds a {meta.get('kind')!r} model, not {cls.kind!r}")
+        check_model_header(meta, str(path), FORMAT, VERSION, cls.kind)
         model = cls._from_meta(meta)
         net = model._build()
         try:

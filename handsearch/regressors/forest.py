@@ -24,7 +24,7 @@ import numpy as np
 from sklearn.ensemble import RandomForestRegressor
 
 from handsearch.hand.skeleton import FINGERS, LAYERS, NUM_JOINTS
-from handsearch.regressors.base import Context, Regressor
+from handsearch.regressors.base import Context, Regressor, check_model_header
 from handsearch.regressors.inputs import CropBatch, in_plane_angle, rotation_2d
 from handsearch.regressors.proposals import Empirical, Independent, Proposal
 
@@ -311,14 +311,7 @@ class _ForestRegressor(Regressor):
             meta = json.loads(arrays.pop("meta").tobytes().decode())
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise ValueError(f"{path}: corrupt forest metadata ({exc})") from exc
-        if meta.get("format") != FORMAT:
-            raise ValueError(f"{path}: not a handsearch forest file")
-        if meta.get("version") != VERSION:
-            raise ValueError(
-                f"{path}: forest format version {meta.get('version')}, expected {VERSION}"
-            )
-        if meta.get("kind") != cls.kind:
-            raise ValueError(f"{path}: holds a {meta.get('kind')!r} model, not {cls.kind!r}")
+        check_model_header(meta, str(path), FORMAT, VERSION, cls.kind)
         model = cls(**meta["options"])
         prefixes = sorted({k.split("/")[0] for k in arrays})
         model.forests_ = {p: Forest.from_arrays(arrays, p, str(path)) for p in prefixes}
