@@ -59,7 +59,11 @@ def _cmd_data_synth(args: argparse.Namespace) -> int:
     from handsearch.data.synthetic import SyntheticConfig, synthesize
 
     config = SyntheticConfig(
-        view=args.view, camera=Camera.preset(args.camera), forearm=args.forearm
+        view=args.view,
+        camera=Camera.preset(args.camera),
+        forearm=args.forearm,
+        poses=args.poses,
+        poses_fraction=args.poses_fraction,
     )
     with tqdm(
         total=args.frames,
@@ -76,36 +80,118 @@ def _cmd_data_synth(args: argparse.Namespace) -> int:
             shard_size=args.shard_size,
             progress=bar.update,
         )
+    poses = f", real articulations from {args.poses}" if args.poses else ""
     print(
-        f"wrote {len(dataset)} {args.view}-view frames ({args.camera} camera, seed {args.seed}) "
-        f"to {args.out}"
+        f"wrote {len(dataset)} {args.view}-view frames ({args.camera} camera, seed {args.seed}"
+        f"{poses}) to {args.out}"
     )
     return 0
 
 
-def dataset_summary(directory: str) -> dict:
-    """Frames, image size, camera, view and the occluded finger-joint rate of a shard directory."""
-    from handsearch.data.shards import ShardDataset
+def _cmd_data_convert(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from handsearch.data.convert import convert
+    from handsearch.data.sources import open_source
+
+    source = open_source(args.spec, frames=args.limit or 1000)
+    total = len(source) if args.limit is None else min(args.limit, len(source))
+    with tqdm(
+        total=total, desc="convert", unit="frame", disable=args.quiet, file=sys.stderr
+    ) as bar:
+        dataset = convert(
+            args.spec,
+            args.out,
+            shard_size=args.shard_size,
+            limit=args.limit,
+            progress=bar.update,
+            source=source,
+        )
+    print(f"wrote {len(dataset)} frames of {args.spec} as shards to {args.out}")
+    return 0
+
+
+def _cmd_data_fit_poses(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from tqdm import tqdm
+
+    from handsearch.data.pose_bank import fit_bank, optimizer_refiner
+
+    refine = None
+    if args.optimizer:
+        refine = optimizer_refiner(args.optimizer, budget=args.budget, seed=args.seed)
+    with tqdm(desc="fit poses", unit="frame", disable=args.quiet, file=sys.stderr) as bar:
+
+        def total(n: int) -> None:
+            bar.total = n
+            bar.refresh()
+
+        bank, report = fit_bank(
+            args.labels,
+            max_frames=args.max_frames,
+            every=args.every,
+            progress=bar.update,
+            on_total=total,
+            refine=refine,
+        )
+    bank.save(args.out)
+    if args.json:
+        print(json.dumps(report, indent=2))
+    else:
+        print(f"{'source':<10} {'fitted':>13}  {'residual mm: mean':>17} {'median':>6} "
+              f"{'p95':>6}  {'scale':>5}  {'seconds':>7}")  # fmt: skip
+        for name, r in report.items():
+            fitted = f"{r['fitted']}/{r['frames']}"
+            print(
+                f"{name:<10} {fitted:>13}  {r['mean_residual_mm']:17.2f} "
+                f"{r['median_residual_mm']:6.2f} {r['p95_residual_mm']:6.2f}  "
+                f"{r['mean_scale']:5.2f}  {r['seconds']:7.1f}"
+            )
+    size = Path(args.out).stat().st_size / 1000
+    print(f"wrote {len(bank)} articulations to {args.out} ({size:.0f} kB)")
+    return 0
+
+
+def dataset_summary(directory: str, sample: int | None = None) -> dict:
+    """Frames, image size, camera, view and the occluded finger-joint rate of a data source.
+
+    ``directory`` is a shard directory or any ``--data`` spec. The image statistics
+    use ``sample`` evenly spaced frames: by default all of a shard directory and 200
+    of any other source (real frames are read and completed, synthetic ones rendered).
+    """
+    from handsearch.data.sources import open_source, parse_spec
     from handsearch.hand.skeleton import LAYERS
 
-    dataset = ShardDataset(directory)
+    spec = parse_spec(directory)
+    dataset = open_source(spec)
+    n_all = len(dataset)
+    if sample is None:
+        sample = n_all if spec.kind == "shards" else 200
+    picked = range(n_all)
+    if sample < n_all:
+        picked = np.unique(np.linspace(0, n_all - 1, sample).round().astype(int)).tolist()
     finger_joints = np.array([j for layer in LAYERS[1:] for j in layer])
     occluded = visible_px = 0
     depths = []
-    for frame in dataset:
+    for index in picked:
+        frame = dataset[index]
         occluded += int((~frame.visible[finger_joints]).sum())
         fg = frame.depth > 0
         visible_px += int(fg.sum())
         depths.append(float(frame.depth[fg].mean()) if fg.any() else 0.0)
-    n = len(dataset)
+    n = len(picked)
     cam = dataset.camera
+    info = dict(getattr(dataset, "info", {}) or {})
     return {
         "directory": str(directory),
-        "frames": n,
+        "source": spec.kind if spec.kind != "shards" else info.get("dataset", "shards"),
+        "frames": n_all,
+        "sampled_frames": n,
         "image": [cam.width, cam.height],
         "camera": {"fx": cam.fx, "fy": cam.fy, "cx": cam.cx, "cy": cam.cy},
-        "view": dataset.info.get("view"),
-        "seed": dataset.info.get("seed"),
+        "view": info.get("view"),
+        "seed": info.get("seed"),
         "occluded_finger_joint_rate": occluded / (n * len(finger_joints)) if n else 0.0,
         "mean_hand_pixels": visible_px / n if n else 0.0,
         "mean_hand_depth_mm": float(np.mean(depths)) if n else 0.0,
@@ -113,14 +199,20 @@ def dataset_summary(directory: str) -> dict:
 
 
 def _cmd_data_info(args: argparse.Namespace) -> int:
-    summary = dataset_summary(args.dir)
+    summary = dataset_summary(args.dir, args.sample)
     if args.json:
         print(json.dumps(summary, indent=2))
         return 0
     cam = summary["camera"]
     rows = [
         ("directory", summary["directory"]),
+        ("source", summary["source"]),
         ("frames", summary["frames"]),
+        *(
+            [("frames sampled", f"{summary['sampled_frames']} (evenly spaced; --sample N)")]
+            if summary["sampled_frames"] < summary["frames"]
+            else []
+        ),
         ("image", "{}x{}".format(*summary["image"])),
         ("camera", f"fx {cam['fx']:.2f} fy {cam['fy']:.2f} cx {cam['cx']:.2f} cy {cam['cy']:.2f}"),
         ("view", summary["view"] or "-"),
@@ -139,10 +231,10 @@ def _cmd_data_info(args: argparse.Namespace) -> int:
 
 # --- show ---------------------------------------------------------------------------
 def _cmd_show(args: argparse.Namespace) -> int:
-    from handsearch.data.shards import ShardDataset
+    from handsearch.data.sources import open_source
     from handsearch.report.frames import plot_frame, save_figure
 
-    dataset = ShardDataset(args.dir)
+    dataset = open_source(args.dir)
     if not -len(dataset) <= args.index < len(dataset):
         raise UsageError(
             f"handsearch show: --index {args.index} is out of range: {args.dir} has "
@@ -153,6 +245,52 @@ def _cmd_show(args: argparse.Namespace) -> int:
     title = f"{args.dir} #{args.index % len(dataset)}  ({occluded} occluded joints)"
     save_figure(plot_frame(frame, title=title, full=args.full), args.out)
     print(f"wrote {args.out}")
+    return 0
+
+
+# --- eval ---------------------------------------------------------------------------
+def _cmd_eval(args: argparse.Namespace) -> int:
+    from pathlib import Path
+
+    from handsearch.metrics import evaluate_files
+
+    names = args.names or [Path(p).stem for p in args.pred]
+    if len(names) != len(args.pred):
+        raise UsageError(
+            f"handsearch eval: {len(args.pred)} prediction files but {len(names)} --names"
+        )
+    result, curves = evaluate_files(args.dataset, args.gt, args.pred, names)
+    if args.json:
+        print(json.dumps(result, indent=2))
+    else:
+        width = max(11, *(len(n) for n in names))
+        layers = list(result["predictions"][0]["per_layer_mm"])
+        head = "".join(f"{name.split()[0]:>7}" for name in layers)
+        print(f"{'predictions':<{width}}  {'frames':>6}  {'mean mm':>8}{head}  "
+              f"{'max<=20':>8}  {'max<=40':>8}")  # fmt: skip
+        for entry in result["predictions"]:
+            per_layer = "".join(
+                f"{'-':>7}" if v is None else f"{v:7.2f}" for v in entry["per_layer_mm"].values()
+            )
+            success = entry["success"]
+            t = success["thresholds_mm"]
+            within = success["frames_max_within"]
+            at20 = within[t.index(20.0)] if 20.0 in t else float("nan")
+            at40 = within[t.index(40.0)] if 40.0 in t else float("nan")
+            print(
+                f"{entry['name']:<{width}}  {entry['frames']:>6}  {entry['mean_mm']:8.3f}"
+                f"{per_layer}  {100 * at20:7.1f}%  {100 * at40:7.1f}%"
+            )
+    if args.out:
+        from handsearch.data.shards import atomic_write_bytes
+        from handsearch.report.curves import plot_success_curves
+        from handsearch.report.frames import save_figure
+
+        out = Path(args.out)
+        atomic_write_bytes(out / "metrics.json", (json.dumps(result, indent=2) + "\n").encode())
+        title = f"{args.dataset.upper()}: {result['frames']} frames, {result['joints']} joints"
+        save_figure(plot_success_curves(curves, title=title), out / "success.png")
+        print(f"wrote {out / 'metrics.json'} and {out / 'success.png'}")
     return 0
 
 
@@ -246,6 +384,21 @@ def build_parser() -> argparse.ArgumentParser:
         help="sensor intrinsics and image size",
     )
     synth.add_argument("--forearm", action="store_true", help="render a short forearm too")
+    synth.add_argument(
+        "--poses",
+        metavar="BANK.npz",
+        default=None,
+        help="draw real articulations from a pose bank ('bundled': the ICVL+NYU test bank) "
+        "instead of the sampler",
+    )
+    synth.add_argument(
+        "--poses-fraction",
+        type=float,
+        default=1.0,
+        metavar="F",
+        help="with --poses: the fraction of frames that take a bank articulation (the rest "
+        "the sampler's)",
+    )
     synth.add_argument("--shard-size", type=_positive_int, default=250, help="frames per shard")
     synth.add_argument("--out", required=True, metavar="DIR", help="output directory")
     synth.add_argument("--quiet", action="store_true", help="no progress bar")
@@ -258,9 +411,75 @@ def build_parser() -> argparse.ArgumentParser:
         description="Frames, image size, camera, view and the occluded finger-joint rate "
         "(the figure of the thesis' Table 3.3) of a shard directory.",
     )
-    info.add_argument("dir", metavar="DIR", help="shard directory")
+    from handsearch.data.sources import SPEC_HELP
+
+    info.add_argument("dir", metavar="SPEC", help=f"shard directory or data spec: {SPEC_HELP}")
+    info.add_argument(
+        "--sample",
+        type=_positive_int,
+        default=None,
+        help="image statistics over N evenly spaced frames (default: all of a shard "
+        "directory, 200 of another source)",
+    )
     info.add_argument("--json", action="store_true", help="print JSON instead of a table")
     info.set_defaults(func=_cmd_data_info)
+
+    convert = data_jobs.add_parser(
+        "convert",
+        help="convert any data source to shards",
+        formatter_class=fmt,
+        description="Write the frames of a data spec as shards in DIR: depth, our 21 joints "
+        "(joints a data set does not label completed by a fit of the hand model), part "
+        "labels and visibility estimated from the skeleton. Resumable: finished shards "
+        "are kept; every file is written atomically.",
+    )
+    convert.add_argument("spec", metavar="SPEC", help=SPEC_HELP)
+    convert.add_argument("--out", required=True, metavar="DIR", help="output directory")
+    convert.add_argument(
+        "--limit", type=_positive_int, default=None, help="convert the first N frames only"
+    )
+    convert.add_argument("--shard-size", type=_positive_int, default=250, help="frames per shard")
+    convert.add_argument("--quiet", action="store_true", help="no progress bar")
+    convert.set_defaults(func=_cmd_data_convert)
+
+    fit = data_jobs.add_parser(
+        "fit-poses",
+        help="fit the hand model to real labels and write a pose bank",
+        formatter_class=fmt,
+        description="Fit the 26-DoF hand model (with the data set's calibrated skeleton and "
+        "a uniform scale) to joint labels by bounded least squares, and write the finger "
+        "articulations as a pose bank for 'data synth --poses'. Prints the mean fitting "
+        "residual per data set.",
+    )
+    fit.add_argument(
+        "--labels",
+        action="append",
+        required=True,
+        metavar="SPEC",
+        help="labels to fit (repeatable), e.g. icvl:FILE, nyu:FILE, msra:DIR, bighand:DIR",
+    )
+    fit.add_argument("--out", required=True, metavar="BANK.npz", help="pose bank to write")
+    fit.add_argument("--every", type=_positive_int, default=1, help="fit every N-th frame")
+    fit.add_argument(
+        "--max-frames",
+        type=_positive_int,
+        default=None,
+        help="subsample each source evenly to at most N frames",
+    )
+    fit.add_argument(
+        "--optimizer",
+        default=None,
+        metavar="NAME",
+        help="also refine each fit with a registered optimizer (see 'handsearch optimizers'); "
+        "default: least squares alone",
+    )
+    fit.add_argument(
+        "--budget", type=_positive_int, default=300, help="energy evaluations per refinement"
+    )
+    fit.add_argument("--seed", type=_nonnegative_int, default=0, help="seed of the refinement")
+    fit.add_argument("--json", action="store_true", help="print the report as JSON")
+    fit.add_argument("--quiet", action="store_true", help="no progress bar")
+    fit.set_defaults(func=_cmd_data_fit_poses)
 
     show = jobs.add_parser(
         "show",
@@ -269,11 +488,34 @@ def build_parser() -> argparse.ArgumentParser:
         description="Draw the depth image of one frame with its skeleton: bones coloured by "
         "finger, visible joints as yellow dots, occluded joints as cyan crosses.",
     )
-    show.add_argument("dir", metavar="DIR", help="shard directory")
+    show.add_argument("dir", metavar="SPEC", help=f"shard directory or data spec: {SPEC_HELP}")
     show.add_argument("--index", type=int, default=0, help="frame index (negative from the end)")
     show.add_argument("--out", required=True, metavar="FILE.png", help="PNG to write")
     show.add_argument("--full", action="store_true", help="whole image, not zoomed to the hand")
     show.set_defaults(func=_cmd_show)
+
+    from handsearch.data.predictions import FORMATS
+
+    evaluate = jobs.add_parser(
+        "eval",
+        help="mean errors and success curves of predictions",
+        formatter_class=fmt,
+        description="Evaluate predictions in the community's uvd text format (one frame per "
+        "line, joints as u v d) against ground truth in the same format: mean 3D error, "
+        "per layer, and the three success rates. With --out, writes DIR/metrics.json and "
+        "DIR/success.png.",
+    )
+    evaluate.add_argument(
+        "--dataset", required=True, choices=sorted(FORMATS), help="whose joints and camera"
+    )
+    evaluate.add_argument("--gt", required=True, metavar="FILE", help="ground-truth uvd file")
+    evaluate.add_argument("pred", nargs="+", metavar="PRED", help="prediction uvd file(s)")
+    evaluate.add_argument(
+        "--names", nargs="+", default=None, metavar="NAME", help="names of the predictions"
+    )
+    evaluate.add_argument("--out", default=None, metavar="DIR", help="write metrics and figure")
+    evaluate.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    evaluate.set_defaults(func=_cmd_eval)
 
     optimizers = jobs.add_parser(
         "optimizers",

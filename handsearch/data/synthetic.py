@@ -10,6 +10,11 @@ regenerated on its own (which makes writing resumable).
 Views: ``third`` — palm towards the camera, third-person range of rotations;
 ``ego`` — egocentric, the hand seen from behind and above (fingers pointing away,
 back of the hand to the camera), many self-occlusions; ``full`` — all rotations.
+
+Articulations come from the built-in sampler, or from a bank of real articulations
+fitted to data set labels (``SyntheticConfig(poses=bank)``, see
+:mod:`handsearch.data.pose_bank`), rendered under the same viewpoint, shape and
+sensor model.
 """
 
 from __future__ import annotations
@@ -19,6 +24,7 @@ import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import ndimage
@@ -39,6 +45,9 @@ from handsearch.hand.shape import HandShape
 from handsearch.hand.spheres import build_spheres
 from handsearch.render.rasterize import render_spheres
 from handsearch.render.visibility import visibility_from_parts
+
+if TYPE_CHECKING:
+    from handsearch.data.pose_bank import PoseBank
 
 __all__ = [
     "VIEWS",
@@ -94,7 +103,11 @@ class SyntheticConfig:
     250 mm crop cube covers (it sets the distance for any camera); ``forearm``
     adds a short forearm to the rendering. It is off by default: the built-in set is
     a segmented hand, as in MSRA or BigHand, and a forearm pulls the depth-only hand
-    centre (and so the crop) towards the arm by about 20 mm.
+    centre (and so the crop) towards the arm by about 20 mm. ``poses`` is a
+    :class:`~handsearch.data.pose_bank.PoseBank` of real articulations (or the path of
+    one, or ``"bundled"``) to draw from, uniformly, instead of the sampler; with
+    ``poses_fraction`` below 1, only that fraction of the frames (drawn at random) takes
+    a bank articulation and the others the sampler's.
     """
 
     view: str = "third"
@@ -103,6 +116,8 @@ class SyntheticConfig:
     scale_range: tuple[float, float] = (0.85, 1.15)
     fill: tuple[float, float] = (0.5, 0.85)
     forearm: bool = False
+    poses: PoseBank | None = None
+    poses_fraction: float = 1.0
 
     def __post_init__(self) -> None:
         if self.view not in VIEWS:
@@ -110,6 +125,15 @@ class SyntheticConfig:
         lo, hi = self.fill
         if not 0 < lo <= hi:
             raise ValueError(f"fill range must satisfy 0 < low <= high, got {self.fill}")
+        if not 0.0 <= self.poses_fraction <= 1.0:
+            raise ValueError(f"poses_fraction must be in [0, 1], got {self.poses_fraction}")
+        if self.poses is not None:
+            from handsearch.data.pose_bank import PoseBank, load_bank
+
+            bank = load_bank(self.poses)  # a PoseBank, a path, or "bundled"
+            if not isinstance(bank, PoseBank) or len(bank) == 0:
+                raise ValueError(f"poses must be a non-empty pose bank, got {self.poses!r}")
+            object.__setattr__(self, "poses", bank)
 
 
 def _ego_base() -> np.ndarray:
@@ -158,7 +182,12 @@ def generate_frame(config: SyntheticConfig, rng: np.random.Generator) -> Frame:
     camera = config.camera
     shape = HandShape.random(rng, scale_range=config.scale_range)
     params = np.zeros(26)
-    params[6:] = sample_articulations(1, rng)[0]
+    if config.poses is None:
+        params[6:] = sample_articulations(1, rng)[0]
+    elif config.poses_fraction >= 1.0 or rng.random() < config.poses_fraction:
+        params[6:] = config.poses.sample(1, rng)[0]
+    else:
+        params[6:] = sample_articulations(1, rng)[0]
     rotation = view_rotation(config.view, rng)
     params[:3] = Rotation.from_matrix(rotation).as_rotvec()
     local_centroid = forward_kinematics(params, shape).mean(axis=0)  # translation still zero
@@ -241,6 +270,9 @@ def synthesize(
         "forearm": config.forearm,
         "shard_size": shard_size,
     }
+    if config.poses is not None:
+        info["poses"] = config.poses.describe()
+        info["poses_fraction"] = config.poses_fraction
     recipe = out / _RECIPE_FILE
     if recipe.is_file():
         try:
