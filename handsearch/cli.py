@@ -12,6 +12,7 @@ import argparse
 import json
 import sys
 from collections.abc import Sequence
+from pathlib import Path
 
 import numpy as np
 
@@ -335,6 +336,67 @@ def _cmd_optimizers(args: argparse.Namespace) -> int:
     return 0
 
 
+# --- run ----------------------------------------------------------------------------
+def _parse_options(pairs: list[str]) -> dict:
+    """``k=v`` optimizer options; values parsed as JSON when they can be (numbers, true)."""
+    options = {}
+    for pair in pairs:
+        key, sep, value = pair.partition("=")
+        if not sep or not key:
+            raise UsageError(f"handsearch run: --option expects KEY=VALUE, got {pair!r}")
+        try:
+            options[key] = json.loads(value)
+        except json.JSONDecodeError:
+            options[key] = value
+    return options
+
+
+def _cmd_run(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from handsearch.data.sources import parse_spec
+    from handsearch.search.run import load_frames, run_pipeline, summarize_run, write_outputs
+    from handsearch.search.variants import build
+
+    if args.variant and (args.regressor or args.optimizer):
+        raise UsageError("handsearch run: give --variant or --regressor/--optimizer, not both")
+    options = _parse_options(args.option)
+    if args.variant:
+        pipeline, variant = build(args.variant, chains=args.N, samples=args.M,
+                                  silver=not args.no_silver, options=options)  # fmt: skip
+    else:
+        optimizer = args.optimizer or "pso"
+        pipeline, variant = build(
+            regressor=args.regressor or "cnn", optimizer=None if optimizer == "none" else optimizer,
+            chains=args.N, samples=args.M, silver=not args.no_silver, options=options,
+        )  # fmt: skip
+    frames = load_frames(args.data, args.frames)
+    if args.frames > len(frames):
+        raise UsageError(f"handsearch run: --frames {args.frames} is larger than the "
+                         f"{len(frames)} frames of {args.data}")  # fmt: skip
+    with tqdm(total=args.frames, desc=variant.name, unit="frame", disable=args.quiet,
+              file=sys.stderr) as bar:  # fmt: skip
+        estimates, seconds = run_pipeline(pipeline, frames, args.frames, seed=args.seed,
+                                          batch=args.batch, progress=bar.update)  # fmt: skip
+    config = {"data": args.data, "regressor": variant.regressor, "optimizer": variant.optimizer,
+              "N": pipeline.chains, "M": pipeline.samples, "silver": pipeline.silver,
+              "options": options, "seed": args.seed}  # fmt: skip
+    metrics = summarize_run(frames, estimates, seconds, variant, config)
+    out = Path(args.out)
+    write_outputs(out, metrics, frames, estimates, parse_spec(args.data).kind)
+    layers = "  ".join(f"L{i} {x:5.1f}" for i, x in enumerate(metrics["per_layer_mm"])
+                       if x is not None)  # fmt: skip
+    within = "  ".join(f"<={t} {100 * v:4.1f}%" for t, v in metrics["within_mm"].items())
+    print(f"{variant.name}: {metrics['frames']} frames of {args.data}, N={pipeline.chains}, "
+          f"M={pipeline.samples}")  # fmt: skip
+    print(f"mean error     {metrics['mean_error_mm']:.1f} mm")
+    print(f"per layer      {layers} mm")
+    print(f"joints within  {within}")
+    print(f"speed          {metrics['fps']:.1f} frames/s ({metrics['ms_per_frame']:.0f} ms/frame)")
+    print(f"wrote {out / 'metrics.json'}, {out / 'predictions_uvd.txt'}, {out / 'success.png'}")
+    return 0
+
+
 # --- parser -------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     """The full argument parser of the ``handsearch`` command."""
@@ -555,6 +617,61 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--out", required=True, metavar="FILE", help="model file to write")
     train.add_argument("--quiet", action="store_true", help="no progress bars")
     train.set_defaults(func=_cmd_train)
+    from handsearch.search.variants import VARIANTS
+
+    run = jobs.add_parser(
+        "run", help="estimate hand poses by HSO and measure them", formatter_class=fmt,
+        description="Estimate hand poses with Hierarchical Sampling Optimization: a named "
+                    "variant of Table 5.1, or any regressor with any registered optimizer "
+                    "(--optimizer none: the regressor's deterministic chained estimate). "
+                    "Prints a summary and writes OUT/metrics.json, OUT/predictions_uvd.txt "
+                    "and OUT/success.png.",
+    )  # fmt: skip
+    run.add_argument(
+        "--variant",
+        choices=list(VARIANTS),
+        default=None,
+        help="a named variant (instead of --regressor/--optimizer)",
+    )
+    run.add_argument(
+        "--regressor",
+        choices=sorted(REGRESSORS),
+        default=None,
+        help="regressor (default cnn when no variant is given)",
+    )
+    run.add_argument(
+        "--optimizer", default=None, help="registered optimizer name, or none (default pso)"
+    )
+    run.add_argument(
+        "--data",
+        default="synthetic:third",
+        help="data spec (synthetic[:view] is the built-in test set, seed 7)",
+    )
+    run.add_argument("--frames", type=_positive_int, default=100, help="frames K to estimate")
+    run.add_argument("--N", type=_positive_int, default=100, help="chains")
+    run.add_argument(
+        "--M",
+        type=_positive_int,
+        default=150,
+        help="samples per layer and chain (also the silver budget)",
+    )
+    run.add_argument(
+        "--option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="optimizer option, repeatable (e.g. swarm_size=30)",
+    )
+    run.add_argument(
+        "--no-silver",
+        action="store_true",
+        help="pass samples straight to golden selection (Chapter 5.5)",
+    )
+    run.add_argument("--batch", type=_positive_int, default=4, help="frames per pipeline call")
+    run.add_argument("--seed", type=_nonnegative_int, default=0, help="random seed")
+    run.add_argument("--out", default="runs/run", metavar="DIR", help="output directory")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(func=_cmd_run)
     return parser
 
 
