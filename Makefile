@@ -17,9 +17,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/handsearch data synth --frames 200 --view third --seed 0 --camera icvl --out runs/synth-third
-	$(BIN)/handsearch data info runs/synth-third
-	$(BIN)/handsearch show runs/synth-third --index 0 --out runs/synth-third/frame0.png
+	$(BIN)/handsearch run --regressor cnn --optimizer pso
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 tests
@@ -29,6 +27,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_energy.py --json
 	$(BIN)/python benchmarks/bench_optimizers.py --json
 	$(BIN)/python benchmarks/bench_regressors.py --json
+	$(BIN)/python benchmarks/bench_pipeline.py --json
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
