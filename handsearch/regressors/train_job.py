@@ -16,7 +16,8 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from handsearch.data.shards import ShardDataset, atomic_write_bytes
+from handsearch.data.shards import atomic_write_bytes
+from handsearch.data.sources import open_source
 from handsearch.data.synthetic import SyntheticConfig, generate_frames
 from handsearch.regressors.inputs import CropBatch
 from handsearch.regressors.training import TrainConfig, layer_errors_mm, train_cnn
@@ -29,9 +30,9 @@ __all__ = ["run_training", "training_data"]
 def training_data(
     data: str | None, frames: int, seed: int, quiet: bool = False
 ) -> tuple[CropBatch, dict]:
-    """Labelled crops from a shard directory, or ``frames`` synthetic third-person frames."""
+    """Labelled crops from a data spec (a bare path: shards), or synthetic third-person frames."""
     if data:
-        dataset = ShardDataset(data)
+        dataset = open_source(data)
         n = len(dataset) if frames <= 0 else min(frames, len(dataset))
         source = {"data": str(data), "frames": n}
         iterator = (dataset[i] for i in range(n))
