@@ -594,7 +594,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     train = jobs.add_parser(
         "train", help="train a regressor", formatter_class=fmt,
-        description="Train a regressor on labelled frames (a shard directory, or synthetic "
+        description="Train a regressor on labelled frames (any --data spec, or synthetic "
                     "third-person frames generated on the fly) and write the model file with "
                     "FILE.val.png (validation error per epoch) and FILE.card.json (model card). "
                     "CNNs are checkpointed atomically after every improvement and stop early.",
@@ -602,9 +602,10 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("regressor", choices=sorted(REGRESSORS), help="which regressor")
     train.add_argument(
         "--data",
-        metavar="DIR",
+        metavar="SPEC",
         default=None,
-        help="shard directory (default: synthetic third-person frames)",
+        help="data spec, or a shard directory (default: synthetic third-person frames "
+        "generated on the fly)",
     )
     train.add_argument(
         "--frames",
