@@ -44,10 +44,18 @@ def sample_patches(
 
     Background outside the crop reads as 1, the normalised background depth.
     """
-    grid = F.affine_grid(patch_affine(center, theta, b), (center.shape[0], 1, size, size),
-                         align_corners=False)  # fmt: skip
-    src = images[index]
-    return F.grid_sample(src - 1.0, grid, mode="bilinear", padding_mode="zeros",
+    n = center.shape[0]
+    grid = F.affine_grid(patch_affine(center, theta, b), (n, 1, size, size), align_corners=False)
+    frames, per = images.shape[0], n // max(images.shape[0], 1)
+    if per * frames == n and torch.equal(index, torch.arange(frames).repeat_interleave(per)):
+        # Every image has the same number of consecutive patches (the usual case: chains
+        # and fingers of each frame): one grid per image, no copy of the image per patch.
+        grouped = grid.view(frames, per * size, size, 2)
+        out = F.grid_sample(images - 1.0, grouped, mode="bilinear", padding_mode="zeros",
+                            align_corners=False)  # fmt: skip
+        c = images.shape[1]
+        return out.view(frames, c, per, size, size).transpose(1, 2).reshape(n, c, size, size) + 1.0
+    return F.grid_sample(images[index] - 1.0, grid, mode="bilinear", padding_mode="zeros",
                          align_corners=False) + 1.0  # fmt: skip
 
 
