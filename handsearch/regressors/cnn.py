@@ -37,7 +37,7 @@ from handsearch.hand.skeleton import FINGERS, LAYERS, NUM_JOINTS
 from handsearch.regressors.base import Context, Regressor, check_model_header
 from handsearch.regressors.inputs import CropBatch, in_plane_angle
 from handsearch.regressors.proposals import Gaussian, Proposal
-from handsearch.regressors.transforms import from_patch, sample_patches
+from handsearch.regressors.transforms import from_patch, sample_multiscale, sample_patches
 
 __all__ = ["HierCNN", "HolisticCNN", "MultiResTrunk"]
 
@@ -112,7 +112,9 @@ class _PatchNet(nn.Module):
 
     def forward(self, patches: torch.Tensor, ids: torch.Tensor) -> torch.Tensor:
         onehot = F.one_hot(ids, self.ids).to(patches.dtype)
-        return self.head(torch.cat([self.conv(patches).flatten(1), onehot], 1))
+        # channels-last halves the time of these small convolutions on the CPU (measured)
+        features = self.conv(patches.contiguous(memory_format=torch.channels_last))
+        return self.head(torch.cat([features.flatten(1), onehot], 1))
 
 
 def theta_of(joints: torch.Tensor) -> torch.Tensor:
@@ -154,8 +156,8 @@ class HierNet(nn.Module):
     ) -> torch.Tensor:  # fmt: skip
         """Child joints ``(n, 3)`` from parents ``(n, 3)`` of images ``x[index]``."""
         b = self.b[layer - 1]
-        scales = [sample_patches(x, index, parent[:, :2], theta, b * s, PATCH) for s in SCALES]
-        offset = self.fingers[layer - 1](torch.cat(scales, 1), finger)
+        patches = sample_multiscale(x, index, parent[:, :2], theta, b, SCALES, PATCH)
+        offset = self.fingers[layer - 1](patches, finger)
         return from_patch(offset, parent, theta, b)
 
 

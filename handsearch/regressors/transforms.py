@@ -12,7 +12,14 @@ from __future__ import annotations
 import torch
 import torch.nn.functional as F
 
-__all__ = ["from_patch", "patch_affine", "rotation", "sample_patches", "to_patch"]
+__all__ = [
+    "from_patch",
+    "patch_affine",
+    "rotation",
+    "sample_multiscale",
+    "sample_patches",
+    "to_patch",
+]
 
 
 def rotation(theta: torch.Tensor) -> torch.Tensor:
@@ -57,6 +64,37 @@ def sample_patches(
         return out.view(frames, c, per, size, size).transpose(1, 2).reshape(n, c, size, size) + 1.0
     return F.grid_sample(images[index] - 1.0, grid, mode="bilinear", padding_mode="zeros",
                          align_corners=False) + 1.0  # fmt: skip
+
+
+def sample_multiscale(
+    images: torch.Tensor,
+    index: torch.Tensor,
+    center: torch.Tensor,
+    theta: torch.Tensor,
+    b: float,
+    scales: tuple[float, ...],
+    size: int,
+) -> torch.Tensor:
+    """Patches at several half-widths ``b·s`` as channels ``(n, len(scales), size, size)``.
+
+    Same as concatenating :func:`sample_patches` per scale; for one-channel images with
+    an equal number of consecutive patches per image, all scales are read in one call.
+    """
+    n, frames = center.shape[0], images.shape[0]
+    per = n // max(frames, 1)
+    grouped = images.shape[1] == 1 and per * frames == n
+    if not grouped or not torch.equal(index, torch.arange(frames).repeat_interleave(per)):
+        return torch.cat([sample_patches(images, index, center, theta, b * s, size)
+                          for s in scales], 1)  # fmt: skip
+    k = len(scales)
+    widths = torch.tensor([b * s for s in scales], dtype=center.dtype).repeat_interleave(n)
+    affine = patch_affine(center.repeat(k, 1), theta.repeat(k), widths)
+    grid = F.affine_grid(affine, (k * n, 1, size, size), align_corners=False)
+    grid = grid.view(k, frames, per, size, size, 2).transpose(0, 1)
+    out = F.grid_sample(images - 1.0, grid.reshape(frames, k * per * size, size, 2),
+                        mode="bilinear", padding_mode="zeros", align_corners=False)  # fmt: skip
+    out = out.view(frames, k, per, size, size).transpose(1, 2).reshape(n, k, size, size)
+    return out + 1.0
 
 
 def to_patch(x: torch.Tensor, center: torch.Tensor, theta: torch.Tensor, b: float) -> torch.Tensor:
