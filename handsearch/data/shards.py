@@ -16,7 +16,7 @@ import json
 import os
 import tempfile
 import zipfile
-from collections.abc import Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +34,7 @@ __all__ = [
     "atomic_write_bytes",
     "read_shard",
     "write_dataset_index",
+    "write_resumable",
     "write_shard",
 ]
 
@@ -249,3 +250,66 @@ class ShardDataset:
     def __iter__(self) -> Iterator[Frame]:
         for k in range(len(self._shards)):
             yield from self._shard(k)
+
+
+def write_resumable(
+    out_dir: str | os.PathLike[str],
+    total: int,
+    make_frames: Callable[[int, int], Iterable[Frame]],
+    *,
+    recipe: dict[str, Any],
+    recipe_file: str,
+    camera: Camera,
+    info: dict[str, Any],
+    shard_size: int = 250,
+    progress: Callable[[int], None] | None = None,
+) -> ShardDataset:
+    """Write ``total`` frames as shards in ``out_dir``, keeping the shards already written.
+
+    ``make_frames(start, count)`` yields frames ``start .. start + count - 1``. The
+    settings that made them (``recipe``) are kept in ``recipe_file`` and must match on
+    a second run, which then keeps every whole shard with the right frame count and
+    writes the rest (each shard is written atomically, so a shard on disk is whole).
+    ``dataset.json`` is written last. ``progress(k)`` follows frames made or found.
+    """
+    if shard_size < 1:
+        raise ValueError(f"shard size must be >= 1, got {shard_size}")
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    recipe = json.loads(json.dumps(recipe))  # as it reads back from the file
+    recipe_path = out / recipe_file
+    if recipe_path.is_file():
+        try:
+            previous = json.loads(recipe_path.read_text())
+        except (json.JSONDecodeError, UnicodeDecodeError):
+            previous = None
+        if previous != recipe:
+            raise ShardError(
+                f"{out}: holds a data set made with other settings ({recipe_file}); "
+                f"choose another --out or delete the directory"
+            )
+    else:
+        atomic_write_bytes(recipe_path, (json.dumps(recipe, indent=2) + "\n").encode())
+    shards: list[tuple[str, int]] = []
+    for k, start in enumerate(range(0, total, shard_size)):
+        count = min(shard_size, total - start)
+        name = f"shard-{k:05d}.npz"
+        path = out / name
+        if path.is_file():
+            try:
+                if len(read_shard(path)) == count:
+                    shards.append((name, count))
+                    if progress:
+                        progress(count)
+                    continue
+            except ShardError:
+                pass  # corrupt or partial: write it again
+        batch = []
+        for frame in make_frames(start, count):
+            batch.append(frame)
+            if progress:
+                progress(1)
+        write_shard(path, batch)
+        shards.append((name, count))
+    write_dataset_index(out, shards, camera, info)
+    return ShardDataset(out)

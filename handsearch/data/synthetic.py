@@ -19,11 +19,9 @@ sensor model.
 
 from __future__ import annotations
 
-import json
 import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from pathlib import Path
 from typing import TYPE_CHECKING
 
 import numpy as np
@@ -32,14 +30,7 @@ from scipy.spatial.transform import Rotation
 
 from handsearch.camera import Camera
 from handsearch.data.frame import Frame
-from handsearch.data.shards import (
-    ShardDataset,
-    ShardError,
-    atomic_write_bytes,
-    read_shard,
-    write_dataset_index,
-    write_shard,
-)
+from handsearch.data.shards import ShardDataset, write_resumable
 from handsearch.hand.kinematics import forward_kinematics, sample_articulations
 from handsearch.hand.shape import HandShape
 from handsearch.hand.spheres import build_spheres
@@ -251,10 +242,6 @@ def synthesize(
     """
     if frames < 1:
         raise ValueError(f"--frames must be >= 1, got {frames}")
-    if shard_size < 1:
-        raise ValueError(f"shard size must be >= 1, got {shard_size}")
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
     info = {
         "generator": "handsearch synthetic",
         "view": config.view,
@@ -273,39 +260,8 @@ def synthesize(
     if config.poses is not None:
         info["poses"] = config.poses.describe()
         info["poses_fraction"] = config.poses_fraction
-    recipe = out / _RECIPE_FILE
-    if recipe.is_file():
-        try:
-            previous = json.loads(recipe.read_text())
-        except (json.JSONDecodeError, UnicodeDecodeError):
-            previous = None
-        if previous != json.loads(json.dumps(info)):
-            raise ShardError(
-                f"{out}: holds a synthetic set made with other settings ({recipe.name}); "
-                f"choose another --out or delete the directory"
-            )
-    else:
-        atomic_write_bytes(recipe, (json.dumps(info, indent=2) + "\n").encode())
-    shards: list[tuple[str, int]] = []
-    for k, start in enumerate(range(0, frames, shard_size)):
-        count = min(shard_size, frames - start)
-        name = f"shard-{k:05d}.npz"
-        path = out / name
-        if path.is_file():
-            try:
-                if len(read_shard(path)) == count:
-                    shards.append((name, count))
-                    if progress:
-                        progress(count)
-                    continue
-            except ShardError:
-                pass  # corrupt or partial: regenerate it
-        batch = []
-        for frame in generate_frames(count, config, seed, start):
-            batch.append(frame)
-            if progress:
-                progress(1)
-        write_shard(path, batch)
-        shards.append((name, count))
-    write_dataset_index(out, shards, config.camera, info)
-    return ShardDataset(out)
+    return write_resumable(
+        out_dir, frames, lambda start, count: generate_frames(count, config, seed, start),
+        recipe=info, recipe_file=_RECIPE_FILE, camera=config.camera, info=info,
+        shard_size=shard_size, progress=progress,
+    )  # fmt: skip
