@@ -144,3 +144,14 @@ def test_bad_inputs(frames):
     far = Frame(np.where(frame.depth > 0, 5000.0, 0.0).astype(np.float32), frame.camera)
     with pytest.raises(ValueError, match="cube"):
         Observation.from_frame(far, crop=SilverEnergy(frame).crop)
+
+
+@pytest.mark.parametrize("space", ["crop", "sensor"])
+def test_silver_from_crop_coordinates_equals_silver_of_mm(frames, space):
+    rng = np.random.default_rng(4)
+    frame = frames[4]
+    silver = SilverEnergy(frame, space=space)
+    ids = list(LAYERS[2])
+    joints = frame.joints[ids] + rng.normal(0, 15, (40, 5, 3))
+    uvd_n = silver.crop.xyz_to_crop(joints)
+    np.testing.assert_allclose(silver.from_crop(uvd_n, ids), silver(joints, ids), atol=1e-6)

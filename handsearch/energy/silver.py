@@ -70,39 +70,73 @@ class SilverEnergy:
         """The crop of the frame this energy uses (also in sensor space, for crop coordinates)."""
         return self.observation.crop
 
-    def terms(self, joints: np.ndarray, joint_ids: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
-        """Per-joint background and depth terms ``(P, K)`` each, in mm."""
-        joints = np.asarray(joints, dtype=np.float64)
+    @staticmethod
+    def _check(
+        points: np.ndarray, joint_ids: Sequence[int], what: str
+    ) -> tuple[np.ndarray, np.ndarray]:
+        points = np.asarray(points, dtype=np.float64)
         ids = np.asarray(joint_ids, dtype=np.int64).reshape(-1)
-        if joints.ndim == 2:
-            joints = joints[None]
-        if joints.ndim != 3 or joints.shape[2] != 3 or joints.shape[1] != ids.size:
+        if points.ndim == 2:
+            points = points[None]
+        if points.ndim != 3 or points.shape[2] != 3 or points.shape[1] != ids.size:
             raise ValueError(
-                f"joints must have shape (P, K, 3) with K = {ids.size} joint ids, "
-                f"got {joints.shape}"
+                f"{what} must have shape (P, K, 3) with K = {ids.size} joint ids, "
+                f"got {points.shape}"
             )
         if ids.size and (ids.min() < 0 or ids.max() >= NUM_JOINTS):
             raise ValueError(f"joint ids must be in 0..{NUM_JOINTS - 1}, got {ids.tolist()}")
-        if not np.all(np.isfinite(joints)):
-            raise ValueError("silver energy: joints contain NaN or inf")
-        fx, fy, cx, cy, width, height = self._cam
+        if not np.all(np.isfinite(points)):
+            raise ValueError(f"silver energy: {what} contain NaN or inf")
+        return points, ids
+
+    def terms(self, joints: np.ndarray, joint_ids: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+        """Per-joint background and depth terms ``(P, K)`` each, in mm."""
+        joints, ids = self._check(joints, joint_ids, "joints")
+        fx, fy, cx, cy, _, _ = self._cam
         z = np.maximum(joints[..., 2], 1.0)  # a joint at or behind the camera plane: clamp
         u = fx * joints[..., 0] / z + cx
         v = fy * joints[..., 1] / z + cy
+        return self._terms_at(u, v, joints[..., 2], ids)
+
+    def crop_terms(
+        self, uvd_n: np.ndarray, joint_ids: Sequence[int]
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The terms of joints given in normalised crop uvd ``(P, K, 3)`` of :attr:`crop`.
+
+        In crop space the crop image *is* the observation, so pixels and depth follow
+        from the normalised coordinates directly (no round trip through mm xyz).
+        """
+        if self.observation.space != "crop":
+            return self.terms(self.crop.crop_to_xyz(uvd_n), joint_ids)
+        uvd_n, ids = self._check(uvd_n, joint_ids, "crop coordinates")
+        size, crop = self.crop.size, self.crop
+        u = (uvd_n[..., 0] + 1.0) * (0.5 * size) - 0.5
+        v = (uvd_n[..., 1] + 1.0) * (0.5 * size) - 0.5
+        depth = uvd_n[..., 2] * (crop.cube_mm / 2) + crop.center[2]
+        return self._terms_at(u, v, depth, ids)
+
+    def _terms_at(
+        self, u: np.ndarray, v: np.ndarray, depth: np.ndarray, ids: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Terms of joints at image position ``(u, v)`` (pixels) and depth (mm)."""
+        fx, _, _, _, width, height = self._cam
         iu = np.clip(np.rint(u), 0, width - 1)
         iv = np.clip(np.rint(v), 0, height - 1)
         off = np.hypot(u - iu, v - iv) * (
             (u < -0.5) | (u > width - 0.5) | (v < -0.5) | (v > height - 0.5)
         )
         iu, iv = iu.astype(np.int64), iv.astype(np.int64)
-        background = (self._bg_px[iv, iu] + off) * z / fx
+        background = (self._bg_px[iv, iu] + off) * np.maximum(depth, 1.0) / fx
         surface = self._surface[iv, iu]
         thickness = self.shape.thickness[ids][None, :]
-        front = np.maximum(surface - joints[..., 2], 0.0)
-        behind = np.minimum(
-            np.maximum(joints[..., 2] - surface - thickness, 0.0), self.behind_cap_mm
-        )
+        front = np.maximum(surface - depth, 0.0)
+        behind = np.minimum(np.maximum(depth - surface - thickness, 0.0), self.behind_cap_mm)
         return background, front + behind
+
+    def from_crop(self, uvd_n: np.ndarray, joint_ids: Sequence[int]) -> np.ndarray:
+        """Silver energy ``(P,)`` of partial poses in normalised crop uvd ``(P, K, 3)``."""
+        background, depth = self.crop_terms(uvd_n, joint_ids)
+        return (background + depth).sum(axis=1)
 
     def per_joint(self, joints: np.ndarray, joint_ids: Sequence[int]) -> np.ndarray:
         """``B + D`` per joint ``(P, K)`` in mm."""

@@ -95,7 +95,8 @@ class Gaussian(Proposal):
     def sample(self, m: int, rng: np.random.Generator | int | None) -> np.ndarray:
         m = self._check_m(m)
         rng = np.random.default_rng(rng)
-        noise = rng.standard_normal((*self.batch_shape, m, self.dim))
+        # float32 draws take half the time; the samples themselves are float64
+        noise = rng.standard_normal((*self.batch_shape, m, self.dim), dtype=np.float32)
         return self._mean[..., None, :] + noise * self.std[..., None, :]
 
     def log_prob(self, x: np.ndarray) -> np.ndarray:

@@ -141,7 +141,7 @@ class HSO:
             per_frame = x.reshape(n, chains * p, k, 3)
             out = np.empty((n, chains * p))
             for b in range(n):
-                out[b] = silvers[b](batch.crops[b].crop_to_xyz(per_frame[b]), ids)
+                out[b] = silvers[b].from_crop(per_frame[b], ids)
             return out.reshape(n * chains, p)
 
         flat = samples.reshape(n * chains, m, d)
