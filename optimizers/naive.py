@@ -21,9 +21,6 @@ class Naive(Optimizer):
 
     batched = True
 
-    def __init__(self) -> None:
-        pass
-
     def _setup_batch(
         self, batch: BatchProblem, rng: np.random.Generator, budget: int | None
     ) -> None:

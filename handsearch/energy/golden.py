@@ -37,8 +37,8 @@ _HOLE = -1.0  # observed value of a pixel that is not compared
 
 
 @numba.njit(parallel=True, cache=True, fastmath=False)
-def _golden_kernel(joints, idx, wts, radii, a, b, fx, fy, cx, cy, observed, base, tau, cbuf, zbuf,
-                   boxes, out):  # fmt: skip
+def _golden_kernel(joints, idx, wts, radii, labels, a, b, fx, fy, cx, cy, observed, base, tau,
+                   cbuf, zbuf, boxes, out):  # fmt: skip
     """Build, render and score each hypothesis in a worker's scratch buffers.
 
     Sphere centres are blended from the pose's joints on the fly (``idx``, ``wts``),
@@ -77,7 +77,7 @@ def _golden_kernel(joints, idx, wts, radii, a, b, fx, fy, cx, cy, observed, base
                 for v in range(v_lo, v_hi + 1):
                     for u in range(u_lo, u_hi + 1):
                         zb[v, u] = inf
-                zbuffer_spheres(c, radii, idx[:, 0], a, b, box, zb, None)
+                zbuffer_spheres(c, radii, labels, a, b, box, zb, None)
                 for v in range(v_lo, v_hi + 1):
                     for u in range(u_lo, u_hi + 1):
                         r = zb[v, u]
@@ -121,7 +121,8 @@ class GoldenEnergy:
         self._base = self.tau_mm * float(np.count_nonzero(observed > 0))
         self._rays = pixel_rays(obs.camera)
         self._layout = sparse_layout(forearm=forearm)
-        _, radius_weights, _ = sphere_layout(forearm=forearm)
+        _, radius_weights, labels = sphere_layout(forearm=forearm)
+        self._labels = kernel_array(labels, np.int8)  # unused by the depth-only z-buffer
         self._radii = kernel_array(radius_weights @ (self.shape.thickness / 2), np.float64)
 
     @property
@@ -154,7 +155,7 @@ class GoldenEnergy:
         zbuf = np.empty((workers, h, w), dtype=np.float64)
         boxes = np.empty((workers, idx.shape[0], 4), dtype=np.float64)
         _golden_kernel(
-            poses, idx, wts, self._radii, *self._rays, cam.fx, cam.fy, cam.cx, cam.cy,
+            poses, idx, wts, self._radii, self._labels, *self._rays, cam.fx, cam.fy, cam.cx, cam.cy,
             self._observed, self._base, self.tau_mm, cbuf, zbuf, boxes, out,
         )  # fmt: skip
         return out

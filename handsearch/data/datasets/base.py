@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import io
 import os
+from abc import abstractmethod
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from functools import cached_property
@@ -458,10 +459,9 @@ class DepthDataset(Sequence[Frame]):
         self.source = source
         self.complete = complete
 
-    # subclasses implement this
+    @abstractmethod
     def read_depth(self, index: int) -> np.ndarray:
-        """The depth image ``(H, W)`` float32 mm of frame ``index``."""
-        raise NotImplementedError
+        """The depth image ``(H, W)`` float32 mm of frame ``index`` (each format its own)."""
 
     @property
     def info(self) -> dict[str, Any]:
