@@ -397,6 +397,70 @@ def _cmd_run(args: argparse.Namespace) -> int:
     return 0
 
 
+def _variant_list(text: str) -> list[str]:
+    from handsearch.search.variants import VARIANTS
+
+    if text == "all":
+        return list(VARIANTS)
+    names = [v for v in text.split(",") if v]
+    unknown = [v for v in names if v not in VARIANTS]
+    if unknown or not names:
+        raise argparse.ArgumentTypeError(
+            f"unknown variant {(unknown or [text])[0]!r}; known variants: {', '.join(VARIANTS)}"
+        )
+    return names
+
+
+def _int_list(text: str) -> list[int]:
+    try:
+        values = [int(v) for v in text.split(",") if v]
+    except ValueError:
+        values = []
+    if not values or min(values) < 1:
+        raise argparse.ArgumentTypeError(f"expected positive integers like 1,30,150, got {text!r}")
+    return values
+
+
+def _cmd_grid(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from handsearch.report.grid import write_grid_report
+    from handsearch.search.grid import grid_cells, run_grid
+    from handsearch.search.run import load_frames
+
+    cells = grid_cells(args.variants, chains=args.N, samples=args.M, sweep=not args.no_sweep,
+                       sweep_m=args.sweep_M, sweep_n=args.sweep_N)  # fmt: skip
+    available = len(load_frames(args.data, args.frames))
+    if args.frames > available:
+        raise UsageError(f"handsearch grid: --frames {args.frames} is larger than the "
+                         f"{available} frames of {args.data}")  # fmt: skip
+    out = Path(args.out)
+    print(f"grid: {len(cells)} cells on {args.frames} frames of {args.data} -> {out}",
+          file=sys.stderr)  # fmt: skip
+
+    def bar(cell):
+        handle = tqdm(total=args.frames, desc=cell.key, unit="frame", leave=False,
+                      disable=args.quiet, file=sys.stderr)  # fmt: skip
+        bars.append(handle)
+        return handle.update
+
+    def done(result, reused):
+        while bars:
+            bars.pop().close()
+        m = result.metrics
+        tag = "kept" if reused else "ran "
+        print(f"  {tag} {result.cell.key:<24} {m['mean_error_mm']:6.1f} mm  "
+              f"{m['ms_per_frame']:7.1f} ms/frame", file=sys.stderr)  # fmt: skip
+
+    bars: list = []
+    results = run_grid(cells, args.data, args.frames, out, seed=args.seed, jobs=args.jobs,
+                       on_cell=done, progress=bar)  # fmt: skip
+    files = write_grid_report(results, out, args.data)
+    print((out / "report.md").read_text())
+    print(f"wrote {', '.join(str(f) for f in files)}")
+    return 0
+
+
 # --- parser -------------------------------------------------------------------------
 def build_parser() -> argparse.ArgumentParser:
     """The full argument parser of the ``handsearch`` command."""
@@ -673,6 +737,34 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", default="runs/run", metavar="DIR", help="output directory")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     run.set_defaults(func=_cmd_run)
+
+    grid = jobs.add_parser(
+        "grid", help="run the Chapter 5 grid of variants, resumably", formatter_class=fmt,
+        description="Run every variant of Table 5.1 (and the extensions) on the same frames, "
+                    "plus a sweep over M and N for naive HSO with each regressor (Figs. "
+                    "5.9/5.10). Finished cells are kept in OUT/cells and skipped when the "
+                    "grid is run again with the same data, frames and seed. Writes "
+                    "OUT/grid.csv, OUT/report.md and the figures.",
+    )  # fmt: skip
+    grid.add_argument("--variants", type=_variant_list, default="all", metavar="V1,V2,...",
+                      help="comma-separated variants to run, or all")  # fmt: skip
+    grid.add_argument("--data", default="synthetic:third",
+                      help="data spec (synthetic[:view]: the built-in test set)")  # fmt: skip
+    grid.add_argument("--frames", type=_positive_int, default=100, help="frames K per cell")
+    grid.add_argument("--N", type=_positive_int, default=100, help="chains of the table's cells")
+    grid.add_argument("--M", type=_positive_int, default=150,
+                      help="samples per layer and chain of the table's cells")  # fmt: skip
+    grid.add_argument("--no-sweep", action="store_true", help="skip the M x N sweep")
+    grid.add_argument("--sweep-M", type=_int_list, default=[1, 30, 150], metavar="M1,M2,...",
+                      help="M values of the sweep")  # fmt: skip
+    grid.add_argument("--sweep-N", type=_int_list, default=[1, 3, 10, 30, 100],
+                      metavar="N1,N2,...", help="N values of the sweep")  # fmt: skip
+    grid.add_argument("--jobs", type=_positive_int, default=1,
+                      help="worker processes, frames split between them")  # fmt: skip
+    grid.add_argument("--seed", type=_nonnegative_int, default=0, help="random seed")
+    grid.add_argument("--out", default="runs/grid", metavar="DIR", help="output directory")
+    grid.add_argument("--quiet", action="store_true", help="no progress bars")
+    grid.set_defaults(func=_cmd_grid)
     return parser
 
 

@@ -1,0 +1,253 @@
+"""The Chapter 5 grid: every variant (and an M × N sweep) on the same frames, resumable.
+
+A *cell* is one pipeline configuration — a named variant of Table 5.1 at its N and
+M, or a sweep point ``HS_CO_N@N10,M30`` of Figs. 5.9/5.10. Each finished cell is
+written to ``OUT/cells/<key>.json`` (its metrics and configuration) and
+``OUT/cells/<key>.npz`` (per-frame joint errors and times), atomically; a rerun with
+the same data, frames and seed skips it, so an interrupted grid continues where it
+stopped. Frames are split over ``jobs`` worker processes (each with
+``cores / jobs`` threads). Every batch of frames draws from its own seeded
+generator, so results do not depend on ``jobs``.
+
+``ms_per_frame`` is the time one worker spends on a frame (batch time over its
+frames); ``fps`` is the grid's throughput over all workers.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import time
+from collections.abc import Callable, Sequence
+from concurrent.futures import ProcessPoolExecutor
+from dataclasses import asdict, dataclass
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from handsearch.data.shards import atomic_write_bytes
+from handsearch.hand.skeleton import LAYERS
+from handsearch.search.variants import VARIANTS, build
+
+__all__ = [
+    "SWEEP_M",
+    "SWEEP_N",
+    "Cell",
+    "GridResult",
+    "grid_cells",
+    "load_cell",
+    "run_cell",
+    "run_grid",
+]
+
+#: The sweep of Figs. 5.9/5.10: naive HSO with each regressor at every M × N.
+SWEEP_VARIANTS = ("HS_FO_N", "HS_CO_N")
+SWEEP_M = (1, 30, 150)
+SWEEP_N = (1, 3, 10, 30, 100)
+BATCH = 4  # frames per pipeline call, and the unit of seeding
+
+
+@dataclass(frozen=True)
+class Cell:
+    """One configuration of the grid: a variant at N chains and M samples."""
+
+    variant: str
+    chains: int = 100
+    samples: int = 150
+    sweep: bool = False
+
+    @property
+    def key(self) -> str:
+        """File-safe name: the variant, plus ``@N..,M..`` for sweep points."""
+        return f"{self.variant}@N{self.chains},M{self.samples}" if self.sweep else self.variant
+
+
+def grid_cells(
+    variants: Sequence[str] | None = None,
+    *,
+    chains: int = 100,
+    samples: int = 150,
+    sweep: bool = True,
+    sweep_m: Sequence[int] = SWEEP_M,
+    sweep_n: Sequence[int] = SWEEP_N,
+) -> list[Cell]:
+    """The cells of a grid: each variant at (N, M), then the sweep points (if ``sweep``)."""
+    names = list(VARIANTS) if variants is None else list(variants)
+    unknown = [v for v in names if v not in VARIANTS]
+    if unknown:
+        raise ValueError(f"unknown variant {unknown[0]!r}; known variants: {', '.join(VARIANTS)}")
+    cells = [Cell(v, chains, samples) for v in names]
+    if sweep:
+        cells += [Cell(v, n, m, sweep=True) for v in SWEEP_VARIANTS for m in sweep_m
+                  for n in sweep_n]  # fmt: skip
+    return cells
+
+
+@dataclass
+class GridResult:
+    """A finished cell: its metrics (the ``metrics.json`` contract) and per-frame arrays."""
+
+    cell: Cell
+    metrics: dict[str, Any]
+    errors: np.ndarray  # (frames, 21) mm
+    seconds: np.ndarray  # (frames,) worker seconds per frame
+
+
+# --- workers ----------------------------------------------------------------------------
+_WORKER: dict[str, Any] = {}
+
+
+def _init_worker(threads: int) -> None:
+    """Give each worker its share of the cores (torch and Numba both spin otherwise)."""
+    import numba
+    import torch
+
+    torch.set_num_threads(threads)
+    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+
+
+def _estimate_batches(
+    cell: Cell, data: str, count: int, seed: int, starts: Sequence[int]
+) -> list[tuple[int, np.ndarray, float]]:
+    """Poses of the frames of each batch starting at ``starts``: (start, poses, seconds)."""
+    from handsearch.search.run import load_frames
+
+    key = (cell, data, count)
+    if _WORKER.get("key") != key:
+        pipeline, _ = build(cell.variant, chains=cell.chains, samples=cell.samples)
+        _WORKER.update(key=key, pipeline=pipeline, frames=load_frames(data, count))
+    pipeline, frames = _WORKER["pipeline"], _WORKER["frames"]
+    out = []
+    for start in starts:
+        chunk = [frames[i] for i in range(start, min(count, start + BATCH))]
+        rng = np.random.default_rng([seed, start])
+        t0 = time.perf_counter()
+        estimates = pipeline.estimate(chunk, rng)
+        out.append((start, np.stack([e.pose for e in estimates]), time.perf_counter() - t0))
+    return out
+
+
+# --- cells ------------------------------------------------------------------------------
+def _config(cell: Cell, data: str, frames: int, seed: int) -> dict[str, Any]:
+    spec = VARIANTS[cell.variant]
+    return {"data": data, "frames": frames, "seed": seed, "regressor": spec.regressor,
+            "optimizer": spec.optimizer, "N": cell.chains, "M": cell.samples,
+            "cell": asdict(cell)}  # fmt: skip
+
+
+def load_cell(directory: str | Path, cell: Cell, config: dict[str, Any]) -> GridResult | None:
+    """A finished cell from ``directory/cells`` if it was run with this configuration."""
+    base = Path(directory) / "cells" / cell.key
+    try:
+        metrics = json.loads(base.with_suffix(".json").read_text())
+        with np.load(base.with_suffix(".npz"), allow_pickle=False) as arrays:
+            errors, seconds = arrays["errors"], arrays["seconds"]
+    except (OSError, ValueError, KeyError):
+        return None  # missing, partial or corrupt: run it again
+    if metrics.get("config") != config or errors.shape != (config["frames"], 21):
+        return None
+    return GridResult(cell, metrics, errors, seconds)
+
+
+def _save_cell(directory: Path, result: GridResult) -> None:
+    base = directory / "cells" / result.cell.key
+    base.parent.mkdir(parents=True, exist_ok=True)
+    buffer = io.BytesIO()
+    np.savez(buffer, errors=result.errors, seconds=result.seconds)
+    atomic_write_bytes(base.with_suffix(".npz"), buffer.getvalue())
+    # the JSON last: its presence marks the cell finished
+    text = json.dumps(result.metrics, indent=2) + "\n"
+    atomic_write_bytes(base.with_suffix(".json"), text.encode())
+
+
+def run_cell(
+    cell: Cell,
+    data: str,
+    frames: Sequence[Any],
+    count: int,
+    *,
+    seed: int = 0,
+    pool: ProcessPoolExecutor | None = None,
+    jobs: int = 1,
+    progress: Callable[[int], None] | None = None,
+) -> GridResult:
+    """Run one cell on the first ``count`` frames (split over ``pool``'s workers if given)."""
+    from handsearch.search.hso import Estimate
+    from handsearch.search.run import summarize_run
+
+    starts = list(range(0, count, BATCH))
+    chunks = [starts[i::jobs] for i in range(jobs)] if pool else [[s] for s in starts]
+    chunks = [c for c in chunks if c]
+    wall = time.perf_counter()
+    if pool is None:
+        parts = (_estimate_batches(cell, data, count, seed, c) for c in chunks)
+    else:
+        futures = [pool.submit(_estimate_batches, cell, data, count, seed, c) for c in chunks]
+        parts = (f.result() for f in futures)
+    done = []
+    for part in parts:
+        done.extend(part)
+        if progress:
+            progress(sum(len(p) for _, p, _ in part))
+    wall = time.perf_counter() - wall
+    done.sort(key=lambda b: b[0])
+    poses = np.concatenate([p for _, p, _ in done])
+    seconds = np.concatenate([np.full(len(p), t / len(p)) for _, p, t in done])
+    estimates = [Estimate(p, p[None], np.full((1, 4), np.nan), np.full(1, np.nan), 0,
+                          {"total": float(t)}) for p, t in zip(poses, seconds)]  # fmt: skip
+    metrics = summarize_run(frames, estimates, wall, VARIANTS[cell.variant],
+                            _config(cell, data, count, seed))  # fmt: skip
+    metrics.update(key=cell.key, jobs=jobs, ms_per_frame=1000 * float(seconds.mean()))
+    metrics.pop("ms_per_frame_by_stage", None)
+    truth = np.stack([frames[i].joints for i in range(count)]).astype(np.float64)
+    return GridResult(cell, metrics, np.linalg.norm(poses - truth, axis=-1), seconds)
+
+
+def run_grid(
+    cells: Sequence[Cell],
+    data: str,
+    count: int,
+    out: str | Path,
+    *,
+    seed: int = 0,
+    jobs: int = 1,
+    on_cell: Callable[[GridResult, bool], None] | None = None,
+    progress: Callable[[Cell], Callable[[int], None] | None] | None = None,
+) -> list[GridResult]:
+    """Run (or reuse) every cell; ``on_cell(result, reused)`` after each."""
+    from handsearch.search.run import load_frames
+
+    out = Path(out)
+    frames = load_frames(data, count)
+    if count > len(frames):
+        raise ValueError(f"--frames {count} is larger than the {len(frames)} frames of {data}")
+    results: list[GridResult] = []
+    pool = None
+    try:
+        for cell in cells:
+            config = _config(cell, data, count, seed)
+            result = load_cell(out, cell, config)
+            reused = result is not None
+            if result is None:
+                if jobs > 1 and pool is None:
+                    threads = max(1, (os.cpu_count() or 1) // jobs)
+                    pool = ProcessPoolExecutor(jobs, get_context("spawn"), _init_worker, (threads,))
+                bar = progress(cell) if progress else None
+                result = run_cell(cell, data, frames, count, seed=seed, pool=pool, jobs=jobs,
+                                  progress=bar)  # fmt: skip
+                _save_cell(out, result)
+            results.append(result)
+            if on_cell:
+                on_cell(result, reused)
+    finally:
+        if pool is not None:
+            pool.shutdown(cancel_futures=True)
+    return results
+
+
+def layer_errors(result: GridResult) -> list[float]:
+    """Mean error per layer (mm) of a finished cell."""
+    return [float(result.errors[:, list(ids)].mean()) for ids in LAYERS]

@@ -1,0 +1,94 @@
+import csv
+import json
+
+import numpy as np
+import pytest
+
+from handsearch.cli import main
+from handsearch.regressors.zoo import default_model_path
+from handsearch.search.grid import Cell, grid_cells, run_grid
+
+pytestmark = pytest.mark.skipif(not default_model_path("forest").is_file(),
+                                reason="no shipped forest model")  # fmt: skip
+
+
+@pytest.fixture(autouse=True)
+def cache(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("HANDSEARCH_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
+
+
+def small(sweep=True):
+    return grid_cells(["HierForest", "HS_FO_N", "HS_FO_P"], chains=3, samples=6, sweep=sweep,
+                      sweep_m=(1, 4), sweep_n=(1, 3))  # fmt: skip
+
+
+def test_cells_are_the_variants_then_the_sweep():
+    cells = small()
+    assert [c.key for c in cells[:3]] == ["HierForest", "HS_FO_N", "HS_FO_P"]
+    assert "HS_CO_N@N3,M4" in [c.key for c in cells]
+    assert len(cells) == 3 + 2 * 2 * 2
+    with pytest.raises(ValueError, match="unknown variant 'HS_XX'"):
+        grid_cells(["HS_XX"])
+
+
+def test_grid_writes_table_report_and_figures_and_resumes(tmp_path):
+    cells = [c for c in small() if not c.variant.startswith("HS_CO")]
+    seen = []
+    results = run_grid(cells, "synthetic:third", 5, tmp_path, on_cell=lambda r, k: seen.append(k))
+    assert seen == [False] * len(cells)
+    for r in results:
+        assert r.errors.shape == (5, 21) and np.all(np.isfinite(r.errors))
+        assert r.metrics["frames"] == 5 and r.metrics["key"] == r.cell.key
+    from handsearch.report.grid import write_grid_report
+
+    files = write_grid_report(results, tmp_path, "synthetic:third")
+    names = {f.name for f in files}
+    assert {"grid.csv", "report.md", "fig5_1_success.png", "fig5_2_layers.png",
+            "fig5_9_time.png", "fig5_10_mn.png"} <= names  # fmt: skip
+    rows = list(csv.DictReader((tmp_path / "grid.csv").open()))
+    assert [r["method"] for r in rows] == [c.key for c in cells]
+    hier = rows[0]
+    assert hier["sampling"] == "no" and hier["optimizer"] == "-"
+    expected = float(results[0].errors.mean())
+    assert float(hier["mean_mm"]) == pytest.approx(expected, abs=0.01)
+    report = (tmp_path / "report.md").read_text()
+    assert "| HS_FO_P |" in report and "HS_FO_N " in report  # the table and a checked claim
+
+    # a second run keeps every finished cell; a corrupt cell runs again
+    (tmp_path / "cells" / "HS_FO_N.json").write_text("{ truncated")
+    seen.clear()
+    again = run_grid(cells, "synthetic:third", 5, tmp_path, on_cell=lambda r, k: seen.append(k))
+    assert seen == [True, False] + [True] * (len(cells) - 2)
+    np.testing.assert_array_equal(again[1].errors, results[1].errors)  # seeded per batch
+    # another frame count is another experiment: nothing is kept
+    seen.clear()
+    run_grid(cells[:1], "synthetic:third", 4, tmp_path, on_cell=lambda r, k: seen.append(k))
+    assert seen == [False]
+
+
+def test_results_do_not_depend_on_the_number_of_workers(tmp_path):
+    cell = [Cell("HS_FO_P", chains=3, samples=6)]
+    one = run_grid(cell, "synthetic:third", 8, tmp_path / "one")[0]
+    two = run_grid(cell, "synthetic:third", 8, tmp_path / "two", jobs=2)[0]
+    np.testing.assert_allclose(two.errors, one.errors, atol=1e-9)
+    assert two.metrics["jobs"] == 2
+
+
+def test_cli_grid_runs_and_rejects_bad_input(tmp_path, capsys):
+    out = tmp_path / "grid"
+    code = main(["grid", "--variants", "HierForest,HS_FO_N", "--frames", "4", "--N", "2",
+                 "--M", "4", "--no-sweep", "--out", str(out), "--quiet"])  # fmt: skip
+    assert code == 0
+    assert "| HierForest |" in capsys.readouterr().out
+    metrics = json.loads((out / "cells" / "HS_FO_N.json").read_text())
+    assert metrics["config"]["N"] == 2 and metrics["config"]["M"] == 4
+
+    assert main(["grid", "--variants", "HS_NOPE", "--out", str(out)]) == 2
+    assert "unknown variant 'HS_NOPE'" in capsys.readouterr().err
+    assert main(["grid", "--sweep-M", "0,3", "--out", str(out)]) == 2
+    data = tmp_path / "tiny"
+    assert main(["data", "synth", "--frames", "3", "--out", str(data), "--quiet"]) == 0
+    capsys.readouterr()
+    code = main(["grid", "--data", str(data), "--frames", "5", "--no-sweep", "--out", str(out)])
+    assert code == 2
+    assert "larger than the 3 frames" in capsys.readouterr().err
