@@ -1,15 +1,21 @@
 import numpy as np
 import pytest
 import torch
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from handsearch.data.synthetic import SyntheticConfig, generate_frames
 from handsearch.hand import LAYERS
 from handsearch.regressors import Context, CropBatch
-from handsearch.regressors.cnn import HierCNN, HolisticCNN
+from handsearch.regressors.cnn import PATCH, SCALES, HierCNN, HolisticCNN
+from handsearch.regressors.patch_sampler import sample_rotated_patches
 from handsearch.regressors.training import TrainConfig, train_cnn
-from handsearch.regressors.transforms import from_patch, sample_patches, to_patch
+from handsearch.regressors.transforms import (
+    from_patch,
+    sample_multiscale,
+    sample_patches,
+    to_patch,
+)
 from handsearch.regressors.zoo import load_regressor, make_regressor
 
 torch.set_num_threads(2)
@@ -46,6 +52,23 @@ def test_patches_look_where_they_are_told():
                        0.25, 16)  # fmt: skip
     column = p[0, 0, :, 8]  # the patch's vertical centre line
     assert column[:8].min() < 0 and column[8:].min() > 0  # the bar is in the upper half
+
+
+@settings(max_examples=25, deadline=None)
+@given(seed=st.integers(0, 2**31 - 1), frames=st.integers(1, 3), per=st.integers(1, 40))
+def test_numba_patch_sampler_equals_grid_sample(seed, frames, per):
+    rng = np.random.default_rng(seed)
+    images = torch.from_numpy(rng.uniform(-1, 1, (frames, 1, 64, 64)).astype(np.float32))
+    n = frames * per
+    index = torch.arange(frames).repeat_interleave(per)
+    centre = torch.from_numpy(rng.uniform(-1.3, 1.3, (n, 2)).astype(np.float32))
+    theta = torch.from_numpy(rng.uniform(-np.pi, np.pi, n).astype(np.float32))
+    b = float(rng.uniform(0.05, 0.5))
+    torch_path = sample_multiscale(images, index, centre, theta, b, SCALES, PATCH).numpy()
+    numba_path = sample_rotated_patches(images[:, 0].numpy(), index.numpy(), centre.numpy(),
+                                        theta.numpy(), np.multiply(b, SCALES), PATCH)  # fmt: skip
+    # torch builds its sampling grid in float32; the kernel in float64
+    np.testing.assert_allclose(numba_path, torch_path, atol=1e-4)
 
 
 @pytest.mark.parametrize("cls", [HolisticCNN, HierCNN])

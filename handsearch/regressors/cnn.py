@@ -36,6 +36,7 @@ from torch import nn
 from handsearch.hand.skeleton import FINGERS, LAYERS, NUM_JOINTS
 from handsearch.regressors.base import Context, Regressor, check_model_header
 from handsearch.regressors.inputs import CropBatch, in_plane_angle
+from handsearch.regressors.patch_sampler import sample_rotated_patches
 from handsearch.regressors.proposals import Gaussian, Proposal
 from handsearch.regressors.transforms import from_patch, sample_multiscale, sample_patches
 
@@ -156,7 +157,13 @@ class HierNet(nn.Module):
     ) -> torch.Tensor:  # fmt: skip
         """Child joints ``(n, 3)`` from parents ``(n, 3)`` of images ``x[index]``."""
         b = self.b[layer - 1]
-        patches = sample_multiscale(x, index, parent[:, :2], theta, b, SCALES, PATCH)
+        if torch.is_grad_enabled():
+            patches = sample_multiscale(x, index, parent[:, :2], theta, b, SCALES, PATCH)
+        else:  # inference: the same patches from the Numba kernel, twice as fast (measured)
+            patches = torch.from_numpy(sample_rotated_patches(
+                x[:, 0].numpy(), index.numpy(), parent[:, :2].numpy(), theta.numpy(),
+                np.multiply(b, SCALES), PATCH,
+            ))  # fmt: skip
         offset = self.fingers[layer - 1](patches, finger)
         return from_patch(offset, parent, theta, b)
 
