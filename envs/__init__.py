@@ -2,11 +2,18 @@
 
 from gymnasium.envs.registration import register
 from handsearch.envs.hierarchical_pose import HierarchicalPoseEnv
+from handsearch.envs.pose_refine import PoseRefineEnv
 
-__all__ = ["HierarchicalPoseEnv"]
+__all__ = ["HierarchicalPoseEnv", "PoseRefineEnv"]
 
 register(
     id="handsearch/HierarchicalPose-v0",
     entry_point="handsearch.envs.hierarchical_pose:HierarchicalPoseEnv",
     max_episode_steps=4,
+)
+
+register(
+    id="handsearch/PoseRefine-v0",
+    entry_point="handsearch.envs.pose_refine:PoseRefineEnv",
+    max_episode_steps=10,
 )

@@ -1,0 +1,453 @@
+"""`handsearch/PoseRefine-v0`: refine a regressor's full-pose estimate against the golden energy."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass
+from typing import Any, ClassVar
+
+import gymnasium as gym
+import numba
+import numpy as np
+from gymnasium import spaces
+from scipy.spatial.transform import Rotation
+
+from handsearch.camera import Camera, Crop
+from handsearch.data.frame import Frame
+from handsearch.energy import GoldenEnergy
+from handsearch.hand.kinematics import NUM_PARAMS, forward_kinematics, joint_limits
+from handsearch.hand.shape import HandShape
+from handsearch.hand.skeleton import LAYERS, NUM_JOINTS
+from handsearch.regressors.base import Context
+from handsearch.regressors.inputs import CropBatch
+from handsearch.regressors.zoo import load_regressor
+from handsearch.render import render_poses
+
+__all__ = ["ACTION_SPACES", "PoseRefineEnv", "RefineSetup", "RefineSource"]
+
+ACTION_SPACES = ("params", "joints")
+CROP_SIZE = 64  # the crop every regressor and energy works in (DESIGN.md)
+CUBE_MM = 250.0
+HALF_CUBE = CUBE_MM / 2
+
+
+# --- pieces the single and the vector environment share ---------------------------------
+@contextmanager
+def single_thread() -> Iterator[None]:
+    """Run Numba kernels on one thread inside the block.
+
+    The environments score one hypothesis per frame and call: a parallel launch cannot
+    use a second worker then, and on a busy 2-core machine it waits for one (measured:
+    4-8 ms per golden-energy call instead of 0.02 ms). RL runs one environment per
+    process anyway.
+    """
+    before = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(before)
+
+
+@dataclass
+class RefineSetup:
+    """What an episode on one frame needs; computed once per frame and cached.
+
+    ``crop`` and ``image`` the frame's crop and its normalised depth ``(64, 64)``,
+    ``camera`` the camera whose image is the crop (for rendering); ``golden`` the
+    golden energy with the fitted hand shape ``shape``; ``scale`` the uniform scale of
+    the default hand fitted to the estimate; ``params`` ``(26,)`` the fit
+    (the starting pose of ``action_space="params"``); ``joints`` ``(21, 3)`` mm the
+    regressor's estimate (the start of ``"joints"``); ``truth`` the labelled joints.
+    """
+
+    crop: Crop
+    image: np.ndarray
+    camera: Camera
+    golden: GoldenEnergy
+    shape: HandShape
+    scale: float
+    params: np.ndarray
+    joints: np.ndarray
+    truth: np.ndarray | None
+
+
+class RefineSource:
+    """Frames of a data spec, a regressor, and the cached per-frame starting points.
+
+    The starting point is the regressor's deterministic hierarchical estimate (layer
+    by layer the proposal's mean, as ``HSO(regressor, optimizer=None)``), and the
+    26-DoF model fitted to it by :func:`handsearch.data.pose_bank.fit_labels` on the
+    default hand with a fitted uniform scale.
+    """
+
+    def __init__(self, data: str, frames: int, regressor: str) -> None:
+        if frames < 1:
+            raise ValueError(f"frames must be >= 1, got {frames}")
+        from handsearch.search.run import load_frames
+
+        self.frames = load_frames(data, frames)
+        self.count = min(frames, len(self.frames))
+        self.regressor = load_regressor(regressor)
+        self._cache: dict[int, RefineSetup] = {}
+
+    def setups(self, indices: Sequence[int]) -> list[RefineSetup]:
+        """The setup of each frame index; the missing ones in one regressor batch."""
+        missing = sorted({int(i) for i in indices} - self._cache.keys())
+        if missing:
+            frames = [self.frames[i] for i in missing]
+            with single_thread():
+                for i, setup in zip(missing, self._prepare(frames)):
+                    self._cache[i] = setup
+        return [self._cache[int(i)] for i in indices]
+
+    def _prepare(self, frames: list[Frame]) -> list[RefineSetup]:
+        from handsearch.data.datasets.bighand import BIGHAND_JOINTS  # our 21 joints, identity
+        from handsearch.data.pose_bank import fit_labels
+
+        batch = CropBatch.from_frames(frames, cube_mm=CUBE_MM, size=CROP_SIZE)
+        n = len(frames)
+        fixed = np.zeros((n, 1, NUM_JOINTS, 3))
+        for layer, ids in enumerate(LAYERS):
+            proposal = self.regressor.propose(batch, Context(layer, fixed))
+            fixed[:, :, list(ids)] = np.asarray(proposal.mean).reshape(n, 1, len(ids), 3)
+        estimates = batch.to_xyz(fixed)[:, 0]  # (n, 21, 3) mm
+        out = []
+        for b, frame in enumerate(frames):
+            fit = fit_labels(estimates[b][None], BIGHAND_JOINTS, skeleton=HandShape.default(),
+                             warm_start=False)  # fmt: skip
+            scale = float(fit.scale[0])
+            shape = HandShape.default().scaled(scale)
+            crop = batch.crops[b]
+            params = fit.params[0].copy()
+            params[:3] = Rotation.from_rotvec(params[:3]).as_rotvec()  # norm <= pi
+            params[3:6] = np.clip(params[3:6], crop.center - HALF_CUBE, crop.center + HALF_CUBE)
+            joints = clip_to_crop(estimates[b], crop)
+            out.append(
+                RefineSetup(
+                    crop=crop,
+                    image=batch.images[b].astype(np.float32),
+                    camera=crop.crop_camera,
+                    golden=GoldenEnergy(frame, crop=crop, shape=shape),
+                    shape=shape,
+                    scale=scale,
+                    params=params,
+                    joints=joints,
+                    truth=None if frame.joints is None else frame.joints.astype(np.float64),
+                )
+            )
+        return out
+
+
+def pose_joints(params: np.ndarray, scale: np.ndarray) -> np.ndarray:
+    """Joints ``(B, 21, 3)`` mm of parameters ``(B, 26)`` on the default hand scaled by ``(B,)``.
+
+    The same as :func:`forward_kinematics` with ``HandShape.default().scaled(s)``
+    (every length scales about the wrist), but one call for copies of any scale.
+    """
+    joints = forward_kinematics(params)
+    wrist = params[:, None, 3:6]
+    return wrist + np.asarray(scale, dtype=np.float64)[:, None, None] * (joints - wrist)
+
+
+def param_steps(rotation: float, translation: float, angle: float) -> np.ndarray:
+    """The 26 step sizes: rotation (rad) ×3, translation (mm) ×3, finger angles (rad) ×20."""
+    return np.r_[np.full(3, rotation), np.full(3, translation), np.full(20, angle)]
+
+
+def step_params(
+    params: np.ndarray, action: np.ndarray, steps: np.ndarray, centers: np.ndarray
+) -> np.ndarray:
+    """Parameters ``(B, 26)`` after actions ``(B, 26)`` in [-1, 1] scaled by ``steps``.
+
+    The rotation step turns the hand about the camera's x, y, z axes through the wrist
+    (composed on the left, so its meaning does not depend on the current rotation);
+    the wrist stays in the crop cube around ``centers`` ``(B, 3)``; finger angles stay
+    within the joint limits.
+    """
+    delta = np.clip(action, -1.0, 1.0) * steps
+    out = params + delta
+    turn = Rotation.from_rotvec(delta[:, :3]) * Rotation.from_rotvec(params[:, :3])
+    out[:, :3] = turn.as_rotvec()
+    out[:, 3:6] = np.clip(out[:, 3:6], centers - HALF_CUBE, centers + HALF_CUBE)
+    lower, upper = joint_limits()
+    out[:, 6:] = np.clip(out[:, 6:], lower[6:], upper[6:])
+    return out
+
+
+def clip_to_crop(joints: np.ndarray, crop: Crop) -> np.ndarray:
+    """Joints ``(21, 3)`` mm moved to the nearest point inside the crop box."""
+    uvd = crop.xyz_to_crop(joints)
+    if np.all(np.abs(uvd) <= 1.0):
+        return np.asarray(joints, dtype=np.float64)
+    return crop.crop_to_xyz(np.clip(uvd, -1.0, 1.0))
+
+
+def observed_params(params: np.ndarray, crop: Crop) -> np.ndarray:
+    """The ``params`` observation: translation relative to the crop centre, float32."""
+    out = np.array(params, dtype=np.float64)
+    out[3:6] -= crop.center
+    return out.astype(np.float32)
+
+
+def params_space() -> spaces.Box:
+    """Bounds of the ``params`` observation."""
+    lower, upper = joint_limits()
+    low = np.r_[np.full(3, -np.pi), np.full(3, -HALF_CUBE), lower[6:]]
+    high = np.r_[np.full(3, np.pi), np.full(3, HALF_CUBE), upper[6:]]
+    return spaces.Box(low.astype(np.float32), high.astype(np.float32), (NUM_PARAMS,), np.float32)
+
+
+def rendered_image(joints: np.ndarray, setup: RefineSetup) -> np.ndarray:
+    """The hypothesis ``(21, 3)`` mm rendered in the frame's crop, normalised like the input."""
+    depth, _ = render_poses(joints[None], setup.camera, setup.shape)
+    return setup.crop.normalize_depth(depth[0])
+
+
+def check_options(action_space: str, max_steps: int, reward_scale: float, **steps: float) -> None:
+    """Raise a ValueError naming the option that is wrong."""
+    if action_space not in ACTION_SPACES:
+        raise ValueError(
+            f"unknown action_space {action_space!r}; known: {', '.join(ACTION_SPACES)}"
+        )
+    if int(max_steps) != max_steps or max_steps < 1:
+        raise ValueError(f"max_steps must be an integer >= 1, got {max_steps}")
+    if not np.isfinite(reward_scale):
+        raise ValueError(f"reward_scale must be finite, got {reward_scale}")
+    for name, value in steps.items():
+        if not (np.isfinite(value) and value > 0):
+            raise ValueError(f"{name} must be positive, got {value}")
+
+
+def draw(image: np.ndarray, rendered: np.ndarray, joints_crop: np.ndarray) -> np.ndarray:
+    """An RGB picture: the observed crop with the pose, beside the rendered hypothesis."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    size = image.shape[0]
+    fig, axes = plt.subplots(1, 2, figsize=(6, 3), dpi=80)
+    px = (joints_crop + 1) * size / 2 - 0.5
+    for ax, picture, title in zip(axes, (image, rendered), ("observed", "hypothesis")):
+        ax.imshow(picture, cmap="gray", vmin=-1, vmax=1)
+        ax.scatter(px[:, 0], px[:, 1], s=12, c="yellow")
+        ax.set_xlim(-0.5, size - 0.5)
+        ax.set_ylim(size - 0.5, -0.5)
+        ax.set_title(title, fontsize=9)
+        ax.axis("off")
+    fig.canvas.draw()
+    picture = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    plt.close(fig)
+    return picture
+
+
+# --- the environment ----------------------------------------------------------------------
+class PoseRefineEnv(gym.Env):
+    """
+    ## Description
+
+    One episode is one depth frame and a fixed number of refinement steps. It starts
+    from the regressor's deterministic estimate of the full pose (layer by layer the
+    proposal's mean, as HSO without an optimizer), with the 26-DoF hand model fitted
+    to it (:func:`handsearch.data.pose_bank.fit_labels`, default hand with a fitted
+    uniform scale, kept for the episode). Each step moves the pose a bounded amount;
+    the golden energy (render the sphere model, compare with the input) says whether
+    the move helped. The observation shows the rendered hypothesis next to the
+    observed depth, so a policy can see where they disagree.
+
+    ## Action Space
+
+    ``action_space="params"`` (default): ``Box(-1, 1, (26,), float32)``, a step on the
+    kinematic parameters (:mod:`handsearch.hand.kinematics` order), each number times
+    its step size. Actions outside [-1, 1] are clipped.
+
+    | index | meaning | step size (action 1) |
+    |---|---|---|
+    | 0-2 | turn about the camera's x, y, z axes through the wrist | ``rotation_step`` rad (0.05) |
+    | 3-5 | move the wrist along x, y, z (camera frame) | ``translation_step`` mm (5) |
+    | 6-25 | finger angles: flexion, abduction, PIP, DIP per finger | ``angle_step`` rad (0.1) |
+
+    The wrist stays inside the 250 mm crop cube; finger angles stay within the joint
+    limits.
+
+    ``action_space="joints"``: ``Box(-1, 1, (63,), float32)``, a free step on the 21
+    joint positions (index ``3j + c``: joint ``j``, camera axis ``c`` = x, y, z), each
+    times ``joint_step`` mm (5); joints stay inside the crop box. It starts from the
+    regressor's joints themselves, and nothing keeps the bones at their lengths.
+
+    ## Observation Space
+
+    A ``Dict``:
+
+    | key | space | meaning |
+    |---|---|---|
+    | ``depth`` | ``Box(-1, 1, (64, 64))`` | the normalised observed depth crop (background 1) |
+    | ``rendered`` | ``Box(-1, 1, (64, 64))`` | the current hypothesis rendered in the same crop |
+    | ``joints`` | ``Box(-1, 1, (21, 3))`` | its joints, normalised crop uvd (clipped to the box) |
+    | ``params`` | ``Box(low, high, (26,))`` | its parameters (``"params"`` mode only) |
+    | ``step`` | ``Discrete(max_steps + 1)`` | steps taken so far |
+
+    Boxes are float32. ``params`` hold the rotation vector (rad, within ±π), the wrist
+    relative to the crop centre (mm, within ±125) and the finger angles (rad, within
+    the joint limits).
+
+    ## Rewards
+
+    The decrease of the golden energy (mm) of the hypothesis, previous minus current,
+    times ``reward_scale`` (0.01): positive when a step brings the rendered hand
+    closer to the observed one. The rewards of an episode sum to the total decrease.
+
+    ## Starting State
+
+    A frame drawn with ``self.np_random`` from the data (default: the built-in
+    synthetic third-person test set, cached on first use), or the one given by
+    ``reset(options={"frame": i})``; the pose is the regressor's estimate. The
+    estimate and the fit are made once per frame and kept.
+
+    ## Episode End
+
+    1. Termination: none (refinement has no goal state).
+    2. Truncation: after ``max_steps`` steps (10). ``gym.make`` wraps the registered
+       id in a ``TimeLimit`` of 10 steps, so pass ``max_episode_steps`` with a larger
+       ``max_steps``.
+
+    ## Arguments
+
+    ``data`` (a ``--data`` spec, default ``synthetic:third``), ``frames`` (how many
+    frames of it, 200), ``regressor`` (name of a shipped regressor, ``forest``),
+    ``action_space`` (``params`` or ``joints``), ``max_steps`` (10), ``reward_scale``
+    (0.01), ``rotation_step`` (rad, 0.05), ``translation_step`` (mm, 5.0),
+    ``angle_step`` (rad, 0.1), ``joint_step`` (mm, 5.0), ``render_mode``
+    (``rgb_array`` or None: the observed crop with the pose beside the rendered
+    hypothesis). ``info`` holds ``frame`` (its index), ``golden`` (the golden energy
+    of the hypothesis, mm) and, for analysis only, ``joint_error_mm`` ``(21,)``, the
+    distance of each joint from the ground truth (when the frame has labels).
+
+    ## Examples
+
+    >>> import gymnasium as gym
+    >>> import handsearch.envs
+    >>> env = gym.make("handsearch/PoseRefine-v0")
+    >>> obs, info = env.reset(seed=123)
+    >>> obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 4}
+
+    def __init__(
+        self,
+        data: str = "synthetic:third",
+        frames: int = 200,
+        regressor: str = "forest",
+        action_space: str = "params",
+        max_steps: int = 10,
+        reward_scale: float = 0.01,
+        rotation_step: float = 0.05,
+        translation_step: float = 5.0,
+        angle_step: float = 0.1,
+        joint_step: float = 5.0,
+        render_mode: str | None = None,
+    ) -> None:
+        check_options(action_space, max_steps, reward_scale, rotation_step=rotation_step,
+                      translation_step=translation_step, angle_step=angle_step,
+                      joint_step=joint_step)  # fmt: skip
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"unknown render_mode {render_mode!r}; known: rgb_array")
+        self.source = RefineSource(data, frames, regressor)
+        self.mode, self.max_steps = action_space, int(max_steps)
+        self.reward_scale = float(reward_scale)
+        self.steps = param_steps(rotation_step, translation_step, angle_step)
+        self.joint_step = float(joint_step)
+        self.render_mode = render_mode
+        width = NUM_PARAMS if action_space == "params" else NUM_JOINTS * 3
+        self.action_space = spaces.Box(-1.0, 1.0, (width,), np.float32)
+        image = spaces.Box(-1.0, 1.0, (CROP_SIZE, CROP_SIZE), np.float32)
+        observation = {
+            "depth": image,
+            "rendered": image,
+            "joints": spaces.Box(-1.0, 1.0, (NUM_JOINTS, 3), np.float32),
+        }
+        if action_space == "params":
+            observation["params"] = params_space()
+        observation["step"] = spaces.Discrete(self.max_steps + 1)
+        self.observation_space = spaces.Dict(observation)
+        self._setup: RefineSetup | None = None
+
+    # --- gymnasium API ----------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        index = int(self.np_random.integers(self.source.count))
+        if options and "frame" in options:
+            index = int(options["frame"])
+            if not 0 <= index < self.source.count:
+                raise ValueError(f"options['frame'] must be in 0..{self.source.count - 1}")
+        self._index = index
+        self._setup = setup = self.source.setups([index])[0]
+        self._params = setup.params.copy()
+        self._joints = (
+            pose_joints(self._params[None], [setup.scale])[0]
+            if self.mode == "params"
+            else setup.joints.copy()
+        )
+        self._step = 0
+        with single_thread():
+            self._golden = float(setup.golden(self._joints[None])[0])
+            self._rendered = rendered_image(self._joints, setup)
+        return self._obs(), self._info()
+
+    def step(self, action):
+        if self._setup is None:
+            raise RuntimeError("step() called before reset()")
+        if self._step >= self.max_steps:
+            raise RuntimeError("step() called after the episode was truncated; call reset()")
+        action = np.asarray(action, dtype=np.float64).reshape(-1)
+        if action.shape != self.action_space.shape:
+            raise ValueError(
+                f"action must have shape {self.action_space.shape}, got {action.shape}"
+            )
+        if not np.all(np.isfinite(action)):
+            raise ValueError("action contains NaN or inf")
+        setup = self._setup
+        if self.mode == "params":
+            center = setup.crop.center[None]
+            self._params = step_params(self._params[None], action[None], self.steps, center)[0]
+            self._joints = pose_joints(self._params[None], [setup.scale])[0]
+        else:
+            step = np.clip(action, -1.0, 1.0).reshape(NUM_JOINTS, 3) * self.joint_step
+            moved = self._joints + step
+            self._joints = clip_to_crop(moved, setup.crop)
+        self._step += 1
+        with single_thread():
+            golden = float(setup.golden(self._joints[None])[0])
+            self._rendered = rendered_image(self._joints, setup)
+        reward = (self._golden - golden) * self.reward_scale
+        self._golden = golden
+        truncated = self._step >= self.max_steps
+        return self._obs(), reward, False, truncated, self._info()
+
+    def render(self):
+        if self.render_mode != "rgb_array" or self._setup is None:
+            return None
+        joints = np.clip(self._setup.crop.xyz_to_crop(self._joints), -1.0, 1.0)
+        return draw(self._setup.image, self._rendered, joints)
+
+    # --- helpers ------------------------------------------------------------------------
+    def _obs(self) -> dict[str, Any]:
+        setup = self._setup
+        obs: dict[str, Any] = {
+            "depth": setup.image.copy(),
+            "rendered": self._rendered.copy(),
+            "joints": np.clip(setup.crop.xyz_to_crop(self._joints), -1.0, 1.0).astype(np.float32),
+        }
+        if self.mode == "params":
+            obs["params"] = observed_params(self._params, setup.crop)
+        obs["step"] = self._step
+        return obs
+
+    def _info(self) -> dict[str, Any]:
+        info: dict[str, Any] = {"frame": self._index, "golden": self._golden}
+        if self._setup.truth is not None:
+            info["joint_error_mm"] = np.linalg.norm(self._joints - self._setup.truth, axis=1)
+        return info

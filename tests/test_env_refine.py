@@ -1,0 +1,175 @@
+import warnings
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.utils.env_checker import check_env
+from scipy.spatial.transform import Rotation
+
+from handsearch.regressors.zoo import default_model_path
+
+pytestmark = pytest.mark.skipif(not default_model_path("forest").is_file(),
+                                reason="no shipped forest model")  # fmt: skip
+
+ENV_ID = "handsearch/PoseRefine-v0"
+
+
+@pytest.fixture(autouse=True)
+def cache(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("HANDSEARCH_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
+
+
+def make(**kwargs):
+    import handsearch.envs  # noqa: F401
+
+    return gym.make(ENV_ID, frames=12, **kwargs)
+
+
+def make_vec(num_envs=4, mode="vector_entry_point", **kwargs):
+    import handsearch.envs  # noqa: F401
+
+    return gym.make_vec(ENV_ID, num_envs=num_envs, vectorization_mode=mode, frames=12, **kwargs)
+
+
+@pytest.mark.parametrize("action_space", ["params", "joints"])
+def test_passes_gymnasiums_checker_without_warnings(action_space):
+    env = make(action_space=action_space, render_mode="rgb_array")
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped)
+    assert [str(w.message) for w in caught] == []
+    env.reset(seed=0)
+    assert env.render().shape[2] == 3
+
+
+@pytest.mark.parametrize(("action_space", "steps"), [("params", 1000), ("joints", 500)])
+def test_random_rollouts_stay_in_the_spaces_and_finite(action_space, steps):
+    env = make(action_space=action_space)
+    env.action_space.seed(0)
+    obs, info = env.reset(seed=3)
+    length = 0
+    for _ in range(steps):
+        assert env.observation_space.contains(obs)
+        assert obs["step"] == length
+        # actions beyond the box are clipped, not refused
+        action = env.action_space.sample() * 1.5
+        obs, reward, terminated, truncated, info = env.step(action)
+        length += 1
+        assert np.isfinite(reward) and np.isfinite(info["golden"]) and info["golden"] >= 0
+        assert np.all(np.isfinite(info["joint_error_mm"])) and info["joint_error_mm"].shape == (21,)
+        assert not terminated
+        if truncated:
+            assert length == 10
+            obs, info = env.reset()
+            length = 0
+    assert set(obs) == {"depth", "rendered", "joints", "step"} | (
+        {"params"} if action_space == "params" else set()
+    )
+
+
+def test_rewards_sum_to_the_decrease_of_the_golden_energy():
+    env = make(max_steps=5, max_episode_steps=5, reward_scale=0.5)
+    obs, info = env.reset(seed=1)
+    start, total = info["golden"], 0.0
+    for _ in range(5):
+        obs, reward, _, truncated, info = env.step(env.action_space.sample())
+        total += reward
+    assert truncated and obs["step"] == 5
+    assert total == pytest.approx(0.5 * (start - info["golden"]))
+
+
+def test_seeded_episodes_are_identical():
+    def rollout(seed):
+        env = make()
+        obs, info = env.reset(seed=seed)
+        rng = np.random.default_rng(0)
+        out = [obs["rendered"], obs["params"], np.array([info["frame"]])]
+        for _ in range(10):
+            obs, reward, *_ = env.step(rng.uniform(-1, 1, 26))
+            out += [obs["rendered"], obs["params"], np.array([reward])]
+        return out
+
+    a, b, c = rollout(5), rollout(5), rollout(6)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    assert not all(np.array_equal(x, y) for x, y in zip(a, c))
+
+
+def toward(env, target):
+    """The action that moves the parameters of ``env`` (unwrapped) towards ``target``."""
+    current = env._params
+    delta = target - current
+    turn = Rotation.from_rotvec(target[:3]) * Rotation.from_rotvec(current[:3]).inv()
+    delta[:3] = turn.as_rotvec()
+    return np.clip(delta / env.steps, -1, 1)
+
+
+def test_steps_towards_the_truth_are_rewarded_more_often_than_random_ones():
+    from handsearch.data.datasets.bighand import BIGHAND_JOINTS
+    from handsearch.data.pose_bank import fit_labels
+    from handsearch.hand import HandShape
+
+    env = make().unwrapped
+    rng = np.random.default_rng(0)
+    good = bad = 0
+    for frame in range(6):
+        env.reset(seed=0, options={"frame": frame})
+        truth = fit_labels(env._setup.truth[None], BIGHAND_JOINTS, skeleton=HandShape.default(),
+                           warm_start=False).params[0]  # fmt: skip
+        for _ in range(5):
+            good += env.step(toward(env, truth))[1] > 0
+        env.reset(seed=0, options={"frame": frame})
+        for _ in range(5):
+            bad += env.step(rng.uniform(-1, 1, 26))[1] > 0
+    assert good > bad
+    assert good >= 15  # of 30
+
+
+def test_bad_options_and_actions():
+    with pytest.raises(ValueError, match="unknown action_space 'bones'; known: params, joints"):
+        make(action_space="bones")
+    with pytest.raises(ValueError, match="max_steps must be an integer >= 1, got -1"):
+        make(max_steps=-1)
+    with pytest.raises(ValueError, match="translation_step must be positive"):
+        make(translation_step=0)
+    with pytest.raises(ValueError, match="unknown regressor 'tree'"):
+        make(regressor="tree")
+    env = make()
+    env.reset(seed=0)
+    with pytest.raises(ValueError, match=r"action must have shape \(26,\), got \(63,\)"):
+        env.step(np.zeros(63))
+    with pytest.raises(ValueError, match="NaN"):
+        env.step(np.full(26, np.nan))
+    with pytest.raises(ValueError, match=r"options\['frame'\] must be in 0..11"):
+        env.reset(options={"frame": 12})
+    joints = make(action_space="joints")
+    joints.reset(seed=0)
+    with pytest.raises(ValueError, match=r"action must have shape \(63,\), got \(26,\)"):
+        joints.step(np.zeros(26))
+
+
+def test_max_steps_sets_the_episode_length():
+    env = make(max_steps=3, max_episode_steps=3)
+    env.reset(seed=0)
+    assert [env.step(env.action_space.sample())[3] for _ in range(3)] == [False, False, True]
+
+
+def test_sync_vector_env_works():
+    env = make_vec(2, mode="sync")
+    obs, _ = env.reset(seed=0)
+    assert obs["rendered"].shape == (2, 64, 64)
+    for _ in range(12):
+        obs, reward, *_ = env.step(env.action_space.sample())
+        assert env.observation_space.contains(obs) and np.all(np.isfinite(reward))
+    env.close()
+
+
+def test_made_by_id_without_an_explicit_import():
+    import subprocess
+    import sys
+
+    code = (f"import gymnasium as gym; env = gym.make('handsearch.envs:{ENV_ID}', frames=2); "
+            "env.reset(seed=0); env.step(env.action_space.sample()); print('ok')")  # fmt: skip
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0, done.stderr[-500:]
+    assert done.stdout.strip().endswith("ok")
