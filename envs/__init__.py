@@ -15,5 +15,6 @@ register(
 register(
     id="handsearch/PoseRefine-v0",
     entry_point="handsearch.envs.pose_refine:PoseRefineEnv",
+    vector_entry_point="handsearch.envs.pose_refine_vector:PoseRefineVectorEnv",
     max_episode_steps=10,
 )

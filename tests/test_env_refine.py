@@ -146,12 +146,67 @@ def test_bad_options_and_actions():
     joints.reset(seed=0)
     with pytest.raises(ValueError, match=r"action must have shape \(63,\), got \(26,\)"):
         joints.step(np.zeros(26))
+    vec = make_vec(2)
+    vec.reset(seed=0)
+    with pytest.raises(ValueError, match=r"actions must have shape \(2, 26\)"):
+        vec.step(np.zeros((3, 26)))
+    with pytest.raises(ValueError, match="NaN"):
+        vec.step(np.full((2, 26), np.nan))
 
 
-def test_max_steps_sets_the_episode_length():
+@pytest.mark.parametrize("action_space", ["params", "joints"])
+def test_the_native_vector_env_steps_resets_and_is_seeded(action_space):
+    def rollout(seed):
+        env = make_vec(4, action_space=action_space)
+        assert env.num_envs == 4
+        obs, info = env.reset(seed=seed)
+        env.action_space.seed(seed)
+        out = [obs["rendered"], info["frame"]]
+        for t in range(25):
+            assert env.observation_space.contains(obs)
+            obs, reward, terminated, truncated, info = env.step(env.action_space.sample())
+            assert np.all(np.isfinite(reward)) and not terminated.any()
+            assert np.all(np.isfinite(info["golden"])) and info["joint_error_mm"].shape == (4, 21)
+            # ten steps, then one autoreset step (reward 0, first observation)
+            assert truncated.all() == (t % 11 == 9)
+            if t % 11 == 10:
+                assert np.all(reward == 0) and np.all(obs["step"] == 0)
+            out += [obs["rendered"], obs["joints"], reward]
+        return out
+
+    a, b, c = rollout(1), rollout(1), rollout(2)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    assert not all(np.array_equal(x, y) for x, y in zip(a, c))
+
+
+def test_vector_and_single_env_agree_on_the_same_frame():
+    env = make().unwrapped
+    vec = make_vec(2).unwrapped
+    vec.reset(seed=0)
+    frame = int(vec._index[0])
+    obs, info = env.reset(options={"frame": frame})
+    vobs, vinfo = vec._obs(), vec._info()
+    np.testing.assert_allclose(vobs["rendered"][0], obs["rendered"], atol=1e-5)
+    assert vinfo["golden"][0] == pytest.approx(info["golden"])
+    action = np.random.default_rng(0).uniform(-1, 1, (2, 26))
+    obs, reward, *_ = env.step(action[0])
+    vobs, vreward, *_ = vec.step(action)
+    np.testing.assert_allclose(vobs["params"][0], obs["params"], atol=1e-5)
+    assert vreward[0] == pytest.approx(reward)
+
+
+def test_max_steps_sets_the_episode_length_of_both_envs():
     env = make(max_steps=3, max_episode_steps=3)
     env.reset(seed=0)
     assert [env.step(env.action_space.sample())[3] for _ in range(3)] == [False, False, True]
+    vec = make_vec(2, max_steps=3)
+    vec.reset(seed=0)
+    assert [bool(vec.step(vec.action_space.sample())[3].all()) for _ in range(3)] == [
+        False,
+        False,
+        True,
+    ]
 
 
 def test_sync_vector_env_works():

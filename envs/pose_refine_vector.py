@@ -1,0 +1,221 @@
+"""The native vector version of `handsearch/PoseRefine-v0`: all copies stepped as arrays."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+from handsearch.envs.pose_refine import (
+    CROP_SIZE,
+    RefineSetup,
+    RefineSource,
+    check_options,
+    clip_to_crop,
+    draw,
+    observed_params,
+    param_steps,
+    params_space,
+    pose_joints,
+    rendered_image,
+    single_thread,
+    step_params,
+)
+
+from handsearch.hand.kinematics import NUM_PARAMS
+from handsearch.hand.skeleton import NUM_JOINTS
+
+__all__ = ["PoseRefineVectorEnv"]
+
+
+class PoseRefineVectorEnv(VectorEnv):
+    """``num_envs`` copies of :class:`~handsearch.envs.pose_refine.PoseRefineEnv` as arrays.
+
+    Same spaces (batched), rewards and arguments as the single environment; reached
+    with ``gym.make_vec("handsearch/PoseRefine-v0", num_envs=8,
+    vectorization_mode="vector_entry_point")``. The kinematics of all copies run in
+    one batched call per step; the golden energy and the rendering run per copy, as
+    each copy has its own frame. The episode length is ``max_steps`` when given, else
+    ``max_episode_steps`` (what ``gym.make_vec`` passes from the registration), else
+    10. Copies reset themselves on the step after they end (``AutoresetMode.NEXT_STEP``,
+    as Gymnasium's ``CartPoleVectorEnv``): that step ignores their action and returns
+    the first observation of the new episode with reward 0. ``info`` holds
+    ``frame`` ``(N,)``, ``golden`` ``(N,)`` and ``joint_error_mm`` ``(N, 21)`` (when
+    every frame has labels), each with its ``_key`` mask.
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {
+        "render_modes": ["rgb_array"],
+        "render_fps": 4,
+        "autoreset_mode": AutoresetMode.NEXT_STEP,
+    }
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        data: str = "synthetic:third",
+        frames: int = 200,
+        regressor: str = "forest",
+        action_space: str = "params",
+        max_steps: int | None = None,
+        max_episode_steps: int | None = None,
+        reward_scale: float = 0.01,
+        rotation_step: float = 0.05,
+        translation_step: float = 5.0,
+        angle_step: float = 0.1,
+        joint_step: float = 5.0,
+        render_mode: str | None = None,
+    ) -> None:
+        if int(num_envs) != num_envs or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs}")
+        if max_steps is None:
+            max_steps = 10 if max_episode_steps is None else max_episode_steps
+        check_options(action_space, max_steps, reward_scale, rotation_step=rotation_step,
+                      translation_step=translation_step, angle_step=angle_step,
+                      joint_step=joint_step)  # fmt: skip
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(f"unknown render_mode {render_mode!r}; known: rgb_array")
+        self.num_envs = int(num_envs)
+        self.source = RefineSource(data, frames, regressor)
+        self.mode, self.max_steps = action_space, int(max_steps)
+        self.reward_scale = float(reward_scale)
+        self.steps = param_steps(rotation_step, translation_step, angle_step)
+        self.joint_step = float(joint_step)
+        self.render_mode = render_mode
+        width = NUM_PARAMS if action_space == "params" else NUM_JOINTS * 3
+        self.single_action_space = spaces.Box(-1.0, 1.0, (width,), np.float32)
+        self.action_space = batch_space(self.single_action_space, self.num_envs)
+        image = spaces.Box(-1.0, 1.0, (CROP_SIZE, CROP_SIZE), np.float32)
+        observation = {
+            "depth": image,
+            "rendered": image,
+            "joints": spaces.Box(-1.0, 1.0, (NUM_JOINTS, 3), np.float32),
+        }
+        if action_space == "params":
+            observation["params"] = params_space()
+        observation["step"] = spaces.Discrete(self.max_steps + 1)
+        self.single_observation_space = spaces.Dict(observation)
+        self.observation_space = batch_space(self.single_observation_space, self.num_envs)
+
+        n = self.num_envs
+        self._setups: list[RefineSetup | None] = [None] * n
+        self._index = np.zeros(n, dtype=np.int64)
+        self._scale = np.ones(n)
+        self._centers = np.zeros((n, 3))
+        self._params = np.zeros((n, NUM_PARAMS))
+        self._joints = np.zeros((n, NUM_JOINTS, 3))
+        self._golden = np.zeros(n)
+        self._rendered = np.ones((n, CROP_SIZE, CROP_SIZE), dtype=np.float32)
+        self._step = np.zeros(n, dtype=np.int64)
+        self._prev_done = np.zeros(n, dtype=bool)
+        self._started = False
+
+    # --- gymnasium API ----------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        self._start(np.arange(self.num_envs))
+        self._prev_done[:] = False
+        self._started = True
+        return self._obs(), self._info()
+
+    def step(self, actions):
+        if not self._started:
+            raise RuntimeError("step() called before reset()")
+        n = self.num_envs
+        actions = np.asarray(actions, dtype=np.float64)
+        if actions.size != n * self.single_action_space.shape[0]:
+            raise ValueError(
+                f"actions must have shape {self.action_space.shape}, got {actions.shape}"
+            )
+        actions = actions.reshape(n, -1)
+        if not np.all(np.isfinite(actions)):
+            raise ValueError("actions contain NaN or inf")
+        restart = self._prev_done.copy()
+        moving = ~restart
+        if moving.any():
+            self._move(np.flatnonzero(moving), actions[moving])
+        reward = np.zeros(n)
+        before = self._golden.copy()
+        with single_thread():
+            for i in np.flatnonzero(moving):
+                self._golden[i] = self._setups[i].golden(self._joints[i][None])[0]
+                self._rendered[i] = rendered_image(self._joints[i], self._setups[i])
+        reward[moving] = (before[moving] - self._golden[moving]) * self.reward_scale
+        self._step[moving] += 1
+        truncated = moving & (self._step >= self.max_steps)
+        if restart.any():
+            self._start(np.flatnonzero(restart))
+        self._prev_done = truncated.copy()
+        terminated = np.zeros(n, dtype=bool)
+        return self._obs(), reward, terminated, truncated, self._info()
+
+    def render(self):
+        if self.render_mode != "rgb_array" or not self._started:
+            return None
+        out = []
+        for i, setup in enumerate(self._setups):
+            joints = np.clip(setup.crop.xyz_to_crop(self._joints[i]), -1.0, 1.0)
+            out.append(draw(setup.image, self._rendered[i], joints))
+        return out
+
+    # --- helpers ------------------------------------------------------------------------
+    def _start(self, which: np.ndarray) -> None:
+        """New episodes for the copies ``which``: frames drawn with ``self.np_random``."""
+        index = self.np_random.integers(self.source.count, size=len(which))
+        setups = self.source.setups(index)
+        for i, k, setup in zip(which, index, setups):
+            self._setups[i] = setup
+            self._index[i] = k
+            self._scale[i] = setup.scale
+            self._centers[i] = setup.crop.center
+            self._params[i] = setup.params
+            if self.mode == "joints":
+                self._joints[i] = setup.joints
+        if self.mode == "params":
+            self._joints[which] = pose_joints(self._params[which], self._scale[which])
+        with single_thread():
+            for i in which:
+                setup = self._setups[i]
+                self._golden[i] = setup.golden(self._joints[i][None])[0]
+                self._rendered[i] = rendered_image(self._joints[i], setup)
+        self._step[which] = 0
+
+    def _move(self, which: np.ndarray, actions: np.ndarray) -> None:
+        """Apply the actions ``(k, D)`` to the copies ``which``."""
+        if self.mode == "params":
+            params = step_params(self._params[which], actions, self.steps, self._centers[which])
+            self._params[which] = params
+            self._joints[which] = pose_joints(params, self._scale[which])
+        else:
+            moved = (
+                self._joints[which]
+                + np.clip(actions, -1.0, 1.0).reshape(len(which), NUM_JOINTS, 3) * self.joint_step
+            )
+            for j, i in enumerate(which):
+                self._joints[i] = clip_to_crop(moved[j], self._setups[i].crop)
+
+    def _obs(self) -> dict[str, np.ndarray]:
+        crops = [setup.crop for setup in self._setups]
+        joints = np.stack([crop.xyz_to_crop(j) for crop, j in zip(crops, self._joints)])
+        obs = {
+            "depth": np.stack([setup.image for setup in self._setups]),
+            "rendered": self._rendered.copy(),
+            "joints": np.clip(joints, -1.0, 1.0).astype(np.float32),
+        }
+        if self.mode == "params":
+            obs["params"] = np.stack([observed_params(p, c) for p, c in zip(self._params, crops)])
+        obs["step"] = self._step.copy()
+        return obs
+
+    def _info(self) -> dict[str, Any]:
+        n = self.num_envs
+        every = np.ones(n, dtype=bool)
+        info: dict[str, Any] = {"frame": self._index.copy(), "_frame": every,
+                                "golden": self._golden.copy(), "_golden": every}  # fmt: skip
+        if all(setup.truth is not None for setup in self._setups):
+            truth = np.stack([setup.truth for setup in self._setups])
+            info["joint_error_mm"] = np.linalg.norm(self._joints - truth, axis=-1)
+            info["_joint_error_mm"] = every.copy()
+        return info
