@@ -358,8 +358,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from handsearch.search.run import load_frames, run_pipeline, summarize_run, write_outputs
     from handsearch.search.variants import build
 
-    if args.variant and (args.regressor or args.optimizer):
-        raise UsageError("handsearch run: give --variant or --regressor/--optimizer, not both")
+    if args.variant and (args.regressor or args.optimizer or args.space != "joints"):
+        raise UsageError(
+            "handsearch run: give --variant or --regressor/--optimizer/--space, not both"
+        )
     options = _parse_options(args.option)
     if args.variant:
         pipeline, variant = build(args.variant, chains=args.N, samples=args.M,
@@ -369,6 +371,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         pipeline, variant = build(
             regressor=args.regressor or "cnn", optimizer=None if optimizer == "none" else optimizer,
             chains=args.N, samples=args.M, silver=not args.no_silver, options=options,
+            space=args.space,
         )  # fmt: skip
     frames = load_frames(args.data, args.frames)
     if args.frames > len(frames):
@@ -380,7 +383,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                                           batch=args.batch, progress=bar.update)  # fmt: skip
     config = {"data": args.data, "regressor": variant.regressor, "optimizer": variant.optimizer,
               "N": pipeline.chains, "M": pipeline.samples, "silver": pipeline.silver,
-              "options": options, "seed": args.seed}  # fmt: skip
+              "space": pipeline.space, "options": options, "seed": args.seed}  # fmt: skip
     metrics = summarize_run(frames, estimates, seconds, variant, config)
     out = Path(args.out)
     write_outputs(out, metrics, frames, estimates, parse_spec(args.data).kind)
@@ -726,6 +729,13 @@ def build_parser() -> argparse.ArgumentParser:
         default=[],
         metavar="KEY=VALUE",
         help="optimizer option, repeatable (e.g. swarm_size=30)",
+    )
+    run.add_argument(
+        "--space",
+        choices=["joints", "bones"],
+        default="joints",
+        help="search space of a layer: joint positions, or bone rotations with the "
+        "kinematic-constraint energy of Chapter 4.6",
     )
     run.add_argument(
         "--no-silver",

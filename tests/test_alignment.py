@@ -34,5 +34,18 @@ def test_kabsch_is_batched_and_never_reflects():
 
 
 def test_kabsch_shape_errors():
-    with pytest.raises(ValueError, match="same K"):
+    with pytest.raises(ValueError, match="same P and K"):
         kabsch(np.zeros((6, 3)), np.zeros((2, 5, 3)))
+    with pytest.raises(ValueError, match="same P and K"):
+        kabsch(np.zeros((3, 6, 3)), np.zeros((2, 6, 3)))
+
+
+def test_kabsch_with_one_template_per_observation_matches_one_at_a_time():
+    rng = np.random.default_rng(4)
+    templates = rng.normal(size=(5, 6, 3))
+    observed = rng.normal(size=(5, 6, 3))
+    rot, trans = kabsch(templates, observed)
+    for p in range(5):
+        r1, t1 = kabsch(templates[p], observed[p])
+        np.testing.assert_allclose(rot[p], r1, atol=1e-12)
+        np.testing.assert_allclose(trans[p], t1, atol=1e-12)

@@ -71,3 +71,23 @@ def test_named_variants_and_pairs(setup):
         build("HS_XX")
     with pytest.raises(ValueError, match="not both"):
         build("HierCNN", optimizer="pso")
+
+
+@pytest.mark.parametrize("bone_samples", ["proposal", "prior"])
+def test_bone_space_search_is_seeded_and_finite(setup, bone_samples):
+    model, frames = setup
+    hso = HSO(model, "pso", chains=3, samples=12, space="bones", bone_samples=bone_samples)
+    a = hso.estimate(frames[:2], rng=1)
+    b = hso.estimate(frames[:2], rng=1)
+    np.testing.assert_array_equal(np.stack([e.chains for e in a]), np.stack([e.chains for e in b]))
+    for e, frame in zip(a, frames):
+        assert np.all(np.isfinite(e.chains)) and np.isfinite(e.golden).all()
+        assert np.linalg.norm(e.pose - frame.joints, axis=1).mean() < 80
+
+
+def test_unknown_search_space_is_refused(setup):
+    model, _ = setup
+    with pytest.raises(ValueError, match="unknown search space 'angles'"):
+        HSO(model, "pso", space="angles")
+    with pytest.raises(ValueError, match="unknown bone_samples"):
+        HSO(model, "pso", space="bones", bone_samples="uniform")

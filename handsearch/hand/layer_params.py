@@ -20,7 +20,7 @@ from handsearch.hand.alignment import kabsch
 from handsearch.hand.shape import HandShape
 from handsearch.hand.skeleton import FINGERS, LAYERS, NUM_JOINTS, PALM
 
-__all__ = ["LAYER_DIMS", "LayerParameterization"]
+__all__ = ["LAYER_DIMS", "LayerParameterization", "rotvec_matrices", "swing_rotvecs"]
 
 #: Number of parameters of each layer's partial pose.
 LAYER_DIMS: tuple[int, ...] = (7, 15, 15, 15)
@@ -31,7 +31,7 @@ def _unit(v: np.ndarray) -> np.ndarray:
     return v / np.linalg.norm(v, axis=-1, keepdims=True)
 
 
-def _swing(d_local: np.ndarray) -> np.ndarray:
+def swing_rotvecs(d_local: np.ndarray) -> np.ndarray:
     """Rotation vectors ``(..., 3)`` of the shortest rotations taking +y to unit ``d_local``."""
     axis = np.cross(_EY, d_local)
     sin = np.linalg.norm(axis, axis=-1)
@@ -42,7 +42,8 @@ def _swing(d_local: np.ndarray) -> np.ndarray:
     return axis * angle[..., None]
 
 
-def _rotmat(rotvec: np.ndarray) -> np.ndarray:
+def rotvec_matrices(rotvec: np.ndarray) -> np.ndarray:
+    """Rotation matrices ``(..., 3, 3)`` of rotation vectors ``(..., 3)``."""
     return Rotation.from_rotvec(rotvec.reshape(-1, 3)).as_matrix().reshape(*rotvec.shape, 3)
 
 
@@ -88,7 +89,7 @@ class LayerParameterization:
         rot, _ = self.palm_rotation(joints)
         frames = rot[:, None] @ self._root_frames[None]
         for lyr in range(1, layer + 1):
-            frames = frames @ _rotmat(self._relative(joints, frames, lyr))
+            frames = frames @ rotvec_matrices(self._relative(joints, frames, lyr))
         return frames
 
     @staticmethod
@@ -97,7 +98,7 @@ class LayerParameterization:
         child = np.array([chain[layer] for chain in FINGERS])
         direction = _unit(joints[:, child] - joints[:, parent])
         d_local = np.einsum("pfji,pfj->pfi", frames, direction)
-        return _swing(d_local)
+        return swing_rotvecs(d_local)
 
     # --- public API -----------------------------------------------------------------
     def encode(self, joints: np.ndarray, layer: int) -> np.ndarray:
@@ -149,7 +150,7 @@ class LayerParameterization:
         joints = self._check(joints)
         if joints.shape[0] != n:
             raise ValueError(f"{n} parameter rows but {joints.shape[0]} joint sets")
-        frames = self.frames(joints, layer - 1) @ _rotmat(params.reshape(n, 5, 3))
+        frames = self.frames(joints, layer - 1) @ rotvec_matrices(params.reshape(n, 5, 3))
         if lengths is None:
             lengths = self.shape.bone_lengths[:, layer - 1]
         lengths = np.broadcast_to(np.asarray(lengths, dtype=np.float64), (n, 5))

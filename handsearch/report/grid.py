@@ -50,6 +50,8 @@ CLAIMS = (
      "HS_FO_N", "HierForest"),
     ("PSO at least as good as naive at equal budget (CNN)", "HS_CO_P", "HS_CO_N"),
     ("PSO at least as good as naive at equal budget (forest)", "HS_FO_P", "HS_FO_N"),
+    ("partial PSO with kinematic constraints beats the plain hierarchy (Ch. 4)",
+     "Hybr_Hier_SA", "HierCNN"),
 )  # fmt: skip
 
 
@@ -61,7 +63,8 @@ def _row(r: GridResult) -> dict[str, object]:
         "decomposition": spec.decomposition,
         "regressor": spec.regressor_kind,
         "sampling": "yes" if spec.sampling else "no",
-        "optimizer": {"naive": "Naive", "pso": "PSO", "cma": "CMA-ES"}.get(spec.optimizer, "-"),
+        "optimizer": {"naive": "Naive", "pso": "PSO", "cma": "CMA-ES"}.get(spec.optimizer, "-")
+        + (" (bones, KC)" if spec.space == "bones" else ""),
         "N": r.cell.chains if spec.sampling else 1,
         "M": r.cell.samples if spec.sampling else 1,
         "mean_mm": round(float(r.errors.mean()), 2),

@@ -79,7 +79,7 @@ def grid_cells(
     unknown = [v for v in names if v not in VARIANTS]
     if unknown:
         raise ValueError(f"unknown variant {unknown[0]!r}; known variants: {', '.join(VARIANTS)}")
-    cells = [Cell(v, chains, samples) for v in names]
+    cells = [Cell(v, VARIANTS[v].chains or chains, samples) for v in names]
     if sweep:
         cells += [Cell(v, n, m, sweep=True) for v in SWEEP_VARIANTS for m in sweep_m
                   for n in sweep_n]  # fmt: skip

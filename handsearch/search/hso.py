@@ -15,7 +15,12 @@ Three modes of a layer:
 * ``optimizer=None`` — deterministic: the proposal's mean, one chain (the HierCNN /
   HierForest / holistic baselines of Table 5.1).
 
-The search space is the layer's joint positions in normalised crop coordinates.
+The search space of a layer is its joint positions in normalised crop coordinates
+(``space="joints"``, the default), or the bone-rotation space of Chapter 4.6 with the
+kinematic-constraint energy of eq. 4.7 (``space="bones"``: palm quaternion and
+translation, then one bone rotation per finger and layer, bone lengths kept; see
+:mod:`handsearch.search.bone_space`). In the bone space the per-layer energy recorded in
+:attr:`Estimate.silver` is that energy, not the plain silver energy.
 """
 
 from __future__ import annotations
@@ -32,6 +37,7 @@ from handsearch.hand.skeleton import LAYERS, NUM_JOINTS
 from handsearch.optimizers import BatchProblem, Optimizer, minimize_batch
 from handsearch.regressors.base import Context, Regressor
 from handsearch.regressors.inputs import CropBatch
+from handsearch.search.bone_space import BoneSpace
 
 __all__ = ["HSO", "Estimate"]
 
@@ -59,7 +65,11 @@ class HSO:
 
     ``chains`` is N, ``samples`` M (also each layer's silver budget per chain);
     ``optimizer`` a registered name, an instance, or None for the deterministic
-    regressor; ``silver=False`` skips the per-layer search.
+    regressor; ``silver=False`` skips the per-layer search; ``space`` is ``"joints"``
+    or ``"bones"`` (the kinematic search space of Chapter 4.6, ``temperature_mm`` its
+    silver temperature; ``bone_samples="proposal"`` starts the search from the
+    proposal's samples encoded into that space, ``"prior"`` from the hand-set prior
+    N(φ, Σ) around the proposal mean, as the thesis does).
     """
 
     def __init__(
@@ -72,9 +82,18 @@ class HSO:
         silver: bool = True,
         optimizer_options: dict[str, Any] | None = None,
         energy_space: str = "crop",
+        space: str = "joints",
+        temperature_mm: float = 10.0,
+        bone_samples: str = "proposal",
     ) -> None:
         if chains < 1 or samples < 1:
             raise ValueError(f"chains and samples must be >= 1, got N={chains}, M={samples}")
+        if space not in ("joints", "bones"):
+            raise ValueError(f"unknown search space {space!r}; known: joints, bones")
+        if not temperature_mm > 0:
+            raise ValueError(f"temperature_mm must be positive, got {temperature_mm}")
+        if bone_samples not in ("proposal", "prior"):
+            raise ValueError(f"unknown bone_samples {bone_samples!r}; known: proposal, prior")
         self.regressor = regressor
         self.optimizer = optimizer
         self.deterministic = optimizer is None and silver
@@ -82,6 +101,8 @@ class HSO:
         self.samples, self.silver = int(samples), bool(silver)
         self.optimizer_options = dict(optimizer_options or {})
         self.energy_space = energy_space
+        self.space, self.temperature_mm = space, float(temperature_mm)
+        self.bone_samples = bone_samples
 
     def estimate(self, frames: list[Frame], rng: np.random.Generator | int) -> list[Estimate]:
         """Estimate the pose of each frame (one batch: one regressor call per layer)."""
@@ -105,7 +126,13 @@ class HSO:
             elif not self.silver:
                 x = proposal.sample(1, rng)[:, :, 0]
             else:
-                x, f = self._search(batch, silvers, proposal.sample(self.samples, rng), ids, rng)
+                prior = self.space == "bones" and self.bone_samples == "prior"
+                samples = None if prior else proposal.sample(self.samples, rng)
+                if self.space == "bones":
+                    x, f = self._search_bones(batch, silvers, samples, proposal.mean, fixed,
+                                              layer, rng)  # fmt: skip
+                else:
+                    x, f = self._search(batch, silvers, samples, ids, rng)
                 best_silver[:, :, layer] = f
             fixed[:, :, list(ids)] = x.reshape(n, chains, len(ids), 3)
             times["search"] += time.perf_counter() - t0
@@ -152,3 +179,46 @@ class HSO:
         x = np.stack([r.x for r in results]).reshape(n, chains, d)
         f = np.array([r.f for r in results]).reshape(n, chains)
         return x, f
+
+    def _search_bones(
+        self,
+        batch: CropBatch,
+        silvers: list[SilverEnergy],
+        samples: np.ndarray | None,
+        mean: np.ndarray,
+        fixed: np.ndarray,
+        layer: int,
+        rng: np.random.Generator,
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Partial PSO in the bone-rotation space (eq. 4.7): best points ``(n, N, 3K)``."""
+        n, chains, d = mean.shape
+        m = self.samples
+        ids = list(LAYERS[layer])
+        k = len(ids)
+        to_mm = batch.to_xyz  # crop uvd -> camera mm, per frame
+        space = BoneSpace(
+            layer,
+            to_mm(fixed).reshape(n * chains, NUM_JOINTS, 3),
+            to_mm(mean.reshape(n, chains, k, 3)).reshape(n * chains, k, 3),
+            temperature_mm=self.temperature_mm,
+        )
+        if samples is None:  # Chapter 4.6: hypotheses from the prior N(φ, Σ) around φ
+            noise = rng.standard_normal((n * chains, m, space.dim))
+            initial = space.mean[:, None] + noise * space.sigma
+        else:  # the proposal's own samples, encoded into the space
+            initial = space.encode(to_mm(samples.reshape(n, chains, m, k, 3)).reshape(-1, m, k, 3))
+
+        def energy(params: np.ndarray) -> np.ndarray:  # (n*N, P, dim) -> (n*N, P)
+            p = params.shape[1]
+            joints = space.decode(params).reshape(n, chains * p, k, 3)
+            silver = np.stack([silvers[b](joints[b], ids) for b in range(n)])
+            return space.prior(params) + silver.reshape(n * chains, p) / self.temperature_mm
+
+        problem = BatchProblem(energy=energy, initial=initial, scale=space.sigma)
+        results = minimize_batch(self.optimizer, problem, self.samples, rng,
+                                 **self.optimizer_options)  # fmt: skip
+        best = np.stack([r.x for r in results])[:, None]  # (n*N, 1, dim)
+        joints = space.decode(best).reshape(n, chains, k, 3)
+        crop = np.stack([c.xyz_to_crop(j) for c, j in zip(batch.crops, joints)])
+        f = np.array([r.f for r in results]).reshape(n, chains)
+        return crop.reshape(n, chains, d), f

@@ -4,6 +4,9 @@
 deterministic baselines (no sampling: each layer's proposal mean, one chain);
 ``HS_FO_N`` / ``HS_FO_P`` / ``HS_CO_N`` / ``HS_CO_P`` are HSO with the forest (F) or
 CNN (C) regressor and naive (N) or PSO (P) search; ``HS_FO_C`` / ``HS_CO_C`` use CMA-ES.
+``Hybr_Hier_SA`` is Chapter 4's method: the CNN hierarchy with partial PSO in the
+bone-rotation space under kinematic constraints (one chain); ``HS_CO_PK`` is the same
+search inside HSO with N chains and golden selection.
 Any other pair composes through :func:`build` with a regressor and an optimizer name.
 """
 
@@ -28,6 +31,8 @@ class Variant:
     optimizer: str | None
     decomposition: str
     sampling: bool
+    space: str = "joints"
+    chains: int | None = None  # fixed chain count (None: the caller's N)
 
     @property
     def regressor_kind(self) -> str:
@@ -35,10 +40,10 @@ class Variant:
         return "CNN" if self.regressor.startswith("cnn") else "Random forest"
 
 
-def _variant(name: str, regressor: str, optimizer: str | None) -> Variant:
+def _variant(name: str, regressor: str, optimizer: str | None, **kwargs: Any) -> Variant:
     holistic = regressor.endswith("holistic")
     return Variant(name, regressor, optimizer, "Holistic" if holistic else "Hierarchical",
-                   optimizer is not None)  # fmt: skip
+                   optimizer is not None, **kwargs)  # fmt: skip
 
 
 VARIANTS: dict[str, Variant] = {
@@ -54,6 +59,8 @@ VARIANTS: dict[str, Variant] = {
         _variant("HS_CO_P", "cnn", "pso"),
         _variant("HS_FO_C", "forest", "cma"),
         _variant("HS_CO_C", "cnn", "cma"),
+        _variant("Hybr_Hier_SA", "cnn", "pso", space="bones", chains=1),
+        _variant("HS_CO_PK", "cnn", "pso", space="bones"),
     )
 }
 
@@ -67,12 +74,13 @@ def build(
     samples: int = 150,
     silver: bool = True,
     options: dict[str, Any] | None = None,
+    space: str = "joints",
 ) -> tuple[HSO, Variant]:
     """An HSO pipeline for a named variant, or for any regressor × optimizer pair.
 
     With a variant name, ``regressor`` and ``optimizer`` must not be given; without
     one, the pair is named ``<regressor>+<optimizer>`` (``optimizer=None``: the
-    deterministic regressor).
+    deterministic regressor) and searches in ``space`` (``joints`` or ``bones``).
     """
     if variant is not None:
         if regressor is not None or optimizer is not None:
@@ -84,8 +92,9 @@ def build(
         if regressor is None:
             raise ValueError("give a variant, or a regressor (and an optimizer)")
         name = regressor if isinstance(regressor, str) else regressor.name
-        spec = _variant(f"{name}+{optimizer or 'mean'}", name, optimizer)
+        suffix = "+bones" if space == "bones" else ""
+        spec = _variant(f"{name}+{optimizer or 'mean'}{suffix}", name, optimizer, space=space)
     model = load_regressor(spec.regressor) if not isinstance(regressor, Regressor) else regressor
-    pipeline = HSO(model, spec.optimizer, chains=chains, samples=samples, silver=silver,
-                   optimizer_options=options)  # fmt: skip
+    pipeline = HSO(model, spec.optimizer, chains=spec.chains or chains, samples=samples,
+                   silver=silver, optimizer_options=options, space=spec.space)  # fmt: skip
     return pipeline, spec
