@@ -352,6 +352,14 @@ class Optimizer:
         new.name = self.name
         return new
 
+    def initial_needed(self, budget: int) -> int | None:
+        """How many of a problem's ``initial`` samples this optimizer reads, at most.
+
+        A caller that draws the samples (HSO) draws no more than this; None (the
+        default) means it may read all ``budget`` of them, as naive sampling does.
+        """
+        return None
+
     @property
     def label(self) -> str:
         """The name used in messages: the registered name, else the class name."""

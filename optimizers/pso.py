@@ -63,6 +63,10 @@ class PSO(Optimizer):
         self.c2 = check_nonnegative(c2, "c2", owner)
         self.vmax = check_positive(vmax, "vmax", owner, allow_inf=True)
 
+    def initial_needed(self, budget: int) -> int:
+        """The swarm: the first ``min(swarm_size, budget)`` samples."""
+        return min(self.swarm_size, budget)
+
     def _setup_batch(
         self, batch: BatchProblem, rng: np.random.Generator, budget: int | None
     ) -> None:

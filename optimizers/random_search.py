@@ -31,6 +31,10 @@ class RandomSearch(Optimizer):
         self.sigma = check_positive(sigma, "sigma", owner)
         self.shrink = check_fraction(shrink, "shrink", owner)
 
+    def initial_needed(self, budget: int) -> int:
+        """The first population: ``min(popsize, budget)`` samples."""
+        return min(self.popsize, budget)
+
     def _setup_batch(
         self, batch: BatchProblem, rng: np.random.Generator, budget: int | None
     ) -> None:

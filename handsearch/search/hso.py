@@ -103,6 +103,7 @@ class HSO:
         self.energy_space = energy_space
         self.space, self.temperature_mm = space, float(temperature_mm)
         self.bone_samples = bone_samples
+        self.draw = self._samples_to_draw()
 
     def estimate(self, frames: list[Frame], rng: np.random.Generator | int) -> list[Estimate]:
         """Estimate the pose of each frame (one batch: one regressor call per layer)."""
@@ -127,7 +128,7 @@ class HSO:
                 x = proposal.sample(1, rng)[:, :, 0]
             else:
                 prior = self.space == "bones" and self.bone_samples == "prior"
-                samples = None if prior else proposal.sample(self.samples, rng)
+                samples = None if prior else proposal.sample(self.draw, rng)
                 if self.space == "bones":
                     x, f = self._search_bones(batch, silvers, samples, proposal.mean, fixed,
                                               layer, rng)  # fmt: skip
@@ -151,6 +152,20 @@ class HSO:
             r.seconds = {k: v / n for k, v in times.items()}
         return results
 
+    def _samples_to_draw(self) -> int:
+        """Samples per chain and layer to draw: what the optimizer reads of its M initial
+        ones (PSO: its swarm), but at least 30 (or M) so their spread is a fair scale."""
+        if self.optimizer is None or not self.silver:
+            return self.samples
+        from handsearch.optimizers import make
+
+        probe = (make(self.optimizer, **self.optimizer_options)
+                 if isinstance(self.optimizer, str) else self.optimizer)  # fmt: skip
+        needed = probe.initial_needed(self.samples)
+        if needed is None:
+            return self.samples
+        return max(min(int(needed), self.samples), min(30, self.samples))
+
     def _search(
         self,
         batch: CropBatch,
@@ -162,6 +177,7 @@ class HSO:
         """The optimizer on every chain's layer problem: best points ``(n, N, d)``, energies."""
         n, chains, m, d = samples.shape
         k = len(ids)
+        # M, not the samples drawn, is the budget: the optimizer reads only what it needs
 
         def energy(x: np.ndarray) -> np.ndarray:  # (n*N, P, d) crop uvd -> (n*N, P)
             p = x.shape[1]
@@ -192,7 +208,7 @@ class HSO:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Partial PSO in the bone-rotation space (eq. 4.7): best points ``(n, N, 3K)``."""
         n, chains, d = mean.shape
-        m = self.samples
+        m = self.draw if samples is None else samples.shape[2]
         ids = list(LAYERS[layer])
         k = len(ids)
         to_mm = batch.to_xyz  # crop uvd -> camera mm, per frame
