@@ -91,3 +91,14 @@ def test_unknown_search_space_is_refused(setup):
         HSO(model, "pso", space="angles")
     with pytest.raises(ValueError, match="unknown bone_samples"):
         HSO(model, "pso", space="bones", bone_samples="uniform")
+
+
+def test_hso_draws_only_the_samples_the_optimizer_reads(setup):
+    model, _ = setup
+    assert HSO(model, "pso", samples=150).draw == 30  # the swarm
+    assert HSO(model, "pso", samples=150, optimizer_options={"swarm_size": 50}).draw == 50
+    assert HSO(model, "pso", samples=10).draw == 10
+    assert HSO(model, "naive", samples=150).draw == 150  # naive scores every sample
+    assert HSO(model, "random", samples=150).draw == 30  # popsize 10, but >= 30 for the scale
+    with pytest.raises(ValueError, match="swarm_size"):
+        HSO(model, "pso", optimizer_options={"swarm_size": 0})
