@@ -2,23 +2,34 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator, Sequence
+from contextlib import contextmanager
+from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import gymnasium as gym
+import numba
 import numpy as np
 from gymnasium import spaces
 
+from handsearch.camera import Crop
+from handsearch.data.frame import Frame
 from handsearch.energy import GoldenEnergy, SilverEnergy
-from handsearch.hand.skeleton import LAYERS, NUM_JOINTS
-from handsearch.regressors.base import Context
-from handsearch.regressors.inputs import CropBatch
+from handsearch.hand.skeleton import FINGERS, LAYERS, NUM_JOINTS
+from handsearch.regressors.base import Context, Regressor
+from handsearch.regressors.forest import Forest, HierForest
+from handsearch.regressors.inputs import CropBatch, in_plane_angle, rotation_2d
+from handsearch.regressors.proposals import Proposal
 from handsearch.regressors.zoo import load_regressor
 
 __all__ = ["HierarchicalPoseEnv"]
 
 MAX_JOINTS = 6  # layer 0 has 6 joints, layers 1-3 have 5
+WIDTH = 3 * MAX_JOINTS  # the action and each proposal: u, v, d of up to 6 joints
 BOUND = 1.0  # joints live in the crop box: normalised crop coordinates in [-1, 1]
 REWARDS = ("silver", "golden", "both")
+CROP_SIZE = 64
+_LAYER_IDS = [list(ids) for ids in LAYERS]
 
 
 class HierarchicalPoseEnv(gym.Env):
@@ -31,12 +42,19 @@ class HierarchicalPoseEnv(gym.Env):
     layer's joints given the joints fixed so far, and the observation carries M
     samples of it; the agent answers with the layer's joints.
 
+    Everything that depends only on the frame (its crop, the silver and golden
+    energies, the layer-0 proposal) is computed once per frame and kept, so
+    episodes on frames seen before cost only the regressor's answer to the agent's
+    joints and the energies. A native vector version steps many copies as arrays:
+    ``gym.make_vec("handsearch/HierarchicalPose-v0", num_envs=8)``
+    (:class:`~handsearch.envs.hierarchical_pose_vector.HierarchicalPoseVectorEnv`).
+
     ## Action Space
 
     ``Box(-1, 1, (18,), float32)``: the current layer's joints in normalised crop
     coordinates (u, v, d per joint, joints in the order of ``LAYERS[layer]``; the crop
     cube spans [-1, 1]). Layers 1-3 have 5 joints: the last 3 numbers are then
-    ignored (padding).
+    ignored (padding). Values outside [-1, 1] are clipped.
 
     | index | meaning | min | max |
     |---|---|---|---|
@@ -55,7 +73,8 @@ class HierarchicalPoseEnv(gym.Env):
     | ``proposals`` | ``Box(-1, 1, (M, 18))`` | M samples of the layer's proposal |
 
     Boxes are float32 in normalised crop coordinates; proposals are clipped to the
-    crop and padded like the action.
+    crop and padded like the action. After the last step ``layer`` stays 3 and the
+    proposals are those of the last layer.
 
     ## Rewards
 
@@ -66,21 +85,26 @@ class HierarchicalPoseEnv(gym.Env):
 
     ## Starting State
 
-    A frame drawn with ``self.np_random`` from the data (default: the built-in
-    synthetic third-person test set, cached on first use); nothing fixed; layer 0.
+    A frame drawn with ``self.np_random`` from the first ``frames`` frames of the
+    data (default: the built-in synthetic third-person test set, cached on first
+    use), or the frame ``options={"frame": i}`` names; nothing fixed; layer 0.
 
     ## Episode End
 
     1. Termination: after the fourth step (the tips), the pose is complete.
-    2. Truncation: none (the episode always has four steps).
+    2. Truncation: none from the environment itself. The registration's
+       ``max_episode_steps=4`` (Gymnasium's ``TimeLimit`` under ``gym.make``)
+       coincides with termination, so it also flags the fourth step truncated.
 
     ## Arguments
 
     ``data`` (a ``--data`` spec, default ``synthetic:third``), ``frames`` (how many
     frames of it, 200), ``regressor`` (name of a shipped regressor, ``forest``),
     ``samples`` (M, 16), ``reward`` (``silver``/``golden``/``both``), ``reward_scale``
-    (0.01), ``render_mode`` (``rgb_array`` or None). ``info`` holds the energies and,
-    for analysis only, the per-joint error of the fixed joints against the truth (mm).
+    (0.01), ``render_mode`` (``rgb_array`` or None). ``info`` holds the layer, the
+    energies (``silver`` every step, ``golden`` at the last) and, for analysis only,
+    ``joint_error_mm``: the error of the fixed joints against the truth (mm, in
+    joint-id order; NaN for frames without labels). ``reset`` reports the ``frame``.
 
     ## Examples
 
@@ -103,14 +127,7 @@ class HierarchicalPoseEnv(gym.Env):
         reward_scale: float = 0.01,
         render_mode: str | None = None,
     ) -> None:
-        if reward not in REWARDS:
-            raise ValueError(f"unknown reward {reward!r}; known rewards: {', '.join(REWARDS)}")
-        if samples < 1:
-            raise ValueError(f"samples (M) must be >= 1, got {samples}")
-        if frames < 1:
-            raise ValueError(f"frames must be >= 1, got {frames}")
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"unknown render_mode {render_mode!r}; known: rgb_array")
+        check_options(reward, samples, frames, render_mode, self.metadata["render_modes"])
         from handsearch.search.run import load_frames
 
         self.frames = load_frames(data, frames)
@@ -118,28 +135,26 @@ class HierarchicalPoseEnv(gym.Env):
         self.regressor = load_regressor(regressor)
         self.samples, self.reward_mode, self.reward_scale = samples, reward, float(reward_scale)
         self.render_mode = render_mode
-        width = MAX_JOINTS * 3
-        self.action_space = spaces.Box(-BOUND, BOUND, (width,), np.float32)
-        self.observation_space = spaces.Dict(
-            {
-                "depth": spaces.Box(-1.0, 1.0, (64, 64), np.float32),
-                "pose": spaces.Box(-BOUND, BOUND, (NUM_JOINTS, 3), np.float32),
-                "fixed": spaces.MultiBinary(NUM_JOINTS),
-                "layer": spaces.Discrete(4),
-                "proposals": spaces.Box(-BOUND, BOUND, (samples, width), np.float32),
-            }
-        )
+        self._cache = FrameCache(self.frames, self.count)
+        self._proposer = make_proposer(self.regressor, self._cache, samples)
+        self.action_space = spaces.Box(-BOUND, BOUND, (WIDTH,), np.float32)
+        self.observation_space = observation_space(samples)
+        self._silver_reward = reward in ("silver", "both")
+        self._golden_reward = reward in ("golden", "both")
+        self._layer = 4  # no episode yet: step() before reset() is refused
 
     # --- gymnasium API ----------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        index = int(self.np_random.integers(self.count))
-        self._frame = self.frames[index]
-        self._batch = CropBatch.from_frames([self._frame])
-        crop = self._batch.crops[0]
-        self._silver = SilverEnergy(self._frame, crop=crop)
-        self._golden = GoldenEnergy(self._frame, crop=crop)
+        index = frame_option(options, self.count)
+        if index is None:
+            index = int(self.np_random.integers(self.count))
+        self._index = index
+        self._record = record = self._cache[index]
+        self._batch = record.batch
         self._pose = np.zeros((NUM_JOINTS, 3))
+        self._xyz = np.zeros((NUM_JOINTS, 3))
+        self._errors = np.zeros(NUM_JOINTS)
         self._fixed = np.zeros(NUM_JOINTS, dtype=np.int8)
         self._layer = 0
         self._proposals = self._propose()
@@ -149,74 +164,408 @@ class HierarchicalPoseEnv(gym.Env):
         if self._layer > 3:
             raise RuntimeError("step() called after the episode terminated; call reset()")
         action = np.asarray(action, dtype=np.float64).reshape(-1)
-        if action.shape != self.action_space.shape:
-            raise ValueError(
-                f"action must have shape {self.action_space.shape}, got {np.shape(action)}"
-            )
-        if not np.all(np.isfinite(action)):
+        if action.shape != (WIDTH,):
+            raise ValueError(f"action must have shape ({WIDTH},), got {np.shape(action)}")
+        if not np.isfinite(action).all():
             raise ValueError("action contains NaN or inf")
-        ids = list(LAYERS[self._layer])
+        record, layer = self._record, self._layer
+        ids = _LAYER_IDS[layer]
         joints = np.clip(action[: 3 * len(ids)], -BOUND, BOUND).reshape(len(ids), 3)
         self._pose[ids] = joints
         self._fixed[ids] = 1
-        silver = float(self._silver.from_crop(joints[None], ids)[0])
-        info: dict[str, Any] = {"layer": self._layer, "silver": silver}
-        reward = -silver if self.reward_mode in ("silver", "both") else 0.0
+        silver = float(record.silver.from_crop(joints[None], ids)[0])
+        xyz = self._cache.to_xyz(self._index, joints)
+        self._xyz[ids] = xyz
+        self._errors[ids] = np.linalg.norm(xyz - record.truth[ids], axis=1)
+        info: dict[str, Any] = {"layer": layer, "silver": silver}
+        reward = -silver if self._silver_reward else 0.0
         self._layer += 1
         terminated = self._layer == 4
         if terminated:
-            xyz = self._batch.crops[0].crop_to_xyz(self._pose)
-            golden = float(self._golden(xyz[None])[0])
+            with serial_numba():
+                golden = float(record.golden(self._xyz[None])[0])
             info["golden"] = golden
-            if self.reward_mode in ("golden", "both"):
+            if self._golden_reward:
                 reward -= golden
         else:
             self._proposals = self._propose()
-        fixed = self._fixed.astype(bool)
-        xyz = self._batch.crops[0].crop_to_xyz(self._pose[fixed])
-        info["joint_error_mm"] = np.linalg.norm(xyz - self._frame.joints[fixed], axis=1)
+        info["joint_error_mm"] = self._errors[self._fixed.astype(bool)]
         return self._obs(), reward * self.reward_scale, terminated, False, info
 
     def render(self):
         if self.render_mode != "rgb_array":
             return None
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-
-        size = self._batch.images.shape[1]
-        fig, ax = plt.subplots(figsize=(3, 3), dpi=80)
-        ax.imshow(self._batch.images[0], cmap="gray", vmin=-1, vmax=1)
-        px = (self._pose + 1) * size / 2 - 0.5
-        fixed = self._fixed.astype(bool)
-        ax.scatter(px[fixed, 0], px[fixed, 1], s=12, c="yellow")
-        if self._layer < 4:
-            props = self._proposals[:, : 3 * len(LAYERS[self._layer])].reshape(self.samples, -1, 3)
-            pp = (props + 1) * size / 2 - 0.5
-            ax.scatter(pp[..., 0].ravel(), pp[..., 1].ravel(), s=4, c="cyan", alpha=0.5)
-        ax.set_xlim(-0.5, size - 0.5)
-        ax.set_ylim(size - 0.5, -0.5)
-        ax.axis("off")
-        fig.canvas.draw()
-        image = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
-        plt.close(fig)
-        return image
+        return render_rgb(self._batch.images[0], self._pose, self._fixed, self._proposals,
+                          self._layer)  # fmt: skip
 
     # --- helpers ------------------------------------------------------------------------
     def _propose(self) -> np.ndarray:
-        fixed = self._pose[None, None]
-        proposal = self.regressor.propose(self._batch, Context(self._layer, fixed))
-        samples = proposal.sample(self.samples, self.np_random)[0, 0]  # (M, 3K)
-        out = np.zeros((self.samples, MAX_JOINTS * 3), dtype=np.float32)
-        out[:, : samples.shape[1]] = np.clip(samples, -BOUND, BOUND)
-        return out
+        index = np.array([self._index])
+        return self._proposer.sample(index, self._layer, self._pose[None], self.np_random)[0]
 
     def _obs(self) -> dict[str, np.ndarray]:
         return {
-            "depth": self._batch.images[0].astype(np.float32),
-            "pose": np.clip(self._pose, -BOUND, BOUND).astype(np.float32),
+            "depth": self._record.image.copy(),
+            "pose": self._pose.astype(np.float32),
             "fixed": self._fixed.copy(),
             "layer": min(self._layer, 3),
             "proposals": self._proposals.copy(),
         }
+
+
+# --- shared with the vector environment -------------------------------------------------
+def check_options(
+    reward: str, samples: int, frames: int, render_mode: str | None, render_modes: Sequence[str]
+) -> None:
+    """Refuse bad constructor options, naming the option and what is expected."""
+    if reward not in REWARDS:
+        raise ValueError(f"unknown reward {reward!r}; known rewards: {', '.join(REWARDS)}")
+    if int(samples) != samples or samples < 1:
+        raise ValueError(f"samples (M) must be an integer >= 1, got {samples}")
+    if int(frames) != frames or frames < 1:
+        raise ValueError(f"frames must be an integer >= 1, got {frames}")
+    if render_mode is not None and render_mode not in render_modes:
+        raise ValueError(f"unknown render_mode {render_mode!r}; known: {', '.join(render_modes)}")
+
+
+def frame_option(options: dict[str, Any] | None, count: int) -> int | None:
+    """The frame index ``options["frame"]`` asks for (None: draw one), checked."""
+    if not options or options.get("frame") is None:
+        return None
+    index = options["frame"]
+    if isinstance(index, bool) or int(index) != index or not 0 <= index < count:
+        raise ValueError(f"options['frame'] must be an integer in 0..{count - 1}, got {index!r}")
+    return int(index)
+
+
+def observation_space(samples: int) -> spaces.Dict:
+    """The observation space of one copy (see the table in the class docstring)."""
+    return spaces.Dict(
+        {
+            "depth": spaces.Box(-1.0, 1.0, (CROP_SIZE, CROP_SIZE), np.float32),
+            "pose": spaces.Box(-BOUND, BOUND, (NUM_JOINTS, 3), np.float32),
+            "fixed": spaces.MultiBinary(NUM_JOINTS),
+            "layer": spaces.Discrete(4),
+            "proposals": spaces.Box(-BOUND, BOUND, (samples, WIDTH), np.float32),
+        }
+    )
+
+
+@contextmanager
+def serial_numba() -> Iterator[None]:
+    """Run Numba-parallel kernels on one thread (this thread only) inside the block.
+
+    For one hypothesis a parallel launch costs far more than the work (about 0.2 ms
+    against 0.04 ms for a golden energy on a busy 2-core machine).
+    """
+    threads = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        yield
+    finally:
+        numba.set_num_threads(threads)
+
+
+def render_rgb(image: np.ndarray, pose: np.ndarray, fixed: np.ndarray, proposals: np.ndarray,
+               layer: int) -> np.ndarray:  # fmt: skip
+    """An RGB image of the crop with the fixed joints (yellow) and the proposals (cyan)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    size = image.shape[0]
+    fig, ax = plt.subplots(figsize=(3, 3), dpi=80)
+    ax.imshow(image, cmap="gray", vmin=-1, vmax=1)
+    px = (pose + 1) * size / 2 - 0.5
+    mask = fixed.astype(bool)
+    ax.scatter(px[mask, 0], px[mask, 1], s=12, c="yellow")
+    if layer < 4:
+        props = proposals[:, : 3 * len(LAYERS[layer])].reshape(len(proposals), -1, 3)
+        pp = (props + 1) * size / 2 - 0.5
+        ax.scatter(pp[..., 0].ravel(), pp[..., 1].ravel(), s=4, c="cyan", alpha=0.5)
+    ax.set_xlim(-0.5, size - 0.5)
+    ax.set_ylim(size - 0.5, -0.5)
+    ax.axis("off")
+    fig.canvas.draw()
+    rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
+    plt.close(fig)
+    return rgb
+
+
+@dataclass
+class FrameRecord:
+    """What an episode on one frame needs, computed once: crop, image, energies, truth."""
+
+    image: np.ndarray  # (64, 64) float32, a view into FrameCache.images
+    crop: Crop
+    batch: CropBatch  # the one-frame batch a regressor reads
+    truth: np.ndarray  # (21, 3) mm, NaN without labels; a view into FrameCache.truth
+    silver: SilverEnergy
+    golden: GoldenEnergy
+    proposals: dict[int, Proposal] = field(default_factory=dict)  # cached by layer
+
+
+class FrameCache:
+    """Per-frame records of the first ``count`` frames, built on first use and kept.
+
+    Besides the records it keeps, as arrays over frames, the crop images, the true
+    joints and the constants of each crop's ``crop_to_xyz`` (see :meth:`to_xyz`), so that the
+    vector environment converts all copies' joints in one go.
+    """
+
+    def __init__(self, frames: Sequence[Frame], count: int) -> None:
+        self.frames, self.count = frames, count
+        self.images = np.ones((count, CROP_SIZE, CROP_SIZE), dtype=np.float32)
+        self.truth = np.full((count, NUM_JOINTS, 3), np.nan)  # mm; NaN without labels
+        self._xyz = np.zeros((count, 6))  # a_u, a_v, b_u, b_v, s, c of each crop
+        self._records: list[FrameRecord | None] = [None] * count
+
+    def __getitem__(self, index: int) -> FrameRecord:
+        record = self._records[index]
+        if record is None:
+            record = self._records[index] = self._build(int(index))
+        return record
+
+    def _build(self, index: int) -> FrameRecord:
+        frame = self.frames[index]
+        one = CropBatch.from_frames([frame], size=CROP_SIZE)
+        crop = one.crops[0]
+        self.images[index] = one.images[0]
+        image = self.images[index]
+        if frame.joints is not None:
+            self.truth[index] = frame.joints
+        at0, at1 = crop.crop_to_xyz(np.zeros(3)), crop.crop_to_xyz(np.ones(3))
+        b = at0[:2] / at0[2]
+        self._xyz[index] = [*(at1[:2] / at1[2] - b), *b, at1[2] - at0[2], at0[2]]
+        return FrameRecord(
+            image=image,
+            crop=crop,
+            batch=CropBatch(self.images[index : index + 1], [crop], one.joints),
+            truth=self.truth[index],
+            silver=SilverEnergy(frame, crop=crop),
+            golden=GoldenEnergy(frame, crop=crop),
+        )
+
+    def to_xyz(self, index: int | np.ndarray, uvd_n: np.ndarray) -> np.ndarray:
+        """Normalised crop uvd -> camera-frame mm, ``Crop.crop_to_xyz`` of each frame's crop.
+
+        ``index`` is one frame (``uvd_n (..., 3)``) or B frames (``uvd_n (B, K, 3)``).
+        For the pinhole camera, crop uvd ``(u, v, d)`` maps to ``x = (a_u·u + b_u)·z``,
+        ``y = (a_v·v + b_v)·z``, ``z = s·d + c``; the constants are read off
+        :meth:`Crop.crop_to_xyz` itself at two points when the record is built, so
+        the convention stays in ``handsearch.camera`` and a call is three array
+        operations (for any number of frames) instead of two projections with checks.
+        """
+        k = self._xyz[index][..., None, :]
+        out = np.empty(uvd_n.shape)
+        z = uvd_n[..., 2] * k[..., 4] + k[..., 5]
+        out[..., :2] = (uvd_n[..., :2] * k[..., 0:2] + k[..., 2:4]) * z[..., None]
+        out[..., 2] = z
+        return out
+
+    def batch(self, index: np.ndarray) -> CropBatch:
+        """The crops of the given frames (records built first) as one batch."""
+        crops = [self[i].crop for i in index]
+        return CropBatch(self.images[index], crops)
+
+
+# --- proposals --------------------------------------------------------------------------
+class Proposer:
+    """M samples ``(B, M, 18)`` float32 of each copy's proposal, clipped to the crop, padded.
+
+    Goes through ``regressor.propose``: one call for all B copies of a layer, on a
+    batch of their frames with one chain each. Proposals that do not depend on the
+    joints fixed so far (layer 0, and every layer of a holistic regressor) are
+    computed once per frame and kept.
+    """
+
+    def __init__(self, regressor: Regressor, cache: FrameCache, samples: int) -> None:
+        self.regressor, self.cache, self.samples = regressor, cache, samples
+
+    def sample(
+        self, index: np.ndarray, layer: int, pose: np.ndarray, rng: np.random.Generator
+    ) -> np.ndarray:
+        """Samples for the copies on frames ``index (B,)`` with fixed joints ``pose (B, 21, 3)``."""
+        out = np.zeros((len(index), self.samples, WIDTH), dtype=np.float32)
+        dim = 3 * len(LAYERS[layer])
+        if layer == 0 or not self.regressor.hierarchical:
+            for row, frame in enumerate(index):
+                drawn = self._kept(int(frame), layer).sample(self.samples, rng)[0, 0]
+                out[row, :, :dim] = np.clip(drawn, -BOUND, BOUND)
+            return out
+        proposal = self.regressor.propose(self.cache.batch(index), Context(layer, pose[:, None]))
+        out[:, :, :dim] = np.clip(proposal.sample(self.samples, rng)[:, 0], -BOUND, BOUND)
+        return out
+
+    def _kept(self, frame: int, layer: int) -> Proposal:
+        record = self.cache[frame]
+        if layer not in record.proposals:
+            fixed = np.zeros((1, 1, NUM_JOINTS, 3))
+            record.proposals[layer] = self.regressor.propose(record.batch, Context(layer, fixed))
+        return record.proposals[layer]
+
+
+@numba.njit(cache=True, inline="always")
+def _probe(img, size, pu, pv, r00, r01, r10, r11, ou, ov):
+    """The forest's probe (``handsearch.regressors.forest._probe``), the same arithmetic.
+
+    Repeated rather than imported so that this file's cached kernel cannot go stale
+    when that one changes; ``tests/test_env_vector.py`` checks both give the same leaves.
+    """
+    u = pu + (r00 * ou + r01 * ov)
+    v = pv + (r10 * ou + r11 * ov)
+    col = int(np.floor((u + 1.0) * 0.5 * size))
+    row = int(np.floor((v + 1.0) * 0.5 * size))
+    if 0 <= col < size and 0 <= row < size:
+        return img[row, col]
+    return np.float32(1.0)
+
+
+@numba.njit(cache=True)
+def _forest_samples(left, right, feature, threshold, offsets, roots, leaf_start, leaf_count,
+                    sample_ids, targets, images, img_idx, refs, rots, local, uniforms,
+                    out):  # fmt: skip
+    """Traverse K forests per copy and draw M leaf samples of each, serially.
+
+    ``roots (K, T)`` are the trees of the K parts (fingers, or the palm) in one
+    concatenated node table; ``refs (B, K, 3)`` each part's reference point (the
+    parent joint; zero for the palm), ``rots (B, 2, 2)`` the in-plane rotation,
+    ``uniforms (B, K, M)`` in [0, 1): a uniform picks a tree (each weighs 1/T, as
+    in the forest's :class:`Empirical`), then a sample of its leaf uniformly.
+    ``local`` targets are offsets from the reference (u, v rotated, d not). Writes
+    the clipped samples to ``out[b, m, 3k + ...]``.
+    """
+    n, parts, m = uniforms.shape
+    trees = roots.shape[1]
+    dim = targets.shape[1]
+    size = images.shape[1]
+    leaves = np.empty(trees, dtype=np.int64)
+    for i in range(n):
+        img = images[img_idx[i]]
+        r00, r01, r10, r11 = rots[i, 0, 0], rots[i, 0, 1], rots[i, 1, 0], rots[i, 1, 1]
+        for k in range(parts):
+            pu, pv, pd = refs[i, k, 0], refs[i, k, 1], refs[i, k, 2]
+            for t in range(trees):
+                node = roots[k, t]
+                while left[node] >= 0:
+                    o = offsets[feature[node]]
+                    a = _probe(img, size, pu, pv, r00, r01, r10, r11, o[0, 0], o[0, 1])
+                    b = _probe(img, size, pu, pv, r00, r01, r10, r11, o[1, 0], o[1, 1])
+                    value = a - b
+                    node = left[node] if value <= threshold[node] else right[node]
+                leaves[t] = node
+            for j in range(m):
+                x = uniforms[i, k, j] * trees
+                t = min(int(x), trees - 1)
+                leaf = leaves[t]
+                count = leaf_count[leaf]
+                pick = min(int((x - t) * count), count - 1)
+                row = sample_ids[leaf_start[leaf] + pick]
+                base = k * dim
+                if local:
+                    lu = np.float64(targets[row, 0])
+                    lv = np.float64(targets[row, 1])
+                    wu = pu + r00 * lu + r01 * lv
+                    wv = pv + r10 * lu + r11 * lv
+                    wd = pd + np.float64(targets[row, 2])
+                    out[i, j, base] = min(max(wu, -1.0), 1.0)
+                    out[i, j, base + 1] = min(max(wv, -1.0), 1.0)
+                    out[i, j, base + 2] = min(max(wd, -1.0), 1.0)
+                else:
+                    for d in range(dim):
+                        out[i, j, base + d] = min(max(np.float64(targets[row, d]), -1.0), 1.0)
+
+
+@dataclass
+class _Bank:
+    """The forests of one layer's parts in one node table (for :func:`_forest_samples`)."""
+
+    arrays: tuple[np.ndarray, ...]
+    parts: int
+    local: bool
+
+    @classmethod
+    def of(cls, forests: list[Forest], local: bool) -> _Bank | None:
+        """Concatenate ``forests``; None if they do not fit one table (then use propose)."""
+        trees = {len(f.roots) for f in forests}
+        dims = {f.targets.shape[1] for f in forests}
+        if len(trees) != 1 or len(dims) != 1 or (local and dims != {3}):
+            return None
+        if any(np.any(f.leaf_count[f.left < 0] < 1) for f in forests):
+            return None  # an empty leaf has no sample to draw: leave it to the regressor
+        parts: dict[str, list[np.ndarray]] = {k: [] for k in Forest.FIELDS}
+        nodes = feats = rows = ids = 0
+        for f in forests:
+            parts["left"].append(np.where(f.left >= 0, f.left + nodes, -1))
+            parts["right"].append(np.where(f.right >= 0, f.right + nodes, -1))
+            parts["feature"].append(f.feature + feats)
+            parts["threshold"].append(f.threshold)
+            parts["offsets"].append(f.offsets)
+            parts["roots"].append(f.roots + nodes)
+            parts["leaf_start"].append(f.leaf_start + ids)
+            parts["leaf_count"].append(f.leaf_count)
+            parts["sample_ids"].append(f.sample_ids + rows)
+            parts["targets"].append(f.targets)
+            nodes, feats = nodes + len(f.left), feats + len(f.offsets)
+            rows, ids = rows + len(f.targets), ids + len(f.sample_ids)
+        kinds = {"left": np.int32, "right": np.int32, "feature": np.int32,
+                 "threshold": np.float64, "offsets": np.float64, "leaf_start": np.int64,
+                 "leaf_count": np.int64, "sample_ids": np.int64, "targets": np.float32}  # fmt: skip
+        cat = {k: np.ascontiguousarray(np.concatenate(v), dtype=kinds[k])
+               for k, v in parts.items() if k != "roots"}  # fmt: skip
+        roots = np.ascontiguousarray(np.stack(parts["roots"]), dtype=np.int64)
+        order = ("left", "right", "feature", "threshold", "offsets")
+        arrays = (*(cat[k] for k in order), roots, cat["leaf_start"], cat["leaf_count"],
+                  cat["sample_ids"], cat["targets"])  # fmt: skip
+        return cls(arrays, len(forests), local)
+
+
+class ForestProposer(Proposer):
+    """The hierarchical forest's proposals, sampled without building them.
+
+    ``HierForest.propose`` builds every finger's leaf-sample set as an
+    :class:`Empirical` — about 0.2 ms of fixed cost per call, most of a step for one
+    copy. This draws the same distribution (each tree weighs 1/T, then a leaf sample
+    uniformly) in one serial kernel over the forest's own tables: the trees of a
+    layer's five fingers traversed around the parent joints, rotated by the palm's
+    in-plane angle, local offsets turned back into crop coordinates.
+    """
+
+    def __init__(self, regressor: HierForest, cache: FrameCache, samples: int) -> None:
+        super().__init__(regressor, cache, samples)
+        forests = regressor.forests_
+        self.banks = [_Bank.of([forests["palm"]], local=False)] + [
+            _Bank.of([forests[f"L{layer}F{f}"] for f in range(len(FINGERS))], local=True)
+            for layer in (1, 2, 3)
+        ]
+        self.parents = [None] + [[chain[layer - 1] for chain in FINGERS] for layer in (1, 2, 3)]
+
+    def sample(
+        self, index: np.ndarray, layer: int, pose: np.ndarray, rng: np.random.Generator
+    ) -> np.ndarray:
+        bank = self.banks[layer]
+        if bank is None:
+            return super().sample(index, layer, pose, rng)
+        n = len(index)
+        for frame in index:
+            self.cache[int(frame)]  # the crop image must be there
+        if layer == 0:
+            refs = np.zeros((n, 1, 3))
+            rots = np.ascontiguousarray(np.broadcast_to(np.eye(2), (n, 2, 2)))
+        else:
+            pose = np.asarray(pose, dtype=np.float64)
+            refs = np.ascontiguousarray(pose[:, self.parents[layer]])
+            rots = np.ascontiguousarray(rotation_2d(in_plane_angle(pose)))
+        uniforms = rng.random((n, bank.parts, self.samples))
+        out = np.zeros((n, self.samples, WIDTH), dtype=np.float32)
+        _forest_samples(*bank.arrays, self.cache.images, np.asarray(index, dtype=np.int64),
+                        refs, rots, bank.local, uniforms, out)  # fmt: skip
+        return out
+
+
+def make_proposer(regressor: Regressor, cache: FrameCache, samples: int) -> Proposer:
+    """The fast forest path for :class:`HierForest`, the regressor's ``propose`` otherwise."""
+    if type(regressor) is HierForest:
+        return ForestProposer(regressor, cache, samples)
+    return Proposer(regressor, cache, samples)
