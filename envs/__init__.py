@@ -2,13 +2,15 @@
 
 from gymnasium.envs.registration import register
 from handsearch.envs.hierarchical_pose import HierarchicalPoseEnv
+from handsearch.envs.hierarchical_pose_vector import HierarchicalPoseVectorEnv
 from handsearch.envs.pose_refine import PoseRefineEnv
 
-__all__ = ["HierarchicalPoseEnv", "PoseRefineEnv"]
+__all__ = ["HierarchicalPoseEnv", "HierarchicalPoseVectorEnv", "PoseRefineEnv"]
 
 register(
     id="handsearch/HierarchicalPose-v0",
     entry_point="handsearch.envs.hierarchical_pose:HierarchicalPoseEnv",
+    vector_entry_point="handsearch.envs.hierarchical_pose_vector:HierarchicalPoseVectorEnv",
     max_episode_steps=4,
 )
 

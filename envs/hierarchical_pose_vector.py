@@ -1,0 +1,286 @@
+"""The native vector version of `handsearch/HierarchicalPose-v0`: all copies stepped as arrays."""
+
+from __future__ import annotations
+
+from typing import Any, ClassVar
+
+import numpy as np
+from gymnasium import spaces
+from gymnasium.vector import AutoresetMode, VectorEnv
+from gymnasium.vector.utils import batch_space
+from handsearch.envs.hierarchical_pose import (
+    _LAYER_IDS,
+    BOUND,
+    WIDTH,
+    FrameCache,
+    check_options,
+    make_proposer,
+    observation_space,
+    render_rgb,
+    serial_numba,
+)
+
+from handsearch.hand.skeleton import NUM_JOINTS
+from handsearch.regressors.zoo import load_regressor
+
+__all__ = ["HierarchicalPoseVectorEnv"]
+
+
+class HierarchicalPoseVectorEnv(VectorEnv):
+    """
+    ## Description
+
+    ``num_envs`` copies of :class:`~handsearch.envs.HierarchicalPoseEnv` in one
+    object, stepped as arrays, as Gymnasium's ``CartPoleVectorEnv`` is for CartPole:
+    one regressor call per step for all copies at a layer (a batch of their frames,
+    one chain each), per-frame crops, energies and layer-0 proposals computed once
+    and shared by every copy. Reached with
+
+    ``gym.make_vec("handsearch/HierarchicalPose-v0", num_envs=8)`` (the default
+    ``vectorization_mode`` is ``"vector_entry_point"``; ``"sync"`` and ``"async"``
+    wrap single environments instead). For ``"async"`` pass
+    ``vector_kwargs={"context": "forkserver"}`` (or ``"spawn"``) once the process
+    has run any energy or regressor: Numba's GNU OpenMP threads do not survive a
+    ``fork``, and a forked copy stops with "fork() called from a process already
+    using GNU OpenMP".
+
+    Each copy sees what a single environment would, with the same rewards, energies
+    and errors for the same frame and actions; only the random numbers differ: all
+    copies draw their frames and proposal samples from the one generator
+    ``self.np_random`` (``reset(seed=s)`` seeds it), not one generator per copy.
+
+    ## Action Space
+
+    ``Box(-1, 1, (num_envs, 18), float32)``: one row per copy, as the single
+    environment's action (the layer's joints in normalised crop uvd, padded to 18).
+
+    ## Observation Space
+
+    The single environment's ``Dict`` with every entry batched along a first axis of
+    ``num_envs``: ``depth (n, 64, 64)``, ``pose (n, 21, 3)``, ``fixed (n, 21)``,
+    ``layer (n,)`` (a ``MultiDiscrete``), ``proposals (n, M, 18)``.
+
+    ## Rewards
+
+    As the single environment's, per copy; ``(num_envs,)`` float64.
+
+    ## Starting State
+
+    Every copy on a frame drawn from ``self.np_random``, nothing fixed, layer 0.
+    ``reset(options={"reset_mask": mask})`` resets only the copies where the
+    boolean ``mask (num_envs,)`` is True (as ``SyncVectorEnv`` does).
+
+    ## Episode End
+
+    Per copy, as the single environment under ``gym.make``:
+
+    1. Termination: after the fourth step.
+    2. Truncation: after ``max_episode_steps`` steps (4 when made by ``make_vec``,
+       the registered limit, so the fourth step is also flagged truncated exactly
+       as ``TimeLimit`` flags it for the single environment).
+
+    Autoreset: ``AutoresetMode.NEXT_STEP``. The step after a copy's episode ended
+    ignores its action, starts its next episode and returns the first observation,
+    with reward 0 and neither terminated nor truncated.
+
+    ## Arguments
+
+    ``num_envs`` (>= 1) and ``max_episode_steps`` (None: no limit), then the single
+    environment's ``data``, ``frames``, ``regressor``, ``samples``, ``reward``,
+    ``reward_scale``, ``render_mode`` (``rgb_array``: ``render()`` returns one image
+    per copy).
+
+    ``info`` follows Gymnasium's vector convention, each key with a boolean mask
+    ``_key`` of the copies that have it: ``layer``, ``silver`` and ``joint_error_mm``
+    for the copies that took a step (``joint_error_mm`` is ``(num_envs, 21)``, NaN
+    at the joints not fixed yet, instead of the single environment's list of the
+    fixed ones), ``golden`` for the copies that terminated, ``frame`` for the copies
+    that started an episode (at ``reset`` and at an autoreset).
+
+    ## Examples
+
+    >>> import gymnasium as gym
+    >>> import handsearch.envs
+    >>> envs = gym.make_vec("handsearch/HierarchicalPose-v0", num_envs=8)
+    >>> obs, info = envs.reset(seed=123)
+    >>> obs, rewards, terminated, truncated, info = envs.step(obs["proposals"][:, 0])
+    """
+
+    metadata: ClassVar[dict[str, Any]] = {
+        "render_modes": ["rgb_array"],
+        "render_fps": 4,
+        "autoreset_mode": AutoresetMode.NEXT_STEP,
+    }
+
+    def __init__(
+        self,
+        num_envs: int = 1,
+        data: str = "synthetic:third",
+        frames: int = 200,
+        regressor: str = "forest",
+        samples: int = 16,
+        reward: str = "silver",
+        reward_scale: float = 0.01,
+        render_mode: str | None = None,
+        max_episode_steps: int | None = None,
+    ) -> None:
+        if isinstance(num_envs, bool) or int(num_envs) != num_envs or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        if max_episode_steps is not None and (
+            int(max_episode_steps) != max_episode_steps or max_episode_steps < 1
+        ):
+            raise ValueError(f"max_episode_steps must be None or >= 1, got {max_episode_steps!r}")
+        check_options(reward, samples, frames, render_mode, self.metadata["render_modes"])
+        from handsearch.search.run import load_frames
+
+        self.num_envs = n = int(num_envs)
+        self.max_episode_steps = max_episode_steps
+        self.frames = load_frames(data, frames)
+        self.count = min(frames, len(self.frames))
+        self.regressor = load_regressor(regressor)
+        self.samples, self.reward_mode, self.reward_scale = samples, reward, float(reward_scale)
+        self.render_mode = render_mode
+        self._silver_reward = reward in ("silver", "both")
+        self._golden_reward = reward in ("golden", "both")
+        self._cache = FrameCache(self.frames, self.count)
+        self._proposer = make_proposer(self.regressor, self._cache, samples)
+        self.single_action_space = spaces.Box(-BOUND, BOUND, (WIDTH,), np.float32)
+        self.action_space = batch_space(self.single_action_space, n)
+        self.single_observation_space = observation_space(samples)
+        self.observation_space = batch_space(self.single_observation_space, n)
+        self._index = np.zeros(n, dtype=np.int64)
+        self._pose = np.zeros((n, NUM_JOINTS, 3))
+        self._xyz = np.zeros((n, NUM_JOINTS, 3))
+        self._errors = np.full((n, NUM_JOINTS), np.nan)
+        self._fixed = np.zeros((n, NUM_JOINTS), dtype=np.int8)
+        self._layer = np.zeros(n, dtype=np.int64)
+        self._steps = np.zeros(n, dtype=np.int64)
+        self._proposals = np.zeros((n, samples, WIDTH), dtype=np.float32)
+        self._autoreset = np.zeros(n, dtype=bool)
+        self._started = False
+
+    # --- gymnasium API ----------------------------------------------------------------
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
+        super().reset(seed=seed)
+        mask = np.ones(self.num_envs, dtype=bool)
+        if options and options.get("reset_mask") is not None:
+            mask = self._check_mask(options["reset_mask"])
+        self._begin(mask)
+        self._autoreset[mask] = False
+        self._started = True
+        return self._obs(), {"frame": self._index.copy(), "_frame": mask}
+
+    def step(self, actions):
+        if not self._started:
+            raise RuntimeError("step() called before reset()")
+        n = self.num_envs
+        actions = np.asarray(actions, dtype=np.float64)
+        if actions.shape != (n, WIDTH):
+            raise ValueError(
+                f"actions must have shape ({n}, {WIDTH}) (one row per copy), got {actions.shape}"
+            )
+        if not np.isfinite(actions).all():
+            raise ValueError("actions contain NaN or inf")
+        restart = self._autoreset
+        active = ~restart
+        silver = np.zeros(n)
+        fixed_layer = self._layer.copy()
+        for layer in np.unique(self._layer[active]):
+            rows = np.flatnonzero(active & (self._layer == layer))
+            ids = _LAYER_IDS[layer]
+            k = len(ids)
+            joints = np.clip(actions[rows, : 3 * k], -BOUND, BOUND).reshape(len(rows), k, 3)
+            self._pose[rows[:, None], ids] = joints
+            self._fixed[rows[:, None], ids] = 1
+            # SilverEnergy is one frame's: one call per copy (each has its own frame)
+            for row, these in zip(rows, joints):
+                silver[row] = self._cache[self._index[row]].silver.from_crop(these[None], ids)[0]
+            xyz = self._cache.to_xyz(self._index[rows], joints)
+            self._xyz[rows[:, None], ids] = xyz
+            truth = self._cache.truth[self._index[rows][:, None], ids]
+            self._errors[rows[:, None], ids] = np.sqrt(((xyz - truth) ** 2).sum(axis=-1))
+        self._layer[active] += 1
+        self._steps[active] += 1
+        terminated = active & (self._layer == 4)
+        truncated = np.zeros(n, dtype=bool)
+        if self.max_episode_steps is not None:
+            truncated = active & (self._steps >= self.max_episode_steps)
+        golden = np.zeros(n)
+        with serial_numba():
+            for row in np.flatnonzero(terminated):
+                record = self._cache[self._index[row]]
+                golden[row] = record.golden(self._xyz[row][None])[0]
+        rewards = np.zeros(n)
+        if self._silver_reward:
+            rewards -= silver
+        if self._golden_reward:
+            rewards -= golden
+        rewards *= self.reward_scale
+        self._propose(active & ~terminated)
+        if restart.any():
+            self._begin(restart)
+        info: dict[str, Any] = {
+            "layer": fixed_layer, "_layer": active.copy(),
+            "silver": silver, "_silver": active.copy(),
+            "golden": golden, "_golden": terminated.copy(),
+            "joint_error_mm": self._errors.copy(), "_joint_error_mm": active.copy(),
+        }  # fmt: skip
+        if restart.any():
+            info["frame"], info["_frame"] = self._index.copy(), restart.copy()
+        self._autoreset = terminated | truncated
+        return self._obs(), rewards, terminated, truncated, info
+
+    def render(self) -> tuple[np.ndarray, ...] | None:
+        if self.render_mode != "rgb_array":
+            return None
+        images = self._cache.images[self._index]
+        return tuple(
+            render_rgb(images[i], self._pose[i], self._fixed[i], self._proposals[i], int(layer))
+            for i, layer in enumerate(self._layer)
+        )
+
+    # --- helpers ------------------------------------------------------------------------
+    def _check_mask(self, mask: Any) -> np.ndarray:
+        if (
+            not isinstance(mask, np.ndarray)
+            or mask.dtype != np.bool_
+            or mask.shape != (self.num_envs,)
+        ):
+            raise ValueError(
+                f"options['reset_mask'] must be a bool array of shape ({self.num_envs},), "
+                f"got {mask!r}"
+            )
+        if not mask.any():
+            raise ValueError("options['reset_mask'] must reset at least one copy")
+        if not self._started and not mask.all():
+            raise ValueError("the first reset() must reset every copy (no reset_mask)")
+        return mask.copy()
+
+    def _begin(self, mask: np.ndarray) -> None:
+        """Start new episodes in the copies of ``mask``: draw frames, clear, propose layer 0."""
+        rows = np.flatnonzero(mask)
+        self._index[rows] = self.np_random.integers(self.count, size=len(rows))
+        self._pose[rows] = 0.0
+        self._xyz[rows] = 0.0
+        self._errors[rows] = np.nan
+        self._fixed[rows] = 0
+        self._layer[rows] = 0
+        self._steps[rows] = 0
+        self._propose(mask)
+
+    def _propose(self, mask: np.ndarray) -> None:
+        """New proposal samples for the copies of ``mask``, one call per layer present."""
+        for layer in np.unique(self._layer[mask]):
+            rows = np.flatnonzero(mask & (self._layer == layer))
+            self._proposals[rows] = self._proposer.sample(
+                self._index[rows], int(layer), self._pose[rows], self.np_random
+            )
+
+    def _obs(self) -> dict[str, np.ndarray]:
+        return {
+            "depth": self._cache.images[self._index],
+            "pose": self._pose.astype(np.float32),
+            "fixed": self._fixed.copy(),
+            "layer": np.minimum(self._layer, 3),
+            "proposals": self._proposals.copy(),
+        }

@@ -1,0 +1,213 @@
+import multiprocessing
+
+import gymnasium as gym
+import numpy as np
+import pytest
+
+from handsearch.hand import LAYERS
+from handsearch.regressors.zoo import default_model_path
+
+pytestmark = pytest.mark.skipif(not default_model_path("forest").is_file(),
+                                reason="no shipped forest model")  # fmt: skip
+
+ENV_ID = "handsearch/HierarchicalPose-v0"
+
+
+@pytest.fixture(autouse=True)
+def cache(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("HANDSEARCH_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
+
+
+def make_vec(num_envs=3, mode="vector_entry_point", **kwargs):
+    import handsearch.envs  # noqa: F401
+
+    return gym.make_vec(ENV_ID, num_envs=num_envs, vectorization_mode=mode, frames=12, **kwargs)
+
+
+def make_single(**kwargs):
+    import handsearch.envs  # noqa: F401
+
+    return gym.make(ENV_ID, frames=12, **kwargs)
+
+
+def test_the_vector_entry_point_is_the_native_vector_env_and_the_default():
+    from handsearch.envs import HierarchicalPoseVectorEnv
+
+    envs = make_vec(mode="vector_entry_point")
+    assert isinstance(envs, HierarchicalPoseVectorEnv)
+    assert envs.metadata["autoreset_mode"] == gym.vector.AutoresetMode.NEXT_STEP
+    default = gym.make_vec(ENV_ID, num_envs=2, frames=12)
+    assert isinstance(default, HierarchicalPoseVectorEnv)
+
+
+@pytest.mark.parametrize("mode", ["sync", "async", "vector_entry_point"])
+def test_every_vectorization_mode_steps_and_its_spaces_contain_the_observations(mode):
+    extra = {}
+    if mode == "async":
+        # GNU OpenMP (Numba's threading layer) does not survive a fork of a process
+        # that has run a parallel kernel, as this one may have: fork from a fresh
+        # server that has only imported the package
+        multiprocessing.set_forkserver_preload(["handsearch.envs"])
+        extra = {"vector_kwargs": {"context": "forkserver"}}
+    envs = make_vec(num_envs=2, mode=mode, **extra)
+    try:
+        obs, _ = envs.reset(seed=0)
+        assert envs.observation_space.contains(obs)
+        for step in range(6):
+            obs, rewards, terminated, _, _ = envs.step(obs["proposals"][:, 0])
+            assert envs.observation_space.contains(obs)
+            assert rewards.shape == (2,) and np.all(np.isfinite(rewards))
+            assert terminated.tolist() == [step == 3] * 2  # NEXT_STEP: step 4 resets
+    finally:
+        envs.close()
+
+
+def rollout(seed, steps=9, num_envs=3):
+    envs = make_vec(num_envs=num_envs, reward="both")
+    obs, info = envs.reset(seed=seed)
+    out = [obs["proposals"].copy(), info["frame"].copy()]
+    rng = np.random.default_rng(1)
+    for _ in range(steps):
+        obs, rewards, *_ = envs.step(rng.uniform(-1, 1, (num_envs, 18)).astype(np.float32))
+        out += [obs["proposals"].copy(), obs["depth"].copy(), rewards.copy()]
+    return out
+
+
+def test_seeded_vector_episodes_are_identical():
+    a, b, c = rollout(5), rollout(5), rollout(6)
+    for x, y in zip(a, b):
+        np.testing.assert_array_equal(x, y)
+    assert not all(np.array_equal(x, y) for x, y in zip(a, c))
+
+
+def test_each_copy_sees_what_a_single_env_on_its_frame_sees():
+    envs = make_vec(num_envs=3, reward="both")
+    obs, info = envs.reset(seed=4)
+    singles = [make_single(reward="both") for _ in range(3)]
+    single_obs = [env.reset(seed=0, options={"frame": int(f)})[0] for env, f in
+                  zip(singles, info["frame"])]  # fmt: skip
+    rng = np.random.default_rng(2)
+    for _ in range(4):
+        actions = rng.uniform(-1.2, 1.2, (3, 18))
+        obs, rewards, terminated, _, vinfo = envs.step(actions)
+        for i, env in enumerate(singles):
+            s_obs, s_reward, s_term, _, s_info = env.step(actions[i])
+            for key in ("depth", "pose", "fixed", "layer"):  # proposals: other random numbers
+                np.testing.assert_array_equal(obs[key][i], s_obs[key])
+            assert rewards[i] == s_reward and terminated[i] == s_term
+            assert vinfo["silver"][i] == s_info["silver"]
+            errors = vinfo["joint_error_mm"][i]
+            np.testing.assert_allclose(errors[~np.isnan(errors)], s_info["joint_error_mm"],
+                                       rtol=1e-12)  # fmt: skip
+            if s_term:
+                assert vinfo["_golden"][i] and vinfo["golden"][i] == s_info["golden"]
+    assert single_obs[0]["depth"].shape == (64, 64)
+
+
+def test_autoreset_next_step_starts_new_episodes_and_ignores_their_action():
+    envs = make_vec(num_envs=2)
+    obs, _ = envs.reset(seed=3)
+    for _ in range(4):
+        obs, rewards, terminated, truncated, info = envs.step(obs["proposals"][:, 0])
+    assert terminated.all() and truncated.all()  # max_episode_steps=4, as TimeLimit flags it
+    assert info["_golden"].all() and np.all(info["golden"] > 0)
+    twin = make_vec(num_envs=2)
+    t_obs, _ = twin.reset(seed=3)
+    for _ in range(4):
+        t_obs, *_ = twin.step(t_obs["proposals"][:, 0])
+    obs, rewards, terminated, truncated, info = envs.step(np.zeros((2, 18)))
+    t_obs, *_ = twin.step(np.ones((2, 18)))  # a different action on the reset step
+    assert rewards.tolist() == [0.0, 0.0] and not terminated.any() and not truncated.any()
+    assert obs["layer"].tolist() == [0, 0] and not obs["fixed"].any() and not obs["pose"].any()
+    assert info["_frame"].all() and not info["_silver"].any()
+    for key in obs:
+        np.testing.assert_array_equal(obs[key], t_obs[key])
+    obs, rewards, terminated, _, info = envs.step(obs["proposals"][:, 0])
+    assert info["_silver"].all() and np.all(rewards < 0) and obs["layer"].tolist() == [1, 1]
+
+
+def test_truncation_and_reset_mask():
+    envs = make_vec(num_envs=3, max_episode_steps=2)
+    obs, _ = envs.reset(seed=0)
+    obs, _, terminated, truncated, _ = envs.step(obs["proposals"][:, 0])
+    assert not truncated.any()
+    obs, _, terminated, truncated, _ = envs.step(obs["proposals"][:, 0])
+    assert truncated.all() and not terminated.any() and obs["layer"].tolist() == [2, 2, 2]
+    obs, *_ = envs.step(obs["proposals"][:, 0])
+    assert obs["layer"].tolist() == [0, 0, 0]
+    obs, *_ = envs.step(obs["proposals"][:, 0])
+    obs, info = envs.reset(options={"reset_mask": np.array([True, False, False])})
+    assert obs["layer"].tolist() == [0, 1, 1] and info["_frame"].tolist() == [True, False, False]
+    assert not obs["fixed"][0].any() and obs["fixed"][1].sum() == 6
+
+
+def test_random_rollouts_never_give_nan():
+    envs = make_vec(num_envs=8, reward="both")
+    envs.action_space.seed(0)
+    obs, _ = envs.reset(seed=1)
+    for step in range(375):  # 3000 steps of the copies
+        obs, rewards, _, _, info = envs.step(envs.action_space.sample())
+        assert np.all(np.isfinite(rewards))
+        assert np.all(np.isfinite(info["silver"])) and np.all(np.isfinite(info["golden"]))
+        if step % 25 == 0:
+            assert envs.observation_space.contains(obs)
+    assert all(np.all(np.isfinite(v)) for v in obs.values())
+
+
+def test_bad_options_and_actions_give_clear_errors():
+    with pytest.raises(ValueError, match="num_envs must be an integer >= 1"):
+        make_vec(num_envs=0)
+    with pytest.raises(ValueError, match="known rewards: silver, golden, both"):
+        make_vec(reward="bronze")
+    with pytest.raises(ValueError, match="samples"):
+        make_vec(samples=-1)
+    with pytest.raises(ValueError, match="max_episode_steps"):
+        make_vec(max_episode_steps=0)
+    envs = make_vec(num_envs=2)
+    with pytest.raises(RuntimeError, match="before reset"):
+        envs.step(np.zeros((2, 18)))
+    envs.reset(seed=0)
+    with pytest.raises(ValueError, match=r"actions must have shape \(2, 18\)"):
+        envs.step(np.zeros((2, 15)))
+    with pytest.raises(ValueError, match=r"actions must have shape \(2, 18\)"):
+        envs.step(np.zeros(18))
+    with pytest.raises(ValueError, match="NaN"):
+        envs.step(np.full((2, 18), np.nan))
+    with pytest.raises(ValueError, match="reset_mask"):
+        envs.reset(options={"reset_mask": np.array([1, 0])})
+    with pytest.raises(ValueError, match="at least one"):
+        envs.reset(options={"reset_mask": np.zeros(2, dtype=bool)})
+    single = make_single()
+    with pytest.raises(ValueError, match=r"options\['frame'\] must be an integer in 0..11"):
+        single.reset(options={"frame": 12})
+
+
+def support(points):
+    return {tuple(p) for p in np.clip(points, -1, 1).astype(np.float32)}
+
+
+def test_the_fast_forest_path_draws_from_the_regressors_proposal():
+    """The env's forest kernel reaches the leaves that HierForest.propose reaches."""
+    from handsearch.envs.hierarchical_pose import ForestProposer
+
+    from handsearch.regressors.base import Context
+
+    env = make_single(samples=3000).unwrapped
+    assert isinstance(env._proposer, ForestProposer)
+    rng = np.random.default_rng(0)
+    for frame in (5,):
+        env.reset(seed=0, options={"frame": frame})
+        truth = env._batch.joints[0].astype(np.float64)
+        pose = truth + rng.normal(0, 0.02, truth.shape)
+        for layer, ids in enumerate(LAYERS):
+            drawn = env._proposer.sample(np.array([frame]), layer, pose[None], rng)[0]
+            proposal = env.regressor.propose(env._batch, Context(layer, pose[None, None]))
+            parts = proposal.parts if layer else [proposal]
+            width = 3 * len(ids) // len(parts)
+            for k, part in enumerate(parts):
+                points, weights = part.samples[0, 0], part.weights[0, 0]
+                mine = drawn[:, k * width : (k + 1) * width]
+                assert support(mine) == support(points[weights > 0])
+                np.testing.assert_allclose(mine.mean(0), np.clip(points, -1, 1).T @ weights,
+                                           atol=0.03)  # fmt: skip
+            assert not drawn[:, 3 * len(ids) :].any()  # padding
