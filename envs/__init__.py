@@ -4,8 +4,15 @@ from gymnasium.envs.registration import register
 from handsearch.envs.hierarchical_pose import HierarchicalPoseEnv
 from handsearch.envs.hierarchical_pose_vector import HierarchicalPoseVectorEnv
 from handsearch.envs.pose_refine import PoseRefineEnv
+from handsearch.envs.wrappers import DiscreteProposals, SB3Observation
 
-__all__ = ["HierarchicalPoseEnv", "HierarchicalPoseVectorEnv", "PoseRefineEnv"]
+__all__ = [
+    "DiscreteProposals",
+    "HierarchicalPoseEnv",
+    "HierarchicalPoseVectorEnv",
+    "PoseRefineEnv",
+    "SB3Observation",
+]
 
 register(
     id="handsearch/HierarchicalPose-v0",
