@@ -1,0 +1,201 @@
+"""Training of SGN, MDN and HMDN: maximum likelihood with Adam, augmentation, early stop.
+
+The loop of :func:`handsearch.regressors.training.train_cnn`, with its
+:class:`TrainConfig` and its augmentation (in-plane rotation, translation and scale
+of image and joints alike, Chapter 6.6.2), and the negative log-likelihoods of
+:mod:`handsearch.regressors.mdn_losses` as the loss. The augmentation is a
+similarity of the image plane, so each joint keeps its visibility label: the labels
+travel with their frames unchanged. The validation score that selects the epoch is
+the held-out negative log-likelihood (the training objective, without augmentation);
+the error of the expectation per layer (mm) is logged beside it.
+
+:class:`~handsearch.regressors.inputs.CropBatch` carries no visibility, so HMDN
+takes the labels as an array ``(B, 21)`` next to the crops
+(:func:`crops_and_visibility` makes both from frames in one pass); a batch that has
+a ``visible`` attribute supplies its own.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import torch
+
+from handsearch.data.frame import Frame
+from handsearch.hand.skeleton import NUM_JOINTS
+from handsearch.regressors.inputs import CropBatch
+from handsearch.regressors.mdn import _DensityRegressor, density_loss
+from handsearch.regressors.mdn_losses import reduce
+from handsearch.regressors.training import TrainConfig, TrainLog, _augment, layer_errors_mm
+
+__all__ = ["MDNTrainConfig", "MDNTrainLog", "crops_and_visibility", "train_mdn"]
+
+_CHUNK = 256  # frames per forward pass at validation
+
+
+@dataclass
+class MDNTrainConfig(TrainConfig):
+    """:class:`TrainConfig` plus a bound on the gradient norm.
+
+    Likelihood gradients grow as 1/σ² where a narrow Gaussian meets a far target;
+    clipping keeps one such batch from inflating Adam's moment estimates.
+    (``parent_noise`` and ``angle_noise`` are for HierCNN and unused here.)
+    """
+
+    grad_clip: float = 10.0
+
+
+@dataclass
+class MDNTrainLog(TrainLog):
+    """:class:`TrainLog` plus the validation negative log-likelihood per epoch."""
+
+    val_nll: list[float] = field(default_factory=list)
+
+
+def crops_and_visibility(
+    frames: Iterable[Frame], *, cube_mm: float = 250.0, size: int = 64
+) -> tuple[CropBatch, np.ndarray]:
+    """The crops of labelled frames and their visibility labels ``(B, 21)`` bool, in one pass."""
+    visible: list[np.ndarray] = []
+
+    def tap() -> Iterable[Frame]:
+        for i, frame in enumerate(frames):
+            if frame.visible is None:
+                where = frame.meta.get("source", f"frame {i}")
+                raise ValueError(f"{where}: no visibility labels (HMDN training needs them)")
+            visible.append(frame.visible)
+            yield frame
+
+    batch = CropBatch.from_frames(tap(), cube_mm=cube_mm, size=size)
+    return batch, np.stack(visible).astype(bool)
+
+
+def _visibility(batch: CropBatch, visible: np.ndarray | None, what: str) -> np.ndarray | None:
+    if visible is None:
+        visible = getattr(batch, "visible", None)
+    if visible is None:
+        return None
+    visible = np.asarray(visible)
+    if visible.shape != (len(batch), NUM_JOINTS):
+        raise ValueError(
+            f"{what} visibility must have shape ({len(batch)}, {NUM_JOINTS}), got {visible.shape}"
+        )
+    return visible.astype(bool)
+
+
+@torch.no_grad()
+def validation_nll(
+    model: _DensityRegressor, batch: CropBatch, visible: np.ndarray | None = None
+) -> float:
+    """Mean negative log-likelihood per joint of labelled crops (no augmentation)."""
+    net = model._check_fitted().eval()
+    total = 0.0
+    for start in range(0, len(batch), _CHUNK):
+        stop = min(start + _CHUNK, len(batch))
+        x = torch.from_numpy(batch.images[start:stop, None].astype(np.float32))
+        y = torch.from_numpy(batch.joints[start:stop].astype(np.float32))
+        v = None if visible is None else torch.from_numpy(visible[start:stop])
+        loss = density_loss(net.decode(net(x)), y, v, getattr(model, "loss", "soft"))
+        total += float(loss.sum())
+    return total / (len(batch) * NUM_JOINTS)
+
+
+def train_mdn(
+    model: _DensityRegressor,
+    batch: CropBatch,
+    *,
+    visible: np.ndarray | None = None,
+    val: CropBatch | None = None,
+    val_visible: np.ndarray | None = None,
+    config: TrainConfig | None = None,
+    seed: int | np.random.Generator = 0,
+    progress: Callable[[int, float, np.ndarray], None] | None = None,
+    checkpoint: str | Path | None = None,
+) -> MDNTrainLog:
+    """Train an SGN, MDN or HMDN in place on labelled crops; returns the log.
+
+    ``visible`` ``(B, 21)`` are the visibility labels of ``batch`` (required for HMDN,
+    ignored by the others). Holds out ``val_fraction`` of ``batch`` unless ``val`` (with
+    ``val_visible`` for HMDN) is given; stops after ``patience`` epochs without a lower
+    validation NLL and keeps the best weights; writes the best model to ``checkpoint``
+    after each improvement. ``progress(epoch, loss, val_mm_per_layer)`` is called after
+    every epoch, as by :func:`~handsearch.regressors.training.train_cnn`.
+    """
+    cfg = config or MDNTrainConfig()
+    clip = getattr(cfg, "grad_clip", MDNTrainConfig.grad_clip)
+    if batch.joints is None:
+        raise ValueError("training needs labelled crops (joints)")
+    needs_vis = model.kind == "hmdn"
+    visible = _visibility(batch, visible, "training")
+    if needs_vis and visible is None:
+        raise ValueError(
+            "HMDN training needs visibility labels: pass visible=(B, 21) "
+            "(crops_and_visibility(frames) makes them)"
+        )
+    rng = np.random.default_rng(seed)
+    torch.manual_seed(int(rng.integers(2**31)))
+    gen = torch.Generator().manual_seed(int(rng.integers(2**31)))
+    if val is None:
+        order = rng.permutation(len(batch))
+        n_val = max(1, round(cfg.val_fraction * len(batch)))
+        val, batch = batch.subset(order[:n_val]), batch.subset(order[n_val:])
+        if visible is not None:
+            visible, val_visible = visible[order[n_val:]], visible[order[:n_val]]
+    else:
+        if val.joints is None:
+            raise ValueError("validation needs labelled crops (joints)")
+        val_visible = _visibility(val, val_visible, "validation")
+        if needs_vis and val_visible is None:
+            raise ValueError("HMDN validation needs visibility labels: pass val_visible")
+    if not needs_vis:
+        visible = val_visible = None
+    net = model._build()
+    model.net_ = net
+    mode = getattr(model, "loss", "soft")
+    opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
+    images = torch.from_numpy(batch.images[:, None].astype(np.float32))
+    joints = torch.from_numpy(batch.joints.astype(np.float32))
+    labels = None if visible is None else torch.from_numpy(visible)
+    log, best, best_state, stale = MDNTrainLog(), math.inf, None, 0
+    for epoch in range(cfg.epochs):
+        net.train()
+        perm = torch.randperm(len(images), generator=gen)
+        total, count = 0.0, 0
+        for start in range(0, len(perm), cfg.batch_size):
+            idx = perm[start : start + cfg.batch_size]
+            x, y = _augment(images[idx], joints[idx], cfg, gen)
+            v = None if labels is None else labels[idx]
+            loss = reduce(density_loss(net.decode(net(x)), y, v, mode))
+            opt.zero_grad()
+            loss.backward()
+            torch.nn.utils.clip_grad_norm_(net.parameters(), clip)
+            opt.step()
+            total += float(loss.detach()) * len(idx)
+            count += len(idx)
+        net.eval()
+        val_nll = validation_nll(model, val, val_visible)
+        val_mm = layer_errors_mm(model.predict(val), val)
+        log.loss.append(total / count)
+        log.val_nll.append(val_nll)
+        log.val_mm.append(val_mm.tolist())
+        if val_nll < best:
+            best, stale, log.best_epoch = val_nll, 0, epoch
+            best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
+            if checkpoint is not None:
+                model.save(checkpoint)
+        else:
+            stale += 1
+        if progress:
+            progress(epoch, total / count, val_mm)
+        if stale >= cfg.patience:
+            break
+    if best_state is not None:
+        net.load_state_dict(best_state)
+    net.eval()
+    if checkpoint is not None:
+        model.save(checkpoint)
+    return log
