@@ -296,8 +296,32 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 
 # --- train --------------------------------------------------------------------------
+def _cmd_train_rl(args: argparse.Namespace) -> int:
+    from handsearch.rl.train import train_ppo
+
+    data = args.data or "synthetic:third"
+    frames = 200 if args.frames is None else args.frames
+    if frames < 1:
+        raise UsageError("handsearch train rl: --frames must be >= 1")
+    result = train_ppo(
+        args.out, env=args.env, timesteps=args.timesteps, regressor=args.proposals,
+        samples=args.samples, discrete=args.discrete, data=data, frames=frames,
+        seed=args.seed, progress=not args.quiet,
+    )  # fmt: skip
+    last = np.mean(result.returns[-50:]) if result.returns else float("nan")
+    curve = Path(args.out).with_suffix(".curve.png")
+    print(f"wrote {args.out} and {curve}; {len(result.returns)} episodes, mean return of the "
+          f"last 50: {last:.3f}")  # fmt: skip
+    return 0
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from handsearch.regressors.train_job import run_training
+
+    if args.regressor == "rl":
+        return _cmd_train_rl(args)
+    if args.frames is None:
+        args.frames = 10000
 
     if args.data is None and args.frames < 10:
         raise UsageError("handsearch train: --frames must be >= 10 for synthetic training data")
@@ -660,13 +684,14 @@ def build_parser() -> argparse.ArgumentParser:
     from handsearch.regressors.zoo import REGRESSORS
 
     train = jobs.add_parser(
-        "train", help="train a regressor", formatter_class=fmt,
+        "train", help="train a regressor or an RL policy", formatter_class=fmt,
         description="Train a regressor on labelled frames (any --data spec, or synthetic "
                     "third-person frames generated on the fly) and write the model file with "
                     "FILE.val.png (validation error per epoch) and FILE.card.json (model card). "
                     "CNNs are checkpointed atomically after every improvement and stop early.",
     )  # fmt: skip
-    train.add_argument("regressor", choices=sorted(REGRESSORS), help="which regressor")
+    train.add_argument("regressor", choices=[*sorted(REGRESSORS), "rl"],
+                       help="a regressor, or rl: a PPO policy for the rl optimizer")  # fmt: skip
     train.add_argument(
         "--data",
         metavar="SPEC",
@@ -677,13 +702,23 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument(
         "--frames",
         type=_nonnegative_int,
-        default=10000,
-        help="frames to use (synthetic: to generate; 0 = all of --data)",
+        default=None,
+        help="frames to use (synthetic: to generate; 0 = all of --data); default 10000 for "
+        "a regressor, 200 for rl",
     )
     train.add_argument("--epochs", type=_positive_int, default=30, help="CNN epochs at most")
     train.add_argument("--seed", type=_nonnegative_int, default=0, help="random seed")
     train.add_argument("--out", required=True, metavar="FILE", help="model file to write")
     train.add_argument("--quiet", action="store_true", help="no progress bars")
+    rl = train.add_argument_group("rl (PPO on an environment; needs the rl extra)")
+    rl.add_argument("--env", default="HierarchicalPose-v0", help="environment to train on")
+    rl.add_argument("--timesteps", type=_positive_int, default=20000, help="environment steps")
+    rl.add_argument("--proposals", choices=sorted(REGRESSORS), default="forest",
+                    help="regressor whose proposals the environment observes")  # fmt: skip
+    rl.add_argument("--samples", type=_positive_int, default=16,
+                    help="M, proposal samples per observation")  # fmt: skip
+    rl.add_argument("--discrete", action="store_true",
+                    help="pick-a-proposal actions instead of joint positions")  # fmt: skip
     train.set_defaults(func=_cmd_train)
     from handsearch.search.variants import VARIANTS
 

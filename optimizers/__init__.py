@@ -10,7 +10,8 @@
 True
 
 Built-ins (registered on import): ``naive``, ``pso``, ``pso-pyswarms``, ``cma``,
-``random``, ``random-fixed`` and the family ``nevergrad:<Name>``. Third-party
+``random``, ``random-fixed``, ``rl`` (a trained policy; needs the ``rl`` extra) and the
+family ``nevergrad:<Name>``. Third-party
 optimizers come through the entry-point group ``handsearch.optimizers``; see
 :mod:`handsearch.optimizers.registry` and ``examples/sa_plugin``.
 """
@@ -22,6 +23,7 @@ from handsearch.optimizers import (  # noqa: F401  (imported to register the bui
     pso,
     pso_pyswarms,
     random_search,
+    rl_policy,
 )
 from handsearch.optimizers.cma_es import CMAES
 from handsearch.optimizers.loop import minimize, minimize_batch
@@ -41,6 +43,7 @@ from handsearch.optimizers.registry import (
     register,
     unregister,
 )
+from handsearch.optimizers.rl_policy import RLPolicy
 
 __all__ = [
     "CMAES",
@@ -53,6 +56,7 @@ __all__ = [
     "OptimizerInfo",
     "Problem",
     "PyswarmsPSO",
+    "RLPolicy",
     "RandomSearch",
     "Result",
     "available",

@@ -55,6 +55,9 @@ CLAIMS = (
 )  # fmt: skip
 
 
+_OPTIMIZERS = {"naive": "Naive", "pso": "PSO", "cma": "CMA-ES", "rl": "RL policy"}
+
+
 def _row(r: GridResult) -> dict[str, object]:
     spec = VARIANTS[r.cell.variant]
     layers = layer_errors(r)
@@ -63,7 +66,7 @@ def _row(r: GridResult) -> dict[str, object]:
         "decomposition": spec.decomposition,
         "regressor": spec.regressor_kind,
         "sampling": "yes" if spec.sampling else "no",
-        "optimizer": {"naive": "Naive", "pso": "PSO", "cma": "CMA-ES"}.get(spec.optimizer, "-")
+        "optimizer": _OPTIMIZERS.get(spec.optimizer, "-")
         + (" (bones, KC)" if spec.space == "bones" else ""),
         "N": r.cell.chains if spec.sampling else 1,
         "M": r.cell.samples if spec.sampling else 1,

@@ -60,6 +60,17 @@ class Estimate:
     seconds: dict[str, float] = field(default_factory=dict)
 
 
+def _contexts(batch: CropBatch, fixed: np.ndarray, layer: int) -> list[dict[str, Any]]:
+    """What a policy-based optimizer observes per chain: the depth crop, the joints fixed
+    so far (crop uvd, the rest zero), which joints those are, and the layer."""
+    mask = np.zeros(NUM_JOINTS, dtype=np.int8)
+    for ids in LAYERS[:layer]:
+        mask[list(ids)] = 1
+    pose = np.where(mask[:, None].astype(bool), fixed, 0.0)  # (n, N, 21, 3)
+    return [{"depth": batch.images[b], "pose": pose[b, c], "fixed": mask, "layer": layer}
+            for b in range(fixed.shape[0]) for c in range(fixed.shape[1])]  # fmt: skip
+
+
 class HSO:
     """The HSO pipeline around a regressor and an optimizer.
 
@@ -133,7 +144,8 @@ class HSO:
                     x, f = self._search_bones(batch, silvers, samples, proposal.mean, fixed,
                                               layer, rng)  # fmt: skip
                 else:
-                    x, f = self._search(batch, silvers, samples, ids, rng)
+                    x, f = self._search(batch, silvers, samples, ids, rng,
+                                        _contexts(batch, fixed, layer))  # fmt: skip
                 best_silver[:, :, layer] = f
             fixed[:, :, list(ids)] = x.reshape(n, chains, len(ids), 3)
             times["search"] += time.perf_counter() - t0
@@ -173,6 +185,7 @@ class HSO:
         samples: np.ndarray,
         ids: tuple[int, ...],
         rng: np.random.Generator,
+        contexts: list[dict[str, Any]] | None = None,
     ) -> tuple[np.ndarray, np.ndarray]:
         """The optimizer on every chain's layer problem: best points ``(n, N, d)``, energies."""
         n, chains, m, d = samples.shape
@@ -189,7 +202,7 @@ class HSO:
 
         flat = samples.reshape(n * chains, m, d)
         scale = np.maximum(flat.std(axis=1), 1e-3)  # the proposal's own spread per coordinate
-        problem = BatchProblem(energy=energy, initial=flat, scale=scale)
+        problem = BatchProblem(energy=energy, initial=flat, scale=scale, contexts=contexts)
         results = minimize_batch(self.optimizer, problem, self.samples, rng,
                                  **self.optimizer_options)  # fmt: skip
         x = np.stack([r.x for r in results]).reshape(n, chains, d)

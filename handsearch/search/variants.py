@@ -3,7 +3,8 @@
 ``HolisticForest``, ``HierForest``, ``HolisticCNN`` and ``HierCNN`` are the
 deterministic baselines (no sampling: each layer's proposal mean, one chain);
 ``HS_FO_N`` / ``HS_FO_P`` / ``HS_CO_N`` / ``HS_CO_P`` are HSO with the forest (F) or
-CNN (C) regressor and naive (N) or PSO (P) search; ``HS_FO_C`` / ``HS_CO_C`` use CMA-ES.
+CNN (C) regressor and naive (N) or PSO (P) search; ``HS_FO_C`` / ``HS_CO_C`` use CMA-ES
+and ``HS_FO_R`` / ``HS_CO_R`` the ``rl`` optimizer (the shipped PPO policy).
 ``Hybr_Hier_SA`` is Chapter 4's method: the CNN hierarchy with partial PSO in the
 bone-rotation space under kinematic constraints (one chain); ``HS_CO_PK`` is the same
 search inside HSO with N chains and golden selection.
@@ -59,6 +60,8 @@ VARIANTS: dict[str, Variant] = {
         _variant("HS_CO_P", "cnn", "pso"),
         _variant("HS_FO_C", "forest", "cma"),
         _variant("HS_CO_C", "cnn", "cma"),
+        _variant("HS_FO_R", "forest", "rl"),
+        _variant("HS_CO_R", "cnn", "rl"),
         _variant("Hybr_Hier_SA", "cnn", "pso", space="bones", chains=1),
         _variant("HS_CO_PK", "cnn", "pso", space="bones"),
     )

@@ -1,0 +1,86 @@
+"""HierarchicalPose-v0 observations in the forms Stable-Baselines3's policies take, batched.
+
+The environment observes a ``Dict`` (depth crop, pose fixed so far, mask, layer, M
+proposal samples). SB3 accepts images only as ``uint8`` and other ``Dict`` entries only
+as flat vectors, so the depth is quantised and the rest flattened into ``state``:
+``pose`` (63), ``fixed`` (21), the ``layer`` one-hot (4), ``proposals`` (M × 18).
+``form="image"`` gives ``Dict(depth=(1, 64, 64) uint8, state)`` for
+``"MultiInputPolicy"``; ``form="flat"`` one float vector for ``"MlpPolicy"``.
+
+The same encoding serves the :class:`~handsearch.envs.wrappers.SB3Observation` wrapper
+(one observation) and the ``rl`` optimizer inside HSO (every chain of a layer at once).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from handsearch.hand.skeleton import NUM_JOINTS
+
+__all__ = ["FORMS", "MAX_JOINTS", "encode_observations", "observation_space", "state_width"]
+
+MAX_JOINTS = 6  # layer 0 has 6 joints, layers 1-3 have 5; actions are padded to 18 numbers
+LAYERS_N = 4
+FORMS = ("image", "flat")
+
+
+def state_width(samples: int) -> int:
+    """Length of the flat ``state`` vector for M proposal samples."""
+    return NUM_JOINTS * 3 + NUM_JOINTS + LAYERS_N + samples * MAX_JOINTS * 3
+
+
+def _check_form(form: str) -> str:
+    if form not in FORMS:
+        raise ValueError(f"unknown form {form!r}; known forms: {', '.join(FORMS)}")
+    return form
+
+
+def observation_space(samples: int, form: str = "image", size: int = 64) -> spaces.Space:
+    """The SB3-ready observation space for M proposal samples and ``size``² depth crops."""
+    width = state_width(samples)
+    if _check_form(form) == "image":
+        return spaces.Dict(
+            {
+                "depth": spaces.Box(0, 255, (1, size, size), np.uint8),
+                "state": spaces.Box(-1.0, 1.0, (width,), np.float32),
+            }
+        )
+    return spaces.Box(-1.0, 1.0, (size * size + width,), np.float32)
+
+
+def encode_observations(
+    depth: np.ndarray,
+    pose: np.ndarray,
+    fixed: np.ndarray,
+    layer: np.ndarray | int,
+    proposals: np.ndarray,
+    form: str = "image",
+) -> Any:
+    """Batched encoding: ``depth (B, H, W)``, ``pose (B, 21, 3)``, ``fixed (B, 21)``,
+    ``layer`` ``(B,)`` or one int, ``proposals (B, M, 18)`` -> SB3 observations with a
+    leading batch axis (a dict of arrays for ``"image"``, an array for ``"flat"``).
+
+    The depth is quantised as ``round((d + 1) · 127.5)``: background (1) is 255, the
+    cube's near face (-1) is 0.
+    """
+    _check_form(form)
+    depth = np.asarray(depth, dtype=np.float32)
+    b = depth.shape[0]
+    onehot = np.zeros((b, LAYERS_N), dtype=np.float32)
+    onehot[np.arange(b), np.broadcast_to(np.asarray(layer, dtype=int), (b,))] = 1.0
+    state = np.concatenate(
+        [
+            np.clip(np.asarray(pose, dtype=np.float32).reshape(b, -1), -1, 1),
+            np.asarray(fixed, dtype=np.float32).reshape(b, -1),
+            onehot,
+            np.clip(np.asarray(proposals, dtype=np.float32).reshape(b, -1), -1, 1),
+        ],
+        axis=1,
+    )
+    if form == "flat":
+        return np.concatenate([depth.reshape(b, -1), state], axis=1)
+    grey = np.rint((np.clip(depth, -1.0, 1.0) + 1.0) * 127.5).astype(np.uint8)
+    return {"depth": grey[:, None], "state": state}

@@ -1,0 +1,132 @@
+"""Policy files: a trained PPO policy as plain weights and metadata, loaded without pickle.
+
+Stable-Baselines3's own ``.zip`` stores parts of the model with ``cloudpickle``, which
+runs code on load. A handsearch policy file instead holds the policy network's
+``state_dict`` and a JSON-able header (observation form, M, action kind, network
+sizes), written with ``torch.save`` and read with ``torch.load(weights_only=True)``; the
+network is rebuilt from the header and the weights are loaded into it.
+
+A policy answers for many observations at once with *candidates*: for a continuous
+(Box) policy its deterministic action then samples of its Gaussian action distribution;
+for a pick-a-proposal (Discrete) policy the proposals in order of its probabilities.
+"""
+
+from __future__ import annotations
+
+import io
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+from gymnasium import spaces
+
+from handsearch.rl.observations import MAX_JOINTS, _check_form, observation_space
+
+__all__ = ["FORMAT", "PolicyFile", "build_policy", "load_policy", "policy_kwargs"]
+
+FORMAT = "handsearch-policy"
+VERSION = 1
+
+
+def _policy_class(form: str):
+    from stable_baselines3.common.policies import ActorCriticPolicy, MultiInputActorCriticPolicy
+
+    return MultiInputActorCriticPolicy if form == "image" else ActorCriticPolicy
+
+
+def policy_kwargs(meta: dict[str, Any]) -> dict[str, Any]:
+    """The SB3 ``policy_kwargs`` a header describes (network sizes)."""
+    kwargs: dict[str, Any] = {"net_arch": [int(x) for x in meta.get("net_arch", [64, 64])]}
+    if meta["form"] == "image":
+        kwargs["features_extractor_kwargs"] = {"cnn_output_dim": int(meta.get("features_dim", 128))}
+    return kwargs
+
+
+def build_policy(meta: dict[str, Any]):
+    """A fresh SB3 actor-critic policy network for a header (see :class:`PolicyFile`)."""
+    obs_space = observation_space(int(meta["samples"]), meta["form"])
+    action_space = (spaces.Discrete(int(meta["samples"])) if meta["discrete"]
+                    else spaces.Box(-1.0, 1.0, (MAX_JOINTS * 3,), np.float32))  # fmt: skip
+    return _policy_class(meta["form"])(obs_space, action_space, lambda _: 0.0,
+                                       **policy_kwargs(meta))  # fmt: skip
+
+
+@dataclass
+class PolicyFile:
+    """A policy network with what is needed to feed it: form, M, action kind, provenance."""
+
+    policy: Any  # stable_baselines3 ActorCriticPolicy
+    meta: dict[str, Any]
+
+    @property
+    def samples(self) -> int:
+        """M, the proposal samples per observation the policy was trained with."""
+        return int(self.meta["samples"])
+
+    @property
+    def discrete(self) -> bool:
+        """True for a pick-a-proposal policy, False for one that answers with joints."""
+        return bool(self.meta["discrete"])
+
+    @property
+    def form(self) -> str:
+        """The observation form, ``image`` or ``flat``."""
+        return str(self.meta["form"])
+
+    def save(self, path: str | Path) -> None:
+        """Weights (float32) and header via ``torch.save``, atomically."""
+        import torch
+
+        from handsearch.data.shards import atomic_write_bytes
+
+        buffer = io.BytesIO()
+        state = {k: v.detach().cpu() for k, v in self.policy.state_dict().items()}
+        meta = dict(self.meta, format=FORMAT, version=VERSION, kind="ppo")
+        torch.save({"meta": meta, "state": state}, buffer)
+        atomic_write_bytes(path, buffer.getvalue())
+
+    def candidates(self, observations: Any, k: int, rng: np.random.Generator) -> np.ndarray:
+        """``k`` candidate answers per observation.
+
+        Continuous: ``(B, k, 18)`` — the deterministic action, then ``k - 1`` samples of
+        the action distribution (drawn from ``rng``), clipped to the crop box.
+        Discrete: ``(B, k)`` proposal indices, most probable first (``k <= M``).
+        """
+        import torch
+
+        with torch.no_grad():
+            obs, _ = self.policy.obs_to_tensor(observations)
+            dist = self.policy.get_distribution(obs).distribution
+            if self.discrete:
+                probs = dist.probs.cpu().numpy()
+                return np.argsort(-probs, axis=1, kind="stable")[:, : min(k, probs.shape[1])]
+            mean = dist.mean.cpu().numpy().astype(np.float64)
+            std = dist.stddev.cpu().numpy().astype(np.float64)
+        noise = rng.standard_normal((mean.shape[0], max(k - 1, 0), mean.shape[1]))
+        out = np.concatenate([mean[:, None], mean[:, None] + std[:, None] * noise], axis=1)
+        return np.clip(out, -1.0, 1.0)
+
+
+def load_policy(path: str | Path) -> PolicyFile:
+    """Load a policy file written by :meth:`PolicyFile.save`; refuses other files clearly."""
+    import torch
+
+    from handsearch.regressors.base import check_model_header
+
+    path = Path(path)
+    try:
+        blob = torch.load(path, map_location="cpu", weights_only=True)
+    except FileNotFoundError:
+        raise
+    except Exception as exc:  # torch raises many types for corrupt files
+        raise ValueError(f"{path}: not a readable handsearch policy file ({exc})") from exc
+    meta = blob.get("meta") if isinstance(blob, dict) else None
+    check_model_header(meta, str(path), FORMAT, VERSION, "ppo")
+    try:
+        _check_form(str(meta["form"]))
+        policy = build_policy(meta)
+        policy.load_state_dict(blob["state"])
+    except (KeyError, TypeError, RuntimeError, ValueError) as exc:
+        raise ValueError(f"{path}: policy header or weights do not fit ({exc})") from exc
+    return PolicyFile(policy.eval(), meta)

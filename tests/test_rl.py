@@ -1,0 +1,124 @@
+import numpy as np
+import pytest
+
+pytest.importorskip("stable_baselines3")
+
+from handsearch.regressors.zoo import default_model_path
+from handsearch.rl import encode_observations, load_policy
+
+pytestmark = pytest.mark.skipif(not default_model_path("forest").is_file(),
+                                reason="no shipped forest model")  # fmt: skip
+
+
+@pytest.fixture(autouse=True)
+def cache(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("HANDSEARCH_CACHE", str(tmp_path_factory.getbasetemp() / "cache"))
+
+
+@pytest.fixture(scope="module")
+def policies(tmp_path_factory):
+    """A continuous and a pick-a-proposal policy, trained for a few hundred steps."""
+    import os
+
+    from handsearch.rl.train import train_ppo
+
+    os.environ["HANDSEARCH_CACHE"] = str(tmp_path_factory.getbasetemp() / "cache")
+    out = tmp_path_factory.mktemp("policies")
+    trained = {}
+    for discrete in (False, True):
+        path = out / f"policy-{discrete}.pt"
+        trained[discrete] = (train_ppo(path, timesteps=256, samples=8, frames=6, n_envs=1,
+                                       discrete=discrete, progress=False), path)  # fmt: skip
+    return trained
+
+
+@pytest.mark.parametrize("form", ["image", "flat"])
+def test_batched_encoding_equals_the_sb3_wrapper(form):
+    import gymnasium as gym
+    import handsearch.envs  # noqa: F401
+    from handsearch.envs.wrappers import SB3Observation
+
+    env = gym.make("handsearch/HierarchicalPose-v0", frames=6, samples=4)
+    wrapped = SB3Observation(env, form=form)
+    obs, _ = env.reset(seed=1)
+    obs, *_ = env.step(obs["proposals"][0])  # layer 1: some joints fixed
+    expected = wrapped.observation(obs)
+    got = encode_observations(obs["depth"][None], obs["pose"][None], obs["fixed"][None],
+                              obs["layer"], obs["proposals"][None], form)  # fmt: skip
+    if form == "flat":
+        np.testing.assert_array_equal(got[0], expected)
+    else:
+        for key in ("depth", "state"):
+            np.testing.assert_array_equal(got[key][0], expected[key])
+    assert wrapped.observation_space.contains(expected)
+
+
+def test_training_writes_a_policy_file_and_a_learning_curve(policies):
+    for discrete, (result, path) in policies.items():
+        assert path.is_file() and path.with_suffix(".curve.png").is_file()
+        assert len(result.returns) >= 256 // 4 - 1  # four steps per episode
+        assert np.all(np.isfinite(result.returns))
+        policy = load_policy(path)
+        assert policy.discrete is discrete and policy.samples == 8
+
+
+def test_saved_policy_answers_exactly_as_trained(policies, tmp_path):
+    result, path = policies[False]
+    loaded = load_policy(path)
+    rng = np.random.default_rng(0)
+    obs = encode_observations(rng.uniform(-1, 1, (3, 64, 64)), rng.uniform(-1, 1, (3, 21, 3)),
+                              np.zeros((3, 21)), 0, rng.uniform(-1, 1, (3, 8, 18)))  # fmt: skip
+    a = result.policy.candidates(obs, 5, np.random.default_rng(1))
+    b = loaded.candidates(obs, 5, np.random.default_rng(1))
+    np.testing.assert_allclose(a, b, atol=1e-6)
+    assert a.shape == (3, 5, 18) and np.all(np.abs(a) <= 1)
+
+
+def test_bad_policy_files_are_refused(tmp_path):
+    import torch
+
+    junk = tmp_path / "junk.pt"
+    junk.write_bytes(b"not a policy")
+    with pytest.raises(ValueError, match="not a readable handsearch policy"):
+        load_policy(junk)
+    other = tmp_path / "other.pt"
+    torch.save({"meta": {"format": "handsearch-cnn", "version": 1}}, other)
+    with pytest.raises(ValueError, match="not a handsearch policy file"):
+        load_policy(other)
+    wrong = tmp_path / "wrong.pt"
+    meta = {"format": "handsearch-policy", "version": 1, "kind": "ppo", "form": "image",
+            "samples": 8, "discrete": False}  # fmt: skip
+    torch.save({"meta": meta, "state": {"bogus": torch.zeros(2)}}, wrong)
+    with pytest.raises(ValueError, match="do not fit"):
+        load_policy(wrong)
+
+
+@pytest.mark.parametrize("discrete", [False, True])
+def test_rl_optimizer_runs_inside_hso(policies, discrete):
+    from handsearch.data.synthetic import SyntheticConfig, generate_frames
+    from handsearch.regressors.zoo import load_regressor
+    from handsearch.search import HSO
+
+    _, path = policies[discrete]
+    frames = list(generate_frames(2, SyntheticConfig(view="third"), seed=11))
+    hso = HSO(load_regressor("forest"), "rl", chains=3, samples=10,
+              optimizer_options={"policy": str(path)})  # fmt: skip
+    assert hso.draw == 10  # the policy reads its M=8, but HSO draws at least min(30, M)
+    estimates = hso.estimate(frames, rng=0)
+    again = hso.estimate(frames, rng=0)
+    for e, f, g in zip(estimates, frames, again):
+        assert np.all(np.isfinite(e.pose)) and np.all(np.isfinite(e.silver))
+        np.testing.assert_array_equal(e.pose, g.pose)
+        assert np.linalg.norm(e.pose - f.joints, axis=1).mean() < 100
+
+
+def test_rl_optimizer_needs_the_observation_context(policies):
+    from handsearch.optimizers import BatchProblem, minimize_batch
+
+    _, path = policies[False]
+    problem = BatchProblem(energy=lambda x: (x**2).sum(-1), initial=np.zeros((2, 8, 15)),
+                           scale=1.0)  # fmt: skip
+    with pytest.raises(ValueError, match="context"):
+        minimize_batch("rl", problem, 10, 0, policy=str(path))
+    with pytest.raises(ValueError, match="no shipped policy 'nope'"):
+        minimize_batch("rl", problem, 10, 0, policy="nope")
