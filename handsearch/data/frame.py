@@ -20,9 +20,12 @@ class Frame:
 
     ``joints`` ``(21, 3)`` mm in the camera frame, ``visible`` ``(21,)`` bool,
     ``parts`` ``(H, W)`` int8 part labels (-1 background), ``shape`` the hand shape,
-    ``params`` the 26 kinematic parameters it was rendered from (synthetic data), and
-    ``meta`` free metadata (source file, view, ...). Arrays are validated and
-    converted to the documented dtypes on construction.
+    ``params`` the 26 kinematic parameters it was rendered from (synthetic data),
+    ``meta`` free metadata (source file, view, ...), and ``alt_joints`` ``(A, 21, 3)``
+    mm alternative labels: other poses that render to the same image, which differ
+    from ``joints`` only at occluded joints (see :mod:`handsearch.data.alternatives`;
+    ``None`` when not computed, ``A = 0`` when computed and none exist). Arrays are
+    validated and converted to the documented dtypes on construction.
     """
 
     depth: np.ndarray
@@ -33,6 +36,7 @@ class Frame:
     shape: HandShape | None = None
     params: np.ndarray | None = None
     meta: dict[str, Any] = field(default_factory=dict)
+    alt_joints: np.ndarray | None = None
 
     def __post_init__(self) -> None:
         where = self.meta.get("source", "frame")
@@ -73,6 +77,18 @@ class Frame:
             if params.shape != (26,):
                 raise ValueError(f"{where}: params must have 26 values, got {params.shape}")
             self.params = params
+        if self.alt_joints is not None:
+            alt = np.asarray(self.alt_joints)
+            if alt.ndim != 3 or alt.shape[1:] != (NUM_JOINTS, 3):
+                raise ValueError(
+                    f"{where}: alt_joints must have shape (A, 21, 3) mm, got {alt.shape}"
+                )
+            if not np.issubdtype(alt.dtype, np.number):
+                raise ValueError(f"{where}: alt_joints must be numeric, got dtype {alt.dtype}")
+            alt = alt.astype(np.float32, copy=False)
+            if not np.all(np.isfinite(alt)):
+                raise ValueError(f"{where}: alt_joints contain NaN or inf")
+            self.alt_joints = alt
 
     @property
     def has_hand(self) -> bool:

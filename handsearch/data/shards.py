@@ -2,8 +2,13 @@
 
 A shard holds ``depth (N,H,W) float32`` mm, ``joints (N,21,3) float32`` mm,
 ``visible (N,21) bool``, ``parts (N,H,W) int8`` (-1 background), ``camera (4,)``
-float64 fx fy cx cy, and optionally ``shape (N,55) float32`` hand-shape records and
-``params (N,26) float32`` kinematic parameters. A data set directory holds shards
+float64 fx fy cx cy, and optionally ``shape (N,55) float32`` hand-shape records,
+``params (N,26) float32`` kinematic parameters, and alternative labels of occluded
+joints as ``alt_count (N,) int32`` (alternatives per frame, -1 = not computed) with
+``alt_joints (M,21,3) float32`` mm, the frames' alternatives one after another
+(``M`` the sum of the counts). Optional keys are additive, so the format version
+stays 1: shards without them load as before (the field is ``None``), and a reader
+that predates a key ignores it. A data set directory holds shards
 ``shard-00000.npz``, ... and ``dataset.json`` (frame counts, camera, how it was made).
 Files are written to a temporary name and renamed, so none is ever half-written;
 loading never unpickles.
@@ -58,6 +63,8 @@ _SCHEMA: dict[str, tuple[np.dtype, tuple[str | int, ...]]] = {
     "params": (np.dtype(np.float32), ("N", 26)),
 }
 _REQUIRED = ("depth", "joints", "visible", "parts", "camera")
+# Alternative labels: a variable number per frame, so they get their own check.
+_ALT_KEYS = ("alt_count", "alt_joints")
 
 
 def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
@@ -99,6 +106,12 @@ def write_shard(path: str | os.PathLike[str], frames: Sequence[Frame]) -> None:
         arrays["shape"] = np.stack([f.shape.to_vector() for f in frames])
     if all(f.params is not None for f in frames):
         arrays["params"] = np.stack([f.params for f in frames]).astype(np.float32)
+    if any(f.alt_joints is not None for f in frames):
+        alts = [f.alt_joints for f in frames if f.alt_joints is not None]
+        arrays["alt_count"] = np.array(
+            [-1 if f.alt_joints is None else len(f.alt_joints) for f in frames], dtype=np.int32
+        )
+        arrays["alt_joints"] = np.concatenate(alts).astype(np.float32)
     buffer = io.BytesIO()
     np.savez_compressed(buffer, **arrays)
     atomic_write_bytes(path, buffer.getvalue())
@@ -142,6 +155,43 @@ def _validate(path: Path, arrays: dict[str, np.ndarray]) -> None:
         Camera.from_array(arrays["camera"], dims["W"], dims["H"])
     except ValueError as exc:
         raise ShardError(f"{path}: key 'camera' is not a valid camera: {exc}") from exc
+    _validate_alternatives(path, arrays, dims["N"])
+
+
+def _validate_alternatives(path: Path, arrays: dict[str, np.ndarray], n: int) -> None:
+    present = [k for k in _ALT_KEYS if k in arrays]
+    if not present:
+        return
+    if len(present) == 1:
+        other = next(k for k in _ALT_KEYS if k not in arrays)
+        raise ShardError(f"{path}: key {present[0]!r} needs key {other!r} too")
+    count, alt = arrays["alt_count"], arrays["alt_joints"]
+    if count.dtype != np.int32:
+        raise ShardError(f"{path}: key 'alt_count' has dtype {count.dtype}, expected int32")
+    if count.shape != (n,):
+        raise ShardError(f"{path}: key 'alt_count' has shape {count.shape}, expected ({n},)")
+    if n and count.min() < -1:
+        raise ShardError(f"{path}: key 'alt_count' has values below -1 (-1 = not computed)")
+    total = int(np.maximum(count, 0).sum())
+    if alt.dtype != np.float32:
+        raise ShardError(f"{path}: key 'alt_joints' has dtype {alt.dtype}, expected float32")
+    if alt.shape != (total, NUM_JOINTS, 3):
+        raise ShardError(
+            f"{path}: key 'alt_joints' has shape {alt.shape}, expected ({total}, {NUM_JOINTS}, 3) "
+            f"(the sum of 'alt_count')"
+        )
+    if not np.all(np.isfinite(alt)):
+        raise ShardError(f"{path}: key 'alt_joints' contains NaN or inf")
+
+
+def _split_alternatives(arrays: dict[str, np.ndarray]) -> list[np.ndarray | None]:
+    n = arrays["depth"].shape[0]
+    if "alt_count" not in arrays:
+        return [None] * n
+    count = arrays["alt_count"]
+    ends = np.cumsum(np.maximum(count, 0))
+    alt = arrays["alt_joints"]
+    return [None if c < 0 else alt[e - c : e] for c, e in zip(count.tolist(), ends.tolist())]
 
 
 def read_shard(path: str | os.PathLike[str]) -> list[Frame]:
@@ -151,6 +201,7 @@ def read_shard(path: str | os.PathLike[str]) -> list[Frame]:
     _validate(path, arrays)
     n, h, w = arrays["depth"].shape
     camera = Camera.from_array(arrays["camera"], w, h)
+    alternatives = _split_alternatives(arrays)
     frames = []
     for i in range(n):
         frames.append(
@@ -163,6 +214,7 @@ def read_shard(path: str | os.PathLike[str]) -> list[Frame]:
                 shape=HandShape.from_vector(arrays["shape"][i]) if "shape" in arrays else None,
                 params=arrays["params"][i] if "params" in arrays else None,
                 meta={"source": f"{path}[{i}]"},
+                alt_joints=alternatives[i],
             )
         )
     return frames
