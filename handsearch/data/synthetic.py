@@ -15,6 +15,12 @@ Articulations come from the built-in sampler, or from a bank of real articulatio
 fitted to data set labels (``SyntheticConfig(poses=bank)``, see
 :mod:`handsearch.data.pose_bank`), rendered under the same viewpoint, shape and
 sensor model.
+
+With ``SyntheticConfig(alternatives=K)`` a frame with occluded fingers also gets up
+to ``K`` alternative labels per occluded finger (``Frame.alt_joints``): poses whose
+re-rendered image is unchanged (:mod:`handsearch.data.alternatives`). They are drawn
+after the frame from the same generator, so the frame's own arrays are those of
+``alternatives=0``, which does no extra work.
 """
 
 from __future__ import annotations
@@ -98,7 +104,9 @@ class SyntheticConfig:
     :class:`~handsearch.data.pose_bank.PoseBank` of real articulations (or the path of
     one, or ``"bundled"``) to draw from, uniformly, instead of the sampler; with
     ``poses_fraction`` below 1, only that fraction of the frames (drawn at random) takes
-    a bank articulation and the others the sampler's.
+    a bank articulation and the others the sampler's. ``alternatives`` is the number
+    of alternative labels wanted per occluded finger (0: none; each finger tries at
+    most 20 candidates per wanted alternative), drawn from the same articulations.
     """
 
     view: str = "third"
@@ -109,6 +117,7 @@ class SyntheticConfig:
     forearm: bool = False
     poses: PoseBank | None = None
     poses_fraction: float = 1.0
+    alternatives: int = 0
 
     def __post_init__(self) -> None:
         if self.view not in VIEWS:
@@ -118,6 +127,8 @@ class SyntheticConfig:
             raise ValueError(f"fill range must satisfy 0 < low <= high, got {self.fill}")
         if not 0.0 <= self.poses_fraction <= 1.0:
             raise ValueError(f"poses_fraction must be in [0, 1], got {self.poses_fraction}")
+        if not isinstance(self.alternatives, (int, np.integer)) or self.alternatives < 0:
+            raise ValueError(f"alternatives must be an integer >= 0, got {self.alternatives!r}")
         if self.poses is not None:
             from handsearch.data.pose_bank import PoseBank, load_bank
 
@@ -152,20 +163,28 @@ def view_rotation(view: str, rng: np.random.Generator) -> np.ndarray:
     raise ValueError(f"unknown view {view!r}; known views: {', '.join(VIEWS)}")
 
 
-def _inside(centers: np.ndarray, radii: np.ndarray, camera: Camera, margin: float = 2.0) -> bool:
-    z = centers[:, 2]
-    if np.any(z - radii < 50.0):
-        return False
-    u = camera.fx * centers[:, 0] / z + camera.cx
-    v = camera.fy * centers[:, 1] / z + camera.cy
+def hand_inside(
+    centers: np.ndarray, radii: np.ndarray, camera: Camera, margin: float = 2.0
+) -> np.ndarray:
+    """Whether every sphere ``(..., S)`` lies ``margin`` pixels inside the image, 50 mm away.
+
+    ``centers`` ``(..., S, 3)`` mm and ``radii`` ``(..., S)``; returns ``(...)`` bool.
+    """
+    z = centers[..., 2]
+    near = z - radii < 50.0
+    z = np.where(near, 1.0e3, z)  # those fail below; keep the projection finite
+    u = camera.fx * centers[..., 0] / z + camera.cx
+    v = camera.fy * centers[..., 1] / z + camera.cy
     ru = camera.fx * radii / (z - radii)
     rv = camera.fy * radii / (z - radii)
-    return bool(
-        np.all(u - ru >= margin)
-        and np.all(u + ru <= camera.width - 1 - margin)
-        and np.all(v - rv >= margin)
-        and np.all(v + rv <= camera.height - 1 - margin)
+    inside = (
+        ~near
+        & (u - ru >= margin)
+        & (u + ru <= camera.width - 1 - margin)
+        & (v - rv >= margin)
+        & (v + rv <= camera.height - 1 - margin)
     )
+    return np.all(inside, axis=-1)
 
 
 def generate_frame(config: SyntheticConfig, rng: np.random.Generator) -> Frame:
@@ -192,7 +211,7 @@ def generate_frame(config: SyntheticConfig, rng: np.random.Generator) -> Frame:
         params[3:6] = target - local_centroid
         joints = forward_kinematics(params, shape)
         spheres = build_spheres(joints, shape, forearm=config.forearm)
-        if _inside(spheres.centers[0], spheres.radii[0], camera):
+        if hand_inside(spheres.centers[0], spheres.radii[0], camera):
             break
     else:
         raise RuntimeError(
@@ -202,7 +221,7 @@ def generate_frame(config: SyntheticConfig, rng: np.random.Generator) -> Frame:
     clean, parts = render_spheres(spheres.centers, spheres.radii, spheres.labels, camera)
     depth, parts = config.sensor.apply(clean[0], parts[0], rng)
     visible = visibility_from_parts(parts, depth, camera, shape)
-    return Frame(
+    frame = Frame(
         depth=depth,
         camera=camera,
         joints=joints,
@@ -212,6 +231,35 @@ def generate_frame(config: SyntheticConfig, rng: np.random.Generator) -> Frame:
         params=params,
         meta={"view": config.view},
     )
+    if config.alternatives > 0:
+        from handsearch.data.alternatives import sample_alternatives
+
+        frame.alt_joints = sample_alternatives(
+            frame,
+            config.alternatives,
+            rng,
+            forearm=config.forearm,
+            articulations=_articulation_source(config),
+            depth_tolerance_mm=config.sensor.quantize_mm,
+        ).joints
+    return frame
+
+
+def _articulation_source(
+    config: SyntheticConfig,
+) -> Callable[[int, np.random.Generator], np.ndarray]:
+    """``draw(n, rng) -> (n, 20)`` finger angles from the frames' articulation source."""
+    bank, fraction = config.poses, config.poses_fraction
+    if bank is None:
+        return sample_articulations
+    if fraction >= 1.0:
+        return bank.sample
+
+    def draw(n: int, rng: np.random.Generator) -> np.ndarray:
+        from_bank = rng.random(n) < fraction
+        return np.where(from_bank[:, None], bank.sample(n, rng), sample_articulations(n, rng))
+
+    return draw
 
 
 def generate_frames(n: int, config: SyntheticConfig, seed: int, start: int = 0) -> Iterator[Frame]:
@@ -260,6 +308,18 @@ def synthesize(
     if config.poses is not None:
         info["poses"] = config.poses.describe()
         info["poses_fraction"] = config.poses_fraction
+    if config.alternatives > 0:  # absent at 0, so older data set directories still resume
+        from handsearch.data.alternatives import (
+            ATTEMPTS_PER_ALTERNATIVE,
+            LABEL_TOLERANCE,
+        )
+
+        info["alternatives"] = {
+            "per_occluded_finger": int(config.alternatives),
+            "attempts_per_finger": ATTEMPTS_PER_ALTERNATIVE * int(config.alternatives),
+            "label_tolerance": LABEL_TOLERANCE,
+            "depth_tolerance_mm": config.sensor.quantize_mm,
+        }
     return write_resumable(
         out_dir, frames, lambda start, count: generate_frames(count, config, seed, start),
         recipe=info, recipe_file=_RECIPE_FILE, camera=config.camera, info=info,
