@@ -65,6 +65,7 @@ def _cmd_data_synth(args: argparse.Namespace) -> int:
         forearm=args.forearm,
         poses=args.poses,
         poses_fraction=args.poses_fraction,
+        alternatives=args.alternatives,
     )
     with tqdm(
         total=args.frames,
@@ -82,6 +83,8 @@ def _cmd_data_synth(args: argparse.Namespace) -> int:
             progress=bar.update,
         )
     poses = f", real articulations from {args.poses}" if args.poses else ""
+    if args.alternatives:
+        poses += f", up to {args.alternatives} alternative labels per occluded finger"
     print(
         f"wrote {len(dataset)} {args.view}-view frames ({args.camera} camera, seed {args.seed}"
         f"{poses}) to {args.out}"
@@ -175,8 +178,11 @@ def dataset_summary(directory: str, sample: int | None = None) -> dict:
     finger_joints = np.array([j for layer in LAYERS[1:] for j in layer])
     occluded = visible_px = 0
     depths = []
+    alt_frames: list[int] = []  # alternatives of the sampled frames that have the field
     for index in picked:
         frame = dataset[index]
+        if frame.alt_joints is not None:
+            alt_frames.append(len(frame.alt_joints))
         occluded += int((~frame.visible[finger_joints]).sum())
         fg = frame.depth > 0
         visible_px += int(fg.sum())
@@ -196,6 +202,9 @@ def dataset_summary(directory: str, sample: int | None = None) -> dict:
         "occluded_finger_joint_rate": occluded / (n * len(finger_joints)) if n else 0.0,
         "mean_hand_pixels": visible_px / n if n else 0.0,
         "mean_hand_depth_mm": float(np.mean(depths)) if n else 0.0,
+        # None where no sampled frame carries alternative labels (data synth --alternatives)
+        "frames_with_alternatives": sum(a > 0 for a in alt_frames) if alt_frames else None,
+        "alternatives": sum(alt_frames) if alt_frames else None,
     }
 
 
@@ -223,6 +232,16 @@ def _cmd_data_info(args: argparse.Namespace) -> int:
         ),
         ("mean hand pixels", f"{summary['mean_hand_pixels']:.0f}"),
         ("mean hand depth", f"{summary['mean_hand_depth_mm']:.0f} mm"),
+        *(
+            [
+                (
+                    "alternative labels",
+                    f"{summary['alternatives']} on {summary['frames_with_alternatives']} frames",
+                )
+            ]
+            if summary["alternatives"] is not None
+            else []
+        ),
     ]
     width = max(len(k) for k, _ in rows)
     for key, value in rows:
@@ -551,6 +570,15 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="F",
         help="with --poses: the fraction of frames that take a bank articulation (the rest "
         "the sampler's)",
+    )
+    synth.add_argument(
+        "--alternatives",
+        type=_nonnegative_int,
+        default=0,
+        metavar="K",
+        help="for each occluded finger, up to K alternative labels: re-sampled finger poses "
+        "whose rendering is unchanged (stored as alt_joints; at most 20K tries per finger; "
+        "0 = none)",
     )
     synth.add_argument("--shard-size", type=_positive_int, default=250, help="frames per shard")
     synth.add_argument("--out", required=True, metavar="DIR", help="output directory")
