@@ -132,23 +132,25 @@ class OcclusionProposal(Proposal):
         m = self._check_m(m)
         rng = np.random.default_rng(rng)
         k, c, d = self.joints, self.components, self.visible_mean.shape[-1]
-        rows = int(np.prod(self.batch_shape, dtype=np.int64)) * k
-        w = self.visibility.reshape(rows)
-        visible = rng.random((rows, m)) < w[:, None]
-        cdf = np.cumsum(self.weights.reshape(rows, c), axis=1)
-        u = rng.random((rows, m)) * cdf[:, -1:]
-        comp = np.minimum((u[:, :, None] > cdf[:, None, :]).sum(axis=2), c - 1)
+        n = int(np.prod(self.batch_shape, dtype=np.int64))
+        rows = np.arange(n * k).reshape(n, 1, k)  # one row per distribution and joint
+        visible = rng.random((n, m, k)) < self.visibility.reshape(n, 1, k)
+        # the occluded component by inverse CDF (C is small: comparing beats a search)
+        cdf = np.cumsum(self.weights.reshape(n, 1, k, c), axis=-1)
+        u = rng.random((n, m, k, 1)) * cdf[..., -1:]
+        comp = (u > cdf).sum(axis=-1)
+        comp = np.where(visible, c, np.minimum(comp, c - 1))  # component c: the visible one
+        table = np.concatenate([self.means.reshape(n * k, c, d),
+                                self.visible_mean.reshape(n * k, 1, d)], axis=1)  # fmt: skip
+        spread = np.concatenate([self.stds.reshape(n * k, c, d),
+                                 self.visible_std.reshape(n * k, 1, d)], axis=1)  # fmt: skip
+        pick = (rows * (c + 1) + comp).ravel()
         # float32 draws take half the time (as in Gaussian.sample); samples are float64
-        noise = rng.standard_normal((rows, m, d), dtype=np.float32)
-        index = np.arange(rows)[:, None]
-        centre = np.where(visible[..., None], self.visible_mean.reshape(rows, 1, d),
-                          self.means.reshape(rows, c, d)[index, comp])  # fmt: skip
-        spread = np.where(visible[..., None], self.visible_std.reshape(rows, 1, d),
-                          self.stds.reshape(rows, c, d)[index, comp])  # fmt: skip
-        out = (centre + noise * spread).reshape(*self.batch_shape, k, m, d)
-        samples = np.moveaxis(out, -3, -2).reshape(*self.batch_shape, m, k * d)
-        flags = np.moveaxis(visible.reshape(*self.batch_shape, k, m), -1, -2)
-        return samples, flags
+        noise = rng.standard_normal((n * m * k, d), dtype=np.float32)
+        out = np.take(table.reshape(-1, d), pick, axis=0)
+        out += noise * np.take(spread.reshape(-1, d), pick, axis=0)
+        samples = out.reshape(*self.batch_shape, m, k * d)
+        return samples, visible.reshape(*self.batch_shape, m, k)
 
     def sample(self, m: int, rng: np.random.Generator | int | None) -> np.ndarray:
         return self.sample_with_visibility(m, rng)[0]
