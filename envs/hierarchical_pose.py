@@ -162,7 +162,7 @@ class HierarchicalPoseEnv(gym.Env):
 
     def step(self, action):
         if self._layer > 3:
-            raise RuntimeError("step() called after the episode terminated; call reset()")
+            raise RuntimeError("step() called before reset() or after the episode terminated")
         action = np.asarray(action, dtype=np.float64).reshape(-1)
         if action.shape != (WIDTH,):
             raise ValueError(f"action must have shape ({WIDTH},), got {np.shape(action)}")
@@ -176,7 +176,7 @@ class HierarchicalPoseEnv(gym.Env):
         silver = float(record.silver.from_crop(joints[None], ids)[0])
         xyz = self._cache.to_xyz(self._index, joints)
         self._xyz[ids] = xyz
-        self._errors[ids] = np.linalg.norm(xyz - record.truth[ids], axis=1)
+        self._errors[ids] = np.sqrt(((xyz - record.truth[ids]) ** 2).sum(axis=1))
         info: dict[str, Any] = {"layer": layer, "silver": silver}
         reward = -silver if self._silver_reward else 0.0
         self._layer += 1
@@ -364,6 +364,12 @@ class FrameCache:
         out[..., 2] = z
         return out
 
+    def build(self, index: np.ndarray) -> None:
+        """Build the records of the frames ``index`` not built yet."""
+        for i in index.tolist():
+            if self._records[i] is None:
+                self._records[i] = self._build(i)
+
     def batch(self, index: np.ndarray) -> CropBatch:
         """The crops of the given frames (records built first) as one batch."""
         crops = [self[i].crop for i in index]
@@ -547,20 +553,21 @@ class ForestProposer(Proposer):
         bank = self.banks[layer]
         if bank is None:
             return super().sample(index, layer, pose, rng)
+        index = np.asarray(index, dtype=np.int64)
         n = len(index)
-        for frame in index:
-            self.cache[int(frame)]  # the crop image must be there
+        self.cache.build(index)  # the crop images must be there
         if layer == 0:
             refs = np.zeros((n, 1, 3))
-            rots = np.ascontiguousarray(np.broadcast_to(np.eye(2), (n, 2, 2)))
+            rots = np.zeros((n, 2, 2))
+            rots[:, 0, 0] = rots[:, 1, 1] = 1.0
         else:
             pose = np.asarray(pose, dtype=np.float64)
-            refs = np.ascontiguousarray(pose[:, self.parents[layer]])
+            refs = pose[:, self.parents[layer]]
             rots = np.ascontiguousarray(rotation_2d(in_plane_angle(pose)))
         uniforms = rng.random((n, bank.parts, self.samples))
         out = np.zeros((n, self.samples, WIDTH), dtype=np.float32)
-        _forest_samples(*bank.arrays, self.cache.images, np.asarray(index, dtype=np.int64),
-                        refs, rots, bank.local, uniforms, out)  # fmt: skip
+        _forest_samples(*bank.arrays, self.cache.images, index, refs, rots, bank.local,
+                        uniforms, out)  # fmt: skip
         return out
 
 

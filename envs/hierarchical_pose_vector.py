@@ -32,9 +32,12 @@ class HierarchicalPoseVectorEnv(VectorEnv):
 
     ``num_envs`` copies of :class:`~handsearch.envs.HierarchicalPoseEnv` in one
     object, stepped as arrays, as Gymnasium's ``CartPoleVectorEnv`` is for CartPole:
-    one regressor call per step for all copies at a layer (a batch of their frames,
-    one chain each), per-frame crops, energies and layer-0 proposals computed once
-    and shared by every copy. Reached with
+    one proposal draw per step for all copies at a layer (``regressor.propose`` on a
+    batch of their frames with one chain each; for the forest, one call of the
+    single environment's forest kernel), the crop-to-mm conversion and the errors of
+    all copies at once, and per-frame crops, energies and layer-0 proposals computed
+    once and shared by every copy. The silver and golden energies are one frame's
+    each, so they are called once per copy. Reached with
 
     ``gym.make_vec("handsearch/HierarchicalPose-v0", num_envs=8)`` (the default
     ``vectorization_mode`` is ``"vector_entry_point"``; ``"sync"`` and ``"async"``

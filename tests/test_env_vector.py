@@ -62,6 +62,27 @@ def test_every_vectorization_mode_steps_and_its_spaces_contain_the_observations(
         envs.close()
 
 
+@pytest.mark.skipif(not default_model_path("cnn").is_file(), reason="no shipped CNN model")
+def test_the_cnn_goes_through_one_batched_propose_per_step():
+    from handsearch.envs.hierarchical_pose import ForestProposer
+
+    envs = make_vec(num_envs=2, regressor="cnn")
+    assert not isinstance(envs._proposer, ForestProposer)
+    calls, propose = [], envs.regressor.propose
+
+    def counted(batch, context):
+        calls.append(len(batch))
+        return propose(batch, context)
+
+    envs.regressor.propose = counted
+    obs, _ = envs.reset(seed=0)
+    for _ in range(4):
+        assert envs.observation_space.contains(obs)
+        obs, rewards, *_ = envs.step(obs["proposals"][:, 0])
+        assert np.all(np.isfinite(rewards))
+    assert calls[-3:] == [2, 2, 2]  # layers 1-3: one call for both copies; layer 0 is kept
+
+
 def rollout(seed, steps=9, num_envs=3):
     envs = make_vec(num_envs=num_envs, reward="both")
     obs, info = envs.reset(seed=seed)
