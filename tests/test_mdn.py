@@ -258,7 +258,7 @@ def test_a_tiny_model_overfits_a_few_frames(cls, ego):
     assert best == pytest.approx(min(log.val_nll), rel=1e-6)
 
 
-def test_hmdn_needs_visibility_labels(ego):
+def test_errors_and_options(ego):
     batch, visible = ego
     with pytest.raises(ValueError, match="needs visibility labels"):
         train_mdn(tiny(HMDN), batch)
@@ -268,6 +268,13 @@ def test_hmdn_needs_visibility_labels(ego):
         tiny(MDN).propose(batch, Context(0))
     with pytest.raises(ValueError, match="HMDN loss must be one of"):
         HMDN(loss="medium")
+    model = untrained(HMDN)
+    model.routing = "threshold"
+    w = model.joint_proposal(batch, range(21)).visibility
+    assert set(np.unique(w)) <= {0.0, 1.0}
+    model.routing = "maybe"
+    with pytest.raises(ValueError, match="routing must be"):
+        model.propose(batch, Context(0))
     frames = list(generate_frames(1, SyntheticConfig(view="ego"), seed=4))
     frames[0].visible = None
     with pytest.raises(ValueError, match="no visibility labels"):

@@ -378,7 +378,11 @@ class SGN(_DensityRegressor):
 
 
 class MDN(_DensityRegressor):
-    """Mixture density network: C + 1 isotropic Gaussians per joint, no visibility (eq. 6.13)."""
+    """Mixture density network: C + 1 isotropic Gaussians per joint, no visibility (eq. 6.13).
+
+    ``MDN(components=C)`` has C + 1 Gaussians, the size Chapter 6.6 pairs with an HMDN
+    of C occluded components.
+    """
 
     name = "mdn"
     kind = "mdn"
@@ -398,10 +402,16 @@ class HMDN(_DensityRegressor):
 
     ``loss`` is the training mode, ``soft`` (eqs. 6.10-6.11, default) or ``hard``
     (eqs. 6.8-6.9); ``components`` is C, the occluded mixture's size.
+
+    ``routing`` (an attribute, not stored with the model) says how proposals pick a
+    joint's branch: ``"sample"`` (default) draws the visibility from Bernoulli(w) for
+    every sample, as Chapter 6.4.3 proposes; ``"threshold"`` uses the visible Gaussian
+    where w > 0.5 and the occluded mixture elsewhere (its test-time rule).
     """
 
     name = "hmdn"
     kind = "hmdn"
+    routing = "sample"
 
     def __init__(self, *, components: int = 20, width: int = 8, hidden: int = 256,
                  seed: int = 0, loss: str = "soft") -> None:  # fmt: skip
@@ -420,6 +430,10 @@ class HMDN(_DensityRegressor):
 
     def _proposal(self, params: HMDNParams, ids: list[int]) -> OcclusionProposal:
         w = expit(_np(params.vis_logit[:, ids]))
+        if self.routing == "threshold":
+            w = (w > 0.5).astype(np.float64)
+        elif self.routing != "sample":
+            raise ValueError(f"HMDN routing must be 'sample' or 'threshold', got {self.routing!r}")
         return OcclusionProposal(
             w, _np(params.mean[:, ids]), np.exp(_np(params.log_std[:, ids])),
             np.exp(_np(params.log_weights[:, ids])), _np(params.means[:, ids]),

@@ -32,7 +32,13 @@ from handsearch.regressors.mdn import _DensityRegressor, density_loss
 from handsearch.regressors.mdn_losses import reduce
 from handsearch.regressors.training import TrainConfig, TrainLog, _augment, layer_errors_mm
 
-__all__ = ["MDNTrainConfig", "MDNTrainLog", "crops_and_visibility", "train_mdn"]
+__all__ = [
+    "MDNTrainConfig",
+    "MDNTrainLog",
+    "crops_and_visibility",
+    "train_mdn",
+    "validation_nll",
+]
 
 _CHUNK = 256  # frames per forward pass at validation
 
