@@ -162,6 +162,14 @@ def test_truncation_and_reset_mask():
     assert not obs["fixed"][0].any() and obs["fixed"][1].sum() == 6
 
 
+def test_render_gives_one_image_per_copy():
+    envs = make_vec(num_envs=2, render_mode="rgb_array")
+    envs.reset(seed=0)
+    images = envs.render()
+    assert len(images) == 2 and all(image.ndim == 3 and image.shape[2] == 3 for image in images)
+    assert make_vec(num_envs=2).render() is None
+
+
 def test_random_rollouts_never_give_nan():
     envs = make_vec(num_envs=8, reward="both")
     envs.action_space.seed(0)
