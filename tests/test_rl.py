@@ -122,3 +122,19 @@ def test_rl_optimizer_needs_the_observation_context(policies):
         minimize_batch("rl", problem, 10, 0, policy=str(path))
     with pytest.raises(ValueError, match="no shipped policy 'nope'"):
         minimize_batch("rl", problem, 10, 0, policy="nope")
+
+
+def test_example_compares_rl_with_naive_and_pso(policies):
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    _, path = policies[False]
+    script = Path(__file__).parents[1] / "examples" / "train_rl_policy.py"
+    out = subprocess.run([sys.executable, str(script), "--policy", str(path), "--frames", "4",
+                          "--chains", "2", "--budget", "8"], capture_output=True, text=True,
+                         timeout=300, check=True).stdout  # fmt: skip
+    rows = {line.split()[0]: [float(x) for x in line.split()[1:]] for line in out.splitlines()
+            if line.split()[:1] and line.split()[0] in ("naive", "pso", "rl")}  # fmt: skip
+    assert set(rows) == {"naive", "pso", "rl"}
+    assert all(len(v) == 2 and np.all(np.isfinite(v)) and v[0] > 0 for v in rows.values())

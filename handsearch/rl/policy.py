@@ -38,6 +38,8 @@ def _policy_class(form: str):
 def policy_kwargs(meta: dict[str, Any]) -> dict[str, Any]:
     """The SB3 ``policy_kwargs`` a header describes (network sizes)."""
     kwargs: dict[str, Any] = {"net_arch": [int(x) for x in meta.get("net_arch", [64, 64])]}
+    if not meta["discrete"]:
+        kwargs["log_std_init"] = float(meta.get("log_std_init", 0.0))
     if meta["form"] == "image":
         kwargs["features_extractor_kwargs"] = {"cnn_output_dim": int(meta.get("features_dim", 128))}
     return kwargs

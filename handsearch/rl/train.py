@@ -91,7 +91,9 @@ def train_ppo(
     venv = DummyVecEnv([_make_env(env, regressor, samples, frames, discrete, form, data)
                         for _ in range(n_envs)])  # fmt: skip
     venv.seed(seed)
+    # exploration starts local (σ = e^-2 ≈ 0.14 crop units ≈ 17 mm), not over the whole box
     meta = {"form": form, "samples": samples, "discrete": discrete, "net_arch": [64, 64],
+            "log_std_init": -2.0,
             "features_dim": 128, "env": env, "regressor": regressor, "timesteps": timesteps,
             "seed": seed, "data": data, "frames": frames}  # fmt: skip
     template = build_policy(meta)
