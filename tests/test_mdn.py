@@ -247,7 +247,7 @@ def dominated(p):
 def test_a_tiny_model_overfits_a_few_frames(cls, ego):
     batch, visible = ego
     model = tiny(cls, seed=0)
-    cfg = MDNTrainConfig(epochs=60, batch_size=6, lr=3e-3, patience=100, rotate_deg=0,
+    cfg = MDNTrainConfig(epochs=40, batch_size=6, lr=3e-3, patience=100, rotate_deg=0,
                          translate=0, scale=(1.0, 1.0))  # fmt: skip
     log = train_mdn(model, batch, visible=visible, val=batch, val_visible=visible, config=cfg)
     assert np.all(np.isfinite(log.loss))
