@@ -8,6 +8,8 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
+from handsearch.rl.observations import encode_observations, observation_space
+
 __all__ = ["DiscreteProposals", "SB3Observation"]
 
 
@@ -117,38 +119,16 @@ class SB3Observation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
         source = _dict_space(env, ("depth", "pose", "fixed", "layer", "proposals"),
                              "SB3Observation")  # fmt: skip
         self.form = form
-        self._layers = int(source["layer"].n)
-        self._depth_shape = source["depth"].shape
-        width = (
-            int(np.prod(source["pose"].shape))
-            + int(np.prod(source["fixed"].shape))
-            + self._layers
-            + int(np.prod(source["proposals"].shape))
-        )
-        if form == "image":
-            self.observation_space = spaces.Dict(
-                {
-                    "depth": spaces.Box(0, 255, (1, *self._depth_shape), np.uint8),
-                    "state": spaces.Box(-1.0, 1.0, (width,), np.float32),
-                }
-            )
-        else:
-            size = int(np.prod(self._depth_shape)) + width
-            self.observation_space = spaces.Box(-1.0, 1.0, (size,), np.float32)
+        samples = int(source["proposals"].shape[0])
+        self.observation_space = observation_space(samples, form, source["depth"].shape[0])
 
     def observation(self, observation: dict[str, Any]) -> Any:
-        layer = np.zeros(self._layers, dtype=np.float32)
-        layer[int(observation["layer"])] = 1.0
-        state = np.concatenate(
-            [
-                np.asarray(observation["pose"], dtype=np.float32).ravel(),
-                np.asarray(observation["fixed"], dtype=np.float32).ravel(),
-                layer,
-                np.asarray(observation["proposals"], dtype=np.float32).ravel(),
-            ]
-        )
-        depth = np.asarray(observation["depth"], dtype=np.float32)
+        """One observation encoded as :func:`handsearch.rl.encode_observations` does."""
+        encoded = encode_observations(
+            np.asarray(observation["depth"])[None], np.asarray(observation["pose"])[None],
+            np.asarray(observation["fixed"])[None], int(observation["layer"]),
+            np.asarray(observation["proposals"])[None], self.form,
+        )  # fmt: skip
         if self.form == "flat":
-            return np.concatenate([depth.ravel(), state])
-        grey = np.rint((np.clip(depth, -1.0, 1.0) + 1.0) * 127.5).astype(np.uint8)
-        return {"depth": grey[None], "state": state}
+            return encoded[0]
+        return {key: value[0] for key, value in encoded.items()}
