@@ -334,6 +334,14 @@ def _cmd_train_rl(args: argparse.Namespace) -> int:
     return 0
 
 
+def _density_options(args: argparse.Namespace) -> dict:
+    """Constructor options of sgn/mdn/hmdn from the train flags (none for the others)."""
+    if args.regressor in ("mdn", "hmdn"):
+        options = {"components": args.components}
+        return {**options, "loss": args.loss} if args.regressor == "hmdn" else options
+    return {}
+
+
 def _cmd_train(args: argparse.Namespace) -> int:
     from handsearch.regressors.train_job import run_training
 
@@ -354,6 +362,7 @@ def _cmd_train(args: argparse.Namespace) -> int:
         seed=args.seed,
         command=command,
         quiet=args.quiet,
+        regressor_options=_density_options(args),
     )
     layers = ", ".join(f"{x:.1f}" for x in card["validation_mm_per_layer"])
     print(
@@ -734,7 +743,12 @@ def build_parser() -> argparse.ArgumentParser:
         help="frames to use (synthetic: to generate; 0 = all of --data); default 10000 for "
         "a regressor, 200 for rl",
     )
-    train.add_argument("--epochs", type=_positive_int, default=30, help="CNN epochs at most")
+    train.add_argument("--epochs", type=_positive_int, default=30,
+                       help="CNN, SGN, MDN, HMDN epochs at most")  # fmt: skip
+    train.add_argument("--components", type=_positive_int, default=20,
+                       help="mdn, hmdn: C, Gaussians of the occluded mixture")  # fmt: skip
+    train.add_argument("--loss", choices=["soft", "hard"], default="soft",
+                       help="hmdn: soft (eqs. 6.10-6.11) or hard (eqs. 6.8-6.9) loss")  # fmt: skip
     train.add_argument("--seed", type=_nonnegative_int, default=0, help="random seed")
     train.add_argument("--out", required=True, metavar="FILE", help="model file to write")
     train.add_argument("--quiet", action="store_true", help="no progress bars")

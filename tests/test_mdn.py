@@ -334,3 +334,20 @@ def test_bad_model_files_say_what_is_wrong(ego, tmp_path):
     blob = torch.load(tmp_path / "h.pt", weights_only=True)
     with pytest.raises(ValueError, match="HMDN loss must be one of"):
         HMDN.load(write("h2.pt", {**blob, "meta": {**blob["meta"], "loss": "nope"}}))
+
+
+@pytest.mark.parametrize("name", ["sgn", "hmdn"])
+def test_cli_trains_a_density_model_that_loads_by_file(name, tmp_path, capsys):
+    from handsearch.cli import main
+
+    out = tmp_path / f"{name}.pt"
+    extra = ["--components", "3", "--loss", "hard"] if name == "hmdn" else []
+    code = main(["train", name, "--frames", "12", "--epochs", "1", "--out", str(out), "--quiet",
+                 *extra])  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    assert out.is_file() and out.with_name(out.name + ".card.json").is_file()
+    from handsearch.regressors.zoo import REGRESSORS
+
+    model = REGRESSORS[name].load(out)
+    if name == "hmdn":
+        assert model.components == 3 and model.loss == "hard"

@@ -3,6 +3,8 @@
 from handsearch.regressors.base import Context, Regressor
 from handsearch.regressors.forest import HierForest, HolisticForest
 from handsearch.regressors.inputs import CropBatch
+from handsearch.regressors.mdn import HMDN, MDN, SGN
+from handsearch.regressors.occlusion_proposal import OcclusionProposal
 from handsearch.regressors.proposals import (
     Empirical,
     Gaussian,
@@ -12,6 +14,9 @@ from handsearch.regressors.proposals import (
 )
 
 __all__ = [
+    "HMDN",
+    "MDN",
+    "SGN",
     "Context",
     "CropBatch",
     "Empirical",
@@ -20,6 +25,7 @@ __all__ = [
     "HierForest",
     "HolisticForest",
     "Independent",
+    "OcclusionProposal",
     "Proposal",
     "Regressor",
 ]

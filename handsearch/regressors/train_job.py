@@ -20,28 +20,44 @@ from handsearch.data.shards import atomic_write_bytes
 from handsearch.data.sources import open_source
 from handsearch.data.synthetic import SyntheticConfig, generate_frames
 from handsearch.regressors.inputs import CropBatch
+from handsearch.regressors.mdn_training import MDNTrainConfig, crops_and_visibility, train_mdn
 from handsearch.regressors.training import TrainConfig, layer_errors_mm, train_cnn
 from handsearch.regressors.zoo import make_regressor
 from handsearch.report.training import plot_validation
 
-__all__ = ["run_training", "training_data"]
+__all__ = ["DENSITY", "run_training", "training_data", "training_data_with_visibility"]
+
+#: Regressors trained by maximum likelihood, on frames with visibility labels (Chapter 6).
+DENSITY = ("sgn", "mdn", "hmdn")
 
 
-def training_data(
-    data: str | None, frames: int, seed: int, quiet: bool = False
-) -> tuple[CropBatch, dict]:
-    """Labelled crops from a data spec (a bare path: shards), or synthetic third-person frames."""
+def _frames(data: str | None, frames: int, seed: int, view: str):
+    """The frames to train on, how many, and the card's record of where they come from."""
     if data:
         dataset = open_source(data)
         n = len(dataset) if frames <= 0 else min(frames, len(dataset))
-        source = {"data": str(data), "frames": n}
-        iterator = (dataset[i] for i in range(n))
-    else:
-        n = frames
-        source = {"data": "synthetic:third (generated on the fly)", "frames": n, "seed": seed}
-        iterator = generate_frames(n, SyntheticConfig(view="third"), seed)
+        return (dataset[i] for i in range(n)), n, {"data": str(data), "frames": n}
+    source = {"data": f"synthetic:{view} (generated on the fly)", "frames": frames, "seed": seed}
+    return generate_frames(frames, SyntheticConfig(view=view), seed), frames, source
+
+
+def training_data(
+    data: str | None, frames: int, seed: int, quiet: bool = False, view: str = "third"
+) -> tuple[CropBatch, dict]:
+    """Labelled crops from a data spec (a bare path: shards), or synthetic frames of ``view``."""
+    iterator, n, source = _frames(data, frames, seed, view)
     frames_iter = tqdm(iterator, total=n, desc="crops", unit="frame", disable=quiet)
     return CropBatch.from_frames(frames_iter), source
+
+
+def training_data_with_visibility(
+    data: str | None, frames: int, seed: int, quiet: bool = False, view: str = "ego"
+) -> tuple[CropBatch, np.ndarray, dict]:
+    """:func:`training_data` plus the frames' visibility labels ``(B, 21)`` (for HMDN)."""
+    iterator, n, source = _frames(data, frames, seed, view)
+    frames_iter = tqdm(iterator, total=n, desc="crops", unit="frame", disable=quiet)
+    batch, visible = crops_and_visibility(frames_iter)
+    return batch, visible, source
 
 
 def run_training(
@@ -54,21 +70,31 @@ def run_training(
     seed: int = 0,
     command: str = "",
     quiet: bool = False,
+    regressor_options: dict | None = None,
 ) -> dict:
-    """Train regressor ``name`` and write the model, its validation figure and card."""
+    """Train regressor ``name`` and write the model, its validation figure and card.
+
+    ``regressor_options`` go to the regressor's constructor (``components``, ``loss``).
+    """
     out = Path(out)
-    batch, source = training_data(data, frames, seed, quiet)
+    density = name in DENSITY
+    view = "ego" if density else "third"  # default synthetic data; Chapter 6 is egocentric
+    visible = None
+    if name == "hmdn":
+        batch, visible, source = training_data_with_visibility(data, frames, seed, quiet, view)
+    else:
+        batch, source = training_data(data, frames, seed, quiet, view)
     rng = np.random.default_rng(seed)
     order = rng.permutation(len(batch))
     n_val = max(1, len(batch) // 10)
     val, train = batch.subset(order[:n_val]), batch.subset(order[n_val:])
-    model = make_regressor(name, seed=seed)
+    model = make_regressor(name, seed=seed, **(regressor_options or {}))
     started = time.perf_counter()
     figure = out.with_name(out.name + ".val.png")
     options: dict = {}
-    if name.startswith("cnn"):
-        config = TrainConfig(epochs=epochs)
-        options = asdict(config)
+    if name.startswith("cnn") or density:
+        config = MDNTrainConfig(epochs=epochs) if density else TrainConfig(epochs=epochs)
+        options = {**asdict(config), **(model.get_params() if density else {})}
         bar = tqdm(total=epochs, desc=f"train {name}", unit="epoch", disable=quiet)
         history: list[list[float]] = []
 
@@ -78,8 +104,14 @@ def run_training(
             bar.set_postfix(loss=f"{loss:.4f}", val_mm=f"{val_mm.mean():.1f}")
             bar.update(1)
 
-        log = train_cnn(model, train, val=val, config=config, seed=rng, progress=progress,
-                        checkpoint=out)  # fmt: skip
+        if density:
+            split = {} if visible is None else {"visible": visible[order[n_val:]],
+                                                "val_visible": visible[order[:n_val]]}  # fmt: skip
+            log = train_mdn(model, train, val=val, config=config, seed=rng, progress=progress,
+                            checkpoint=out, **split)  # fmt: skip
+        else:
+            log = train_cnn(model, train, val=val, config=config, seed=rng, progress=progress,
+                            checkpoint=out)  # fmt: skip
         bar.close()
         best_epoch = log.best_epoch + 1
     else:

@@ -7,6 +7,7 @@ from pathlib import Path
 from handsearch.regressors.base import Regressor
 from handsearch.regressors.cnn import HierCNN, HolisticCNN
 from handsearch.regressors.forest import HierForest, HolisticForest
+from handsearch.regressors.mdn import HMDN, MDN, SGN
 
 __all__ = ["MODEL_DIR", "REGRESSORS", "default_model_path", "load_regressor", "make_regressor"]
 
@@ -16,11 +17,15 @@ REGRESSORS: dict[str, type] = {
     "cnn-holistic": HolisticCNN,
     "forest": HierForest,
     "forest-holistic": HolisticForest,
+    "sgn": SGN,
+    "mdn": MDN,
+    "hmdn": HMDN,
 }
 
 #: Where the shipped default models live.
 MODEL_DIR = Path(__file__).resolve().parent.parent / "models"
-_SUFFIX = {"cnn": ".pt", "cnn-holistic": ".pt", "forest": ".npz", "forest-holistic": ".npz"}
+_SUFFIX = {"cnn": ".pt", "cnn-holistic": ".pt", "forest": ".npz", "forest-holistic": ".npz",
+           "sgn": ".pt", "mdn": ".pt", "hmdn": ".pt"}  # fmt: skip
 
 
 def _known() -> str:
