@@ -28,6 +28,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_optimizers.py --json
 	$(BIN)/python benchmarks/bench_regressors.py --json
 	$(BIN)/python benchmarks/bench_pipeline.py --json
+	$(BIN)/python benchmarks/bench_envs.py --json
 
 lint: $(STAMP)
 	$(BIN)/ruff check .

@@ -19,6 +19,7 @@ from collections.abc import Sequence
 from pathlib import Path
 
 import matplotlib
+import matplotlib.ticker
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt
@@ -100,8 +101,10 @@ def _fig_layers(results: Sequence[GridResult]) -> plt.Figure:
     fig, ax = plt.subplots(figsize=(9, 4.2))
     width = 0.8 / max(1, len(results))
     x = np.arange(len(LAYER_NAMES))
+    colours = plt.get_cmap("tab20").colors
     for i, r in enumerate(results):
-        ax.bar(x + (i - (len(results) - 1) / 2) * width, layer_errors(r), width, label=r.cell.key)
+        ax.bar(x + (i - (len(results) - 1) / 2) * width, layer_errors(r), width, label=r.cell.key,
+               color=colours[i % len(colours)])  # fmt: skip
     ax.set_xticks(x, LAYER_NAMES)
     ax.set_ylabel("mean joint error (mm)")
     ax.set_title("Error per layer (Fig. 5.2)")
@@ -133,6 +136,9 @@ def _fig_time(sweep: Sequence[GridResult]) -> plt.Figure:
             ax.annotate(f"N={r.cell.chains}", (t, e), fontsize=6, xytext=(3, 3),
                         textcoords="offset points")  # fmt: skip
     ax.set_xscale("log")
+    ax.xaxis.set_major_locator(matplotlib.ticker.LogLocator(base=10, subs=(1.0, 2.0, 5.0)))
+    ax.xaxis.set_major_formatter(matplotlib.ticker.ScalarFormatter())
+    ax.xaxis.set_minor_formatter(matplotlib.ticker.NullFormatter())
     ax.set_xlabel("time per frame (ms, one worker)")
     ax.set_ylabel("mean joint error (mm)")
     ax.set_title("Accuracy against time as N grows (Fig. 5.9)")
