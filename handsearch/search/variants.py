@@ -4,7 +4,8 @@
 deterministic baselines (no sampling: each layer's proposal mean, one chain);
 ``HS_FO_N`` / ``HS_FO_P`` / ``HS_CO_N`` / ``HS_CO_P`` are HSO with the forest (F) or
 CNN (C) regressor and naive (N) or PSO (P) search; ``HS_FO_C`` / ``HS_CO_C`` use CMA-ES
-and ``HS_FO_R`` / ``HS_CO_R`` the ``rl`` optimizer (the shipped PPO policy).
+and ``HS_FO_R`` / ``HS_CO_R`` the ``rl`` optimizer (the shipped PPO policy);
+``HS_MO_N`` / ``HS_MO_P`` take the occlusion-aware proposals of the HMDN (Chapter 6).
 ``Hybr_Hier_SA`` is Chapter 4's method: the CNN hierarchy with partial PSO in the
 bone-rotation space under kinematic constraints (one chain); ``HS_CO_PK`` is the same
 search inside HSO with N chains and golden selection.
@@ -37,12 +38,14 @@ class Variant:
 
     @property
     def regressor_kind(self) -> str:
-        """``Random forest`` or ``CNN``, as Table 5.1 writes it."""
+        """``Random forest``, ``CNN`` (as Table 5.1 writes them) or ``MDN`` (Chapter 6)."""
+        if self.regressor in ("sgn", "mdn", "hmdn"):
+            return "MDN"
         return "CNN" if self.regressor.startswith("cnn") else "Random forest"
 
 
 def _variant(name: str, regressor: str, optimizer: str | None, **kwargs: Any) -> Variant:
-    holistic = regressor.endswith("holistic")
+    holistic = regressor.endswith("holistic") or regressor in ("sgn", "mdn", "hmdn")
     return Variant(name, regressor, optimizer, "Holistic" if holistic else "Hierarchical",
                    optimizer is not None, **kwargs)  # fmt: skip
 
@@ -62,6 +65,8 @@ VARIANTS: dict[str, Variant] = {
         _variant("HS_CO_C", "cnn", "cma"),
         _variant("HS_FO_R", "forest", "rl"),
         _variant("HS_CO_R", "cnn", "rl"),
+        _variant("HS_MO_N", "hmdn", "naive"),
+        _variant("HS_MO_P", "hmdn", "pso"),
         _variant("Hybr_Hier_SA", "cnn", "pso", space="bones", chains=1),
         _variant("HS_CO_PK", "cnn", "pso", space="bones"),
     )
