@@ -314,6 +314,25 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_eval_dist(args: argparse.Namespace) -> int:
+    from handsearch.regressors.zoo import load_regressor
+    from handsearch.report.distributions import evaluate_and_write, format_table
+    from handsearch.search.run import load_frames
+
+    regressor = load_regressor(args.regressor, args.model)
+    frames = load_frames(args.data, args.frames)
+    if args.frames > len(frames):
+        raise UsageError(f"handsearch eval-dist: --frames {args.frames} is larger than the "
+                         f"{len(frames)} frames of {args.data}")  # fmt: skip
+    config = {"data": args.data, "model": args.model}
+    metrics = evaluate_and_write(regressor, [frames[i] for i in range(args.frames)],
+                                 args.samples, args.out, seed=args.seed, config=config)  # fmt: skip
+    out = Path(args.out)
+    print(format_table(metrics))
+    print(f"wrote {out / 'metrics.json'}, {out / 'success.png'}, {out / 'samples.png'}")
+    return 0
+
+
 # --- train --------------------------------------------------------------------------
 def _cmd_train_rl(args: argparse.Namespace) -> int:
     from handsearch.rl.train import train_ppo
@@ -706,6 +725,34 @@ def build_parser() -> argparse.ArgumentParser:
     evaluate.add_argument("--out", default=None, metavar="DIR", help="write metrics and figure")
     evaluate.add_argument("--json", action="store_true", help="print JSON instead of a table")
     evaluate.set_defaults(func=_cmd_eval)
+
+    eval_dist = jobs.add_parser(
+        "eval-dist", help="sample-based errors of a density regressor (Chapter 6.6)",
+        formatter_class=fmt,
+        description="Draw K samples per joint from the distributions of SGN, MDN or HMDN "
+                    "and measure them, visible and occluded joints apart: the expected "
+                    "error of a sample (Table 6.1), the minimum error of K samples (Fig. "
+                    "6.9b) and the set distance between the K samples and the joint's "
+                    "labels, truth and alternatives (last row of Table 6.1). Alternative "
+                    "labels come with data made by 'handsearch data synth --view ego "
+                    "--alternatives 10'; without them the set distance uses the truth "
+                    "alone (metrics.json: alternatives false). Writes OUT/metrics.json, "
+                    "OUT/success.png (Fig. 6.9a) and OUT/samples.png (Fig. 6.6).",
+    )  # fmt: skip
+    eval_dist.add_argument("--regressor", required=True, choices=["sgn", "mdn", "hmdn"],
+                           help="density regressor to evaluate")  # fmt: skip
+    eval_dist.add_argument("--model", default=None, metavar="FILE",
+                           help="model file; without it, the shipped model")  # fmt: skip
+    eval_dist.add_argument("--data", default="synthetic:ego",
+                           help="data spec or shard directory (synthetic:ego: the "
+                                "built-in ego test set, seed 7, no alternatives)")  # fmt: skip
+    eval_dist.add_argument("--frames", type=_positive_int, default=100, help="frames to use")
+    eval_dist.add_argument("--samples", type=_int_list, default=[1, 10, 100], metavar="K1,K2,...",
+                           help="sample counts K; max(K) samples are drawn per joint")  # fmt: skip
+    eval_dist.add_argument("--seed", type=_nonnegative_int, default=0, help="sampling seed")
+    eval_dist.add_argument("--out", default="runs/eval-dist", metavar="DIR",
+                           help="output directory")  # fmt: skip
+    eval_dist.set_defaults(func=_cmd_eval_dist)
 
     optimizers = jobs.add_parser(
         "optimizers",
