@@ -60,17 +60,17 @@ class MultiResTrunk(nn.Module):
         super().__init__()
         w = width
         self.full_res = nn.Sequential(
-            nn.Conv2d(1, w, 5, padding=2), nn.ReLU(), nn.MaxPool2d(2),
-            nn.Conv2d(w, 2 * w, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
-            nn.Conv2d(2 * w, 4 * w, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
+            nn.Conv2d(1, w, 5, padding=2), nn.MaxPool2d(2), nn.ReLU(inplace=True),
+            nn.Conv2d(w, 2 * w, 3, padding=1), nn.MaxPool2d(2), nn.ReLU(inplace=True),
+            nn.Conv2d(2 * w, 4 * w, 3, padding=1), nn.MaxPool2d(2), nn.ReLU(inplace=True),
         )  # fmt: skip
         self.half_res = nn.Sequential(
-            nn.Conv2d(1, w, 5, padding=2), nn.ReLU(), nn.MaxPool2d(2),
-            nn.Conv2d(w, 2 * w, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
+            nn.Conv2d(1, w, 5, padding=2), nn.MaxPool2d(2), nn.ReLU(inplace=True),
+            nn.Conv2d(w, 2 * w, 3, padding=1), nn.MaxPool2d(2), nn.ReLU(inplace=True),
         )  # fmt: skip
         self.quarter_res = nn.Sequential(
             nn.Conv2d(1, w, 3, padding=1), nn.ReLU(),
-            nn.Conv2d(w, 2 * w, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
+            nn.Conv2d(w, 2 * w, 3, padding=1), nn.MaxPool2d(2), nn.ReLU(inplace=True),
         )  # fmt: skip
         self.features = (4 * w + 2 * w + 2 * w) * 8 * 8
 
@@ -104,8 +104,8 @@ class _PatchNet(nn.Module):
     def __init__(self, channels: int, ids: int, width: int = 8, hidden: int = 128) -> None:
         super().__init__()
         self.conv = nn.Sequential(
-            nn.Conv2d(channels, width, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
-            nn.Conv2d(width, 2 * width, 3, padding=1), nn.ReLU(), nn.MaxPool2d(2),
+            nn.Conv2d(channels, width, 3, padding=1), nn.MaxPool2d(2), nn.ReLU(inplace=True),
+            nn.Conv2d(width, 2 * width, 3, padding=1), nn.MaxPool2d(2), nn.ReLU(inplace=True),
         )  # fmt: skip
         self.head = nn.Sequential(nn.Linear(2 * width * 16 + ids, hidden), nn.ReLU(),
                                   nn.Linear(hidden, 3))  # fmt: skip
