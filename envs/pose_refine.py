@@ -244,6 +244,20 @@ def draw(image: np.ndarray, rendered: np.ndarray, joints_crop: np.ndarray) -> np
 
 
 # --- the environment ----------------------------------------------------------------------
+def observation_space(action_space: str, max_steps: int) -> spaces.Dict:
+    """The observation ``Dict`` of one copy: observed and rendered crops, joints, (params), step."""
+    image = spaces.Box(-1.0, 1.0, (CROP_SIZE, CROP_SIZE), np.float32)
+    observation = {
+        "depth": image,
+        "rendered": image,
+        "joints": spaces.Box(-1.0, 1.0, (NUM_JOINTS, 3), np.float32),
+    }
+    if action_space == "params":
+        observation["params"] = params_space()
+    observation["step"] = spaces.Discrete(max_steps + 1)
+    return spaces.Dict(observation)
+
+
 class PoseRefineEnv(gym.Env):
     """
     ## Description
@@ -363,16 +377,7 @@ class PoseRefineEnv(gym.Env):
         self.render_mode = render_mode
         width = NUM_PARAMS if action_space == "params" else NUM_JOINTS * 3
         self.action_space = spaces.Box(-1.0, 1.0, (width,), np.float32)
-        image = spaces.Box(-1.0, 1.0, (CROP_SIZE, CROP_SIZE), np.float32)
-        observation = {
-            "depth": image,
-            "rendered": image,
-            "joints": spaces.Box(-1.0, 1.0, (NUM_JOINTS, 3), np.float32),
-        }
-        if action_space == "params":
-            observation["params"] = params_space()
-        observation["step"] = spaces.Discrete(self.max_steps + 1)
-        self.observation_space = spaces.Dict(observation)
+        self.observation_space = observation_space(action_space, self.max_steps)
         self._setup: RefineSetup | None = None
 
     # --- gymnasium API ----------------------------------------------------------------

@@ -15,9 +15,9 @@ from handsearch.envs.pose_refine import (
     check_options,
     clip_to_crop,
     draw,
+    observation_space,
     observed_params,
     param_steps,
-    params_space,
     pose_joints,
     rendered_image,
     single_thread,
@@ -87,16 +87,7 @@ class PoseRefineVectorEnv(VectorEnv):
         width = NUM_PARAMS if action_space == "params" else NUM_JOINTS * 3
         self.single_action_space = spaces.Box(-1.0, 1.0, (width,), np.float32)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
-        image = spaces.Box(-1.0, 1.0, (CROP_SIZE, CROP_SIZE), np.float32)
-        observation = {
-            "depth": image,
-            "rendered": image,
-            "joints": spaces.Box(-1.0, 1.0, (NUM_JOINTS, 3), np.float32),
-        }
-        if action_space == "params":
-            observation["params"] = params_space()
-        observation["step"] = spaces.Discrete(self.max_steps + 1)
-        self.single_observation_space = spaces.Dict(observation)
+        self.single_observation_space = observation_space(action_space, self.max_steps)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
 
         n = self.num_envs
