@@ -155,3 +155,22 @@ def test_silver_from_crop_coordinates_equals_silver_of_mm(frames, space):
     joints = frame.joints[ids] + rng.normal(0, 15, (40, 5, 3))
     uvd_n = silver.crop.xyz_to_crop(joints)
     np.testing.assert_allclose(silver.from_crop(uvd_n, ids), silver(joints, ids), atol=1e-6)
+
+
+@pytest.mark.parametrize("space", ["crop", "sensor"])
+def test_silver_kernel_equals_its_numpy_twin(frames, space):
+    from handsearch.energy import SilverEnergy
+
+    rng = np.random.default_rng(3)
+    frame = frames[0]
+    silver = SilverEnergy(frame, space=space)
+    width, height = silver._cam[4], silver._cam[5]
+    assert silver._bg_px.shape == (height, width)
+    # pixels inside, on the border and far outside the image, depths in front and behind
+    u = rng.uniform(-20, width + 20, (50, 5))
+    v = rng.uniform(-20, height + 20, (50, 5))
+    u[0, 0], v[0, 0] = 2.5, 3.5  # exact halves: rint rounds half to even in both
+    depth = rng.uniform(-10, 900, (50, 5))
+    ids = np.array([1, 6, 7, 8, 9])
+    for a, b in zip(silver._terms_at(u, v, depth, ids), silver.reference_terms(u, v, depth, ids)):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9)

@@ -13,14 +13,16 @@ The observed surface depth at a pixel is that of the nearest measured pixel, so 
 sensor hole inside the hand neither rewards nor punishes a joint that projects into
 it: it is scored like its neighbourhood. Joints projecting outside the image are
 scored by their distance to it plus the background distance at the border.
-Everything is precomputed per frame; a call is a handful of array operations over
-``P × K`` joints.
+Everything is precomputed per frame; a call is one pass of a small Numba kernel over
+the ``P × K`` joints (:meth:`SilverEnergy.reference_terms` is the NumPy twin it is
+tested against).
 """
 
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
 
+import numba
 import numpy as np
 from scipy import ndimage
 
@@ -31,6 +33,29 @@ from handsearch.hand.shape import HandShape
 from handsearch.hand.skeleton import NUM_JOINTS
 
 __all__ = ["SilverEnergy"]
+
+
+@numba.njit(cache=True)
+def _terms_kernel(u, v, depth, thickness, bg_px, surface, fx, cap):  # pragma: no cover - jit
+    """Background and depth terms of joints at pixels (u, v) and depth, one pass (serial)."""
+    height, width = bg_px.shape
+    p, k = u.shape
+    background = np.empty((p, k))
+    depth_term = np.empty((p, k))
+    for i in range(p):
+        for j in range(k):
+            uu, vv, d = u[i, j], v[i, j], depth[i, j]
+            iu = min(max(np.rint(uu), 0.0), width - 1.0)
+            iv = min(max(np.rint(vv), 0.0), height - 1.0)
+            outside = uu < -0.5 or uu > width - 0.5 or vv < -0.5 or vv > height - 0.5
+            off = np.hypot(uu - iu, vv - iv) if outside else 0.0
+            x, y = int(iu), int(iv)
+            background[i, j] = (bg_px[y, x] + off) * max(d, 1.0) / fx
+            s = surface[y, x]
+            front = max(s - d, 0.0)
+            behind = min(max(d - s - thickness[j], 0.0), cap)
+            depth_term[i, j] = front + behind
+    return background, depth_term
 
 
 class SilverEnergy:
@@ -119,6 +144,17 @@ class SilverEnergy:
         self, u: np.ndarray, v: np.ndarray, depth: np.ndarray, ids: np.ndarray
     ) -> tuple[np.ndarray, np.ndarray]:
         """Terms of joints at image position ``(u, v)`` (pixels) and depth (mm)."""
+        thickness = np.ascontiguousarray(self.shape.thickness[ids], dtype=np.float64)
+        return _terms_kernel(
+            np.ascontiguousarray(u, dtype=np.float64), np.ascontiguousarray(v, dtype=np.float64),
+            np.ascontiguousarray(depth, dtype=np.float64), thickness, self._bg_px,
+            self._surface, float(self._cam[0]), self.behind_cap_mm,
+        )  # fmt: skip
+
+    def reference_terms(
+        self, u: np.ndarray, v: np.ndarray, depth: np.ndarray, ids: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """NumPy twin of the kernel behind :meth:`terms` (for tests and reading)."""
         fx, _, _, _, width, height = self._cam
         iu = np.clip(np.rint(u), 0, width - 1)
         iv = np.clip(np.rint(v), 0, height - 1)
