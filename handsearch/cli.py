@@ -436,13 +436,14 @@ def _cmd_run(args: argparse.Namespace) -> int:
     options = _parse_options(args.option)
     if args.variant:
         pipeline, variant = build(args.variant, chains=args.N, samples=args.M,
-                                  silver=not args.no_silver, options=options)  # fmt: skip
+                                  silver=not args.no_silver, options=options,
+                                  model_path=args.model)  # fmt: skip
     else:
         optimizer = args.optimizer or "pso"
         pipeline, variant = build(
             regressor=args.regressor or "cnn", optimizer=None if optimizer == "none" else optimizer,
             chains=args.N, samples=args.M, silver=not args.no_silver, options=options,
-            space=args.space,
+            space=args.space, model_path=args.model,
         )  # fmt: skip
     frames = load_frames(args.data, args.frames)
     if args.frames > len(frames):
@@ -452,7 +453,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
               file=sys.stderr) as bar:  # fmt: skip
         estimates, seconds = run_pipeline(pipeline, frames, args.frames, seed=args.seed,
                                           batch=args.batch, progress=bar.update)  # fmt: skip
-    config = {"data": args.data, "regressor": variant.regressor, "optimizer": variant.optimizer,
+    config = {"data": args.data, "regressor": variant.regressor, "model": args.model,
+              "optimizer": variant.optimizer,
               "N": pipeline.chains, "M": pipeline.samples, "silver": pipeline.silver,
               "space": pipeline.space, "options": options, "seed": args.seed}  # fmt: skip
     metrics = summarize_run(frames, estimates, seconds, variant, config)
@@ -853,6 +855,12 @@ def build_parser() -> argparse.ArgumentParser:
         default=[],
         metavar="KEY=VALUE",
         help="optimizer option, repeatable (e.g. swarm_size=30)",
+    )
+    run.add_argument(
+        "--model",
+        metavar="FILE",
+        default=None,
+        help="load the regressor from FILE instead of the shipped model",
     )
     run.add_argument(
         "--space",

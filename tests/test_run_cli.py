@@ -71,3 +71,21 @@ def test_bad_run_arguments(tmp_path, capsys):
     err = capsys.readouterr().err
     assert "bogus" in err and len(err.strip().splitlines()) == 1
     assert main(["run", "--data", f"shards:{tmp_path / 'missing'}", "--frames", "1"]) == 1
+
+
+def test_run_loads_the_regressor_from_a_model_file(tmp_path, capsys):
+    shipped("forest")
+    path = default_model_path("forest")
+    out = tmp_path / "m"
+    code = main(["run", "--variant", "HierForest", "--model", str(path), "--frames", "2",
+                 "--out", str(out), "--quiet"])  # fmt: skip
+    assert code == 0
+    assert json.loads((out / "metrics.json").read_text())["config"]["model"] == str(path)
+    capsys.readouterr()
+    assert main(["run", "--regressor", "forest", "--model", str(tmp_path / "none.npz"),
+                 "--frames", "2", "--out", str(out), "--quiet"]) == 1  # fmt: skip
+    err = capsys.readouterr().err
+    assert "no forest model at" in err and len(err.strip().splitlines()) == 1
+    assert main(["run", "--regressor", "cnn", "--model", str(path), "--frames", "2",
+                 "--out", str(out), "--quiet"]) == 1  # fmt: skip
+    assert len(capsys.readouterr().err.strip().splitlines()) == 1

@@ -83,12 +83,14 @@ def build(
     silver: bool = True,
     options: dict[str, Any] | None = None,
     space: str = "joints",
+    model_path: str | None = None,
 ) -> tuple[HSO, Variant]:
     """An HSO pipeline for a named variant, or for any regressor × optimizer pair.
 
     With a variant name, ``regressor`` and ``optimizer`` must not be given; without
     one, the pair is named ``<regressor>+<optimizer>`` (``optimizer=None``: the
     deterministic regressor) and searches in ``space`` (``joints`` or ``bones``).
+    ``model_path`` loads the regressor from that file instead of the shipped model.
     """
     if variant is not None:
         if regressor is not None or optimizer is not None:
@@ -102,7 +104,10 @@ def build(
         name = regressor if isinstance(regressor, str) else regressor.name
         suffix = "+bones" if space == "bones" else ""
         spec = _variant(f"{name}+{optimizer or 'mean'}{suffix}", name, optimizer, space=space)
-    model = load_regressor(spec.regressor) if not isinstance(regressor, Regressor) else regressor
+    if isinstance(regressor, Regressor):
+        model = regressor
+    else:
+        model = load_regressor(spec.regressor, model_path)
     pipeline = HSO(model, spec.optimizer, chains=spec.chains or chains, samples=samples,
                    silver=silver, optimizer_options=options, space=spec.space)  # fmt: skip
     return pipeline, spec
