@@ -26,10 +26,10 @@ import matplotlib.pyplot as plt
 import numpy as np
 
 from handsearch.data.shards import atomic_write_bytes
-from handsearch.metrics import LAYER_NAMES, success_curves
+from handsearch.metrics import LAYER_NAMES, SuccessCurves
 from handsearch.report.curves import plot_success_curves
 from handsearch.report.frames import save_figure
-from handsearch.search.grid import GridResult, layer_errors
+from handsearch.search.grid import GridResult
 from handsearch.search.variants import VARIANTS
 
 __all__ = ["CLAIMS", "check_claims", "write_grid_report"]
@@ -56,12 +56,29 @@ CLAIMS = (
 )  # fmt: skip
 
 
+def _mean(r: GridResult) -> float:
+    """A cell's mean joint error (mm) over its labelled joints, from its metrics."""
+    return float(r.metrics["mean_error_mm"])
+
+
+def _layers(r: GridResult) -> list[float]:
+    """A cell's error per layer (mm; NaN for a layer without labelled joints)."""
+    return [np.nan if x is None else float(x) for x in r.metrics["per_layer_mm"]]
+
+
+def _curves(r: GridResult) -> SuccessCurves:
+    """A cell's success curves, as its metrics stored them."""
+    d = r.metrics["success"]
+    keys = ("thresholds_mm", "joints_within", "frames_mean_within", "frames_max_within")
+    return SuccessCurves(*(np.asarray(d[k], dtype=np.float64) for k in keys))
+
+
 _OPTIMIZERS = {"naive": "Naive", "pso": "PSO", "cma": "CMA-ES", "rl": "RL policy"}
 
 
 def _row(r: GridResult) -> dict[str, object]:
     spec = VARIANTS[r.cell.variant]
-    layers = layer_errors(r)
+    layers = _layers(r)
     return {
         "method": r.cell.key,
         "decomposition": spec.decomposition,
@@ -71,7 +88,7 @@ def _row(r: GridResult) -> dict[str, object]:
         + (" (bones, KC)" if spec.space == "bones" else ""),
         "N": r.cell.chains if spec.sampling else 1,
         "M": r.cell.samples if spec.sampling else 1,
-        "mean_mm": round(float(r.errors.mean()), 2),
+        "mean_mm": round(_mean(r), 2),
         **{f"L{i}_mm": round(x, 2) for i, x in enumerate(layers)},
         "ms_per_frame": round(float(r.metrics["ms_per_frame"]), 1),
         "frames": int(r.errors.shape[0]),
@@ -80,7 +97,7 @@ def _row(r: GridResult) -> dict[str, object]:
 
 def check_claims(results: Sequence[GridResult]) -> list[tuple[str, str, str, float, float, bool]]:
     """Each claim whose two variants are in ``results``: (claim, a, b, err_a, err_b, holds)."""
-    mean = {r.cell.key: float(r.errors.mean()) for r in results if not r.cell.sweep}
+    mean = {r.cell.key: _mean(r) for r in results if not r.cell.sweep}
     out = []
     for claim, better, worse in CLAIMS:
         if better in mean and worse in mean:
@@ -103,7 +120,7 @@ def _fig_layers(results: Sequence[GridResult]) -> plt.Figure:
     x = np.arange(len(LAYER_NAMES))
     colours = plt.get_cmap("tab20").colors
     for i, r in enumerate(results):
-        ax.bar(x + (i - (len(results) - 1) / 2) * width, layer_errors(r), width, label=r.cell.key,
+        ax.bar(x + (i - (len(results) - 1) / 2) * width, _layers(r), width, label=r.cell.key,
                color=colours[i % len(colours)])  # fmt: skip
     ax.set_xticks(x, LAYER_NAMES)
     ax.set_ylabel("mean joint error (mm)")
@@ -129,7 +146,7 @@ def _fig_time(sweep: Sequence[GridResult]) -> plt.Figure:
     fig, ax = plt.subplots(figsize=(6.5, 4.5))
     for (variant, m), rs in _sweep_series(sweep).items():
         ms = [r.metrics["ms_per_frame"] for r in rs]
-        err = [float(r.errors.mean()) for r in rs]
+        err = [_mean(r) for r in rs]
         style = "-" if m > 1 else "--"
         ax.plot(ms, err, style, marker="o", label=f"{_label(variant)}, M={m}")
         for r, t, e in zip(rs, ms, err):
@@ -156,7 +173,7 @@ def _fig_mn(sweep: Sequence[GridResult]) -> plt.Figure:
     for ax, variant in zip(axes[0], variants):
         for (v, m), rs in series.items():
             if v == variant:
-                ax.plot([r.cell.chains for r in rs], [float(r.errors.mean()) for r in rs],
+                ax.plot([r.cell.chains for r in rs], [_mean(r) for r in rs],
                         marker="o", label=f"M={m}")  # fmt: skip
         ax.set_xscale("log")
         ax.set_xlabel("chains N")
@@ -207,7 +224,7 @@ def write_grid_report(results: Sequence[GridResult], out: str | Path, data: str)
     atomic_write_bytes(written[0], _csv(rows))
     figures: list[str] = []
     if table:
-        curves = [(r.cell.key, success_curves(r.errors)) for r in table]
+        curves = [(r.cell.key, _curves(r)) for r in table]
         save_figure(plot_success_curves(curves, title="Success rates (Fig. 5.1)"),
                     out / "fig5_1_success.png")  # fmt: skip
         save_figure(_fig_layers(table), out / "fig5_2_layers.png")

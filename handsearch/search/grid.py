@@ -29,7 +29,6 @@ from typing import Any
 import numpy as np
 
 from handsearch.data.shards import atomic_write_bytes
-from handsearch.hand.skeleton import LAYERS
 from handsearch.search.variants import VARIANTS, build
 
 __all__ = [
@@ -246,8 +245,3 @@ def run_grid(
         if pool is not None:
             pool.shutdown(cancel_futures=True)
     return results
-
-
-def layer_errors(result: GridResult) -> list[float]:
-    """Mean error per layer (mm) of a finished cell."""
-    return [float(result.errors[:, list(ids)].mean()) for ids in LAYERS]
