@@ -8,7 +8,7 @@ import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
 
-from handsearch.rl.observations import encode_observations, observation_space
+from handsearch.rl.observations import FORMS, encode_observations, observation_space
 
 __all__ = ["DiscreteProposals", "SB3Observation"]
 
@@ -109,7 +109,7 @@ class SB3Observation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     >>> model = PPO("MultiInputPolicy", env)  # doctest: +SKIP
     """
 
-    FORMS = ("image", "flat")
+    FORMS = FORMS
 
     def __init__(self, env: gym.Env, form: str = "image") -> None:
         gym.utils.RecordConstructorArgs.__init__(self, form=form)

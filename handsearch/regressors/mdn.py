@@ -33,6 +33,7 @@ from __future__ import annotations
 
 import io
 import math
+from abc import abstractmethod
 from pathlib import Path
 from typing import NamedTuple
 
@@ -332,8 +333,9 @@ class _DensityRegressor(Regressor):
         mean = self.joint_proposal(batch, range(NUM_JOINTS)).mean
         return mean.reshape(len(batch), NUM_JOINTS, 3)
 
+    @abstractmethod
     def _proposal(self, params, ids: list[int]) -> Proposal:
-        raise NotImplementedError
+        """The proposal over joints ``ids`` of decoded parameters (each model's own head)."""
 
 
 def _broadcast_chains(p: Proposal, chains: int) -> Proposal:
