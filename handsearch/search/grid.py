@@ -114,10 +114,11 @@ def _estimate_batches(
     """Poses of the frames of each batch starting at ``starts``: (start, poses, seconds)."""
     from handsearch.search.run import load_frames
 
-    key = (cell, data, count)
-    if _WORKER.get("key") != key:
+    if _WORKER.get("data") != (data, count):  # the frames are the same for every cell
+        _WORKER.update(data=(data, count), frames=load_frames(data, count))
+    if _WORKER.get("cell") != cell:
         pipeline, _ = build(cell.variant, chains=cell.chains, samples=cell.samples)
-        _WORKER.update(key=key, pipeline=pipeline, frames=load_frames(data, count))
+        _WORKER.update(cell=cell, pipeline=pipeline)
     pipeline, frames = _WORKER["pipeline"], _WORKER["frames"]
     out = []
     for start in starts:
