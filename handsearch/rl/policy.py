@@ -23,13 +23,14 @@ from gymnasium import spaces
 
 from handsearch.rl.observations import MAX_JOINTS, _check_form, observation_space
 
-__all__ = ["FORMAT", "PolicyFile", "build_policy", "load_policy", "policy_kwargs"]
+__all__ = ["FORMAT", "PolicyFile", "build_policy", "load_policy", "policy_class", "policy_kwargs"]
 
 FORMAT = "handsearch-policy"
 VERSION = 1
 
 
-def _policy_class(form: str):
+def policy_class(form: str):
+    """The SB3 policy class for an observation form (``image``: a ``Dict`` with an image)."""
     from stable_baselines3.common.policies import ActorCriticPolicy, MultiInputActorCriticPolicy
 
     return MultiInputActorCriticPolicy if form == "image" else ActorCriticPolicy
@@ -50,7 +51,7 @@ def build_policy(meta: dict[str, Any]):
     obs_space = observation_space(int(meta["samples"]), meta["form"])
     action_space = (spaces.Discrete(int(meta["samples"])) if meta["discrete"]
                     else spaces.Box(-1.0, 1.0, (MAX_JOINTS * 3,), np.float32))  # fmt: skip
-    return _policy_class(meta["form"])(obs_space, action_space, lambda _: 0.0,
+    return policy_class(meta["form"])(obs_space, action_space, lambda _: 0.0,
                                        **policy_kwargs(meta))  # fmt: skip
 
 

@@ -16,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from handsearch.rl.policy import PolicyFile, build_policy, policy_kwargs
+from handsearch.rl.policy import PolicyFile, policy_class, policy_kwargs
 
 __all__ = ["TrainedPolicy", "train_ppo"]
 
@@ -96,9 +96,8 @@ def train_ppo(
             "log_std_init": -2.0,
             "features_dim": 128, "env": env, "regressor": regressor, "timesteps": timesteps,
             "seed": seed, "data": data, "frames": frames}  # fmt: skip
-    template = build_policy(meta)
     model = PPO(
-        type(template), venv, n_steps=128, batch_size=128, n_epochs=4, learning_rate=3e-4,
+        policy_class(form), venv, n_steps=128, batch_size=128, n_epochs=4, learning_rate=3e-4,
         gamma=0.99, ent_coef=0.0, seed=seed, device="cpu", verbose=0,
         policy_kwargs=policy_kwargs(meta),
     )  # fmt: skip
