@@ -78,7 +78,7 @@ class RefineSource:
 
     The starting point is the regressor's deterministic hierarchical estimate (layer
     by layer the proposal's mean, as ``HSO(regressor, optimizer=None)``), and the
-    26-DoF model fitted to it by :func:`handsearch.data.pose_bank.fit_labels` on the
+    26-DoF model fitted to it by :func:`handsearch.hand.fitting.fit_labels` on the
     default hand with a fitted uniform scale.
     """
 
@@ -104,7 +104,7 @@ class RefineSource:
 
     def _prepare(self, frames: list[Frame]) -> list[RefineSetup]:
         from handsearch.data.datasets.bighand import BIGHAND_JOINTS  # our 21 joints, identity
-        from handsearch.data.pose_bank import fit_labels
+        from handsearch.hand.fitting import fit_labels
 
         batch = CropBatch.from_frames(frames, cube_mm=CUBE_MM, size=CROP_SIZE)
         n = len(frames)
@@ -265,7 +265,7 @@ class PoseRefineEnv(gym.Env):
     One episode is one depth frame and a fixed number of refinement steps. It starts
     from the regressor's deterministic estimate of the full pose (layer by layer the
     proposal's mean, as HSO without an optimizer), with the 26-DoF hand model fitted
-    to it (:func:`handsearch.data.pose_bank.fit_labels`, default hand with a fitted
+    to it (:func:`handsearch.hand.fitting.fit_labels`, default hand with a fitted
     uniform scale, kept for the episode). Each step moves the pose a bounded amount;
     the golden energy (render the sphere model, compare with the input) says whether
     the move helped. The observation shows the rendered hypothesis next to the

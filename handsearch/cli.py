@@ -120,7 +120,7 @@ def _cmd_data_fit_poses(args: argparse.Namespace) -> int:
 
     from tqdm import tqdm
 
-    from handsearch.data.pose_bank import fit_bank, optimizer_refiner
+    from handsearch.data.bank_fitting import fit_bank, optimizer_refiner
 
     refine = None
     if args.optimizer:

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from _realdata import ICVL_GT, NYU_GT
 from hypothesis import given
 from hypothesis import strategies as st
 from PIL import Image
@@ -36,10 +37,6 @@ from handsearch.data.predictions import FORMATS
 from handsearch.data.shards import ShardDataset, ShardError
 from handsearch.data.sources import DataSpec, open_labels, open_source, parse_spec
 from handsearch.data.synthetic import SyntheticConfig, generate_frames
-
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-ICVL_GT = DATA / "icvl" / "icvl_test_groundtruth_label.txt"
-NYU_GT = DATA / "nyu" / "nyu_test_groundtruth_label.txt"
 
 
 def mirror(frame: Frame) -> Frame:

@@ -106,8 +106,8 @@ def toward(env, target):
 
 def test_steps_towards_the_truth_are_rewarded_more_often_than_random_ones():
     from handsearch.data.datasets.bighand import BIGHAND_JOINTS
-    from handsearch.data.pose_bank import fit_labels
     from handsearch.hand import HandShape
+    from handsearch.hand.fitting import fit_labels
 
     env = make().unwrapped
     rng = np.random.default_rng(0)

@@ -1,10 +1,10 @@
 """``handsearch eval`` reproduces the published mean errors; prediction files read and write."""
 
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
+from _realdata import ICVL, NYU
 
 from handsearch.camera import Camera
 from handsearch.cli import main
@@ -18,10 +18,6 @@ from handsearch.data.predictions import (
 )
 from handsearch.data.synthetic import SyntheticConfig, generate_frames
 from handsearch.metrics import evaluate_files, joint_errors
-
-DATA = Path(__file__).resolve().parents[2] / "shared" / "data"
-ICVL = DATA / "icvl"
-NYU = DATA / "nyu"
 
 
 def test_published_icvl_numbers():

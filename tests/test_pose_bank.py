@@ -2,27 +2,25 @@
 
 import json
 import zipfile
-from pathlib import Path
 
 import numpy as np
 import pytest
+from _realdata import ICVL_GT
 
 from handsearch.cli import main
+from handsearch.data.bank_fitting import optimizer_refiner
 from handsearch.data.datasets import BIGHAND_JOINTS, ICVL_JOINTS, NYU_EVAL_JOINTS
 from handsearch.data.pose_bank import (
     BUNDLED_BANK,
     BankError,
     PoseBank,
-    calibrate_skeleton,
-    fit_labels,
     load_bank,
     nearest_pose_distance,
 )
 from handsearch.data.shards import ShardError
 from handsearch.data.synthetic import SyntheticConfig, generate_frames, synthesize
 from handsearch.hand import HandShape, forward_kinematics, joint_limits, sample_articulations
-
-ICVL_GT = Path(__file__).resolve().parents[2] / "shared/data/icvl/icvl_test_groundtruth_label.txt"
+from handsearch.hand.fitting import calibrate_skeleton, fit_labels
 
 
 def poses(n, seed=0, scale=1.0):
@@ -211,8 +209,6 @@ def test_cli_fit_poses_and_synth_with_poses(tmp_path, capsys):
 
 def test_optimizer_refinement_never_makes_the_fit_worse():
     pytest.importorskip("handsearch.optimizers")
-    from handsearch.data.pose_bank import optimizer_refiner
-
     _, joints = poses(2, seed=4)
     labels = NYU_EVAL_JOINTS.from_ours(joints)
     plain = fit_labels(labels, NYU_EVAL_JOINTS, skeleton=HandShape.default())

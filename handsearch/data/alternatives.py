@@ -59,11 +59,11 @@ import numpy as np
 
 from handsearch.camera import Camera
 from handsearch.data.frame import Frame
-from handsearch.data.synthetic import hand_inside
 from handsearch.hand.kinematics import forward_kinematics, sample_articulations
 from handsearch.hand.shape import HandShape
 from handsearch.hand.skeleton import FINGERS, NUM_JOINTS
 from handsearch.hand.spheres import build_spheres, sphere_layout
+from handsearch.render.poses import hand_inside
 from handsearch.render.rasterize import render_spheres
 from handsearch.render.visibility import visibility_from_parts
 

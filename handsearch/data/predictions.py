@@ -19,8 +19,9 @@ from pathlib import Path
 import numpy as np
 
 from handsearch.camera import Camera
-from handsearch.data.datasets import EVAL_JOINT_MAPS, JointMap, parse_label_lines
+from handsearch.data.datasets import EVAL_JOINT_MAPS, parse_label_lines
 from handsearch.data.shards import atomic_write_bytes
+from handsearch.hand.joint_map import JointMap
 from handsearch.hand.skeleton import NUM_JOINTS
 
 __all__ = [

@@ -28,23 +28,26 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING
 
 import numpy as np
 from scipy import ndimage
 from scipy.spatial.transform import Rotation
 
 from handsearch.camera import Camera
+from handsearch.data.alternatives import (
+    ATTEMPTS_PER_ALTERNATIVE,
+    LABEL_TOLERANCE,
+    sample_alternatives,
+)
 from handsearch.data.frame import Frame
+from handsearch.data.pose_bank import PoseBank, load_bank
 from handsearch.data.shards import ShardDataset, write_resumable
 from handsearch.hand.kinematics import forward_kinematics, sample_articulations
 from handsearch.hand.shape import HandShape
 from handsearch.hand.spheres import build_spheres
+from handsearch.render.poses import hand_inside
 from handsearch.render.rasterize import render_spheres
 from handsearch.render.visibility import visibility_from_parts
-
-if TYPE_CHECKING:
-    from handsearch.data.pose_bank import PoseBank
 
 __all__ = [
     "VIEWS",
@@ -130,8 +133,6 @@ class SyntheticConfig:
         if not isinstance(self.alternatives, (int, np.integer)) or self.alternatives < 0:
             raise ValueError(f"alternatives must be an integer >= 0, got {self.alternatives!r}")
         if self.poses is not None:
-            from handsearch.data.pose_bank import PoseBank, load_bank
-
             bank = load_bank(self.poses)  # a PoseBank, a path, or "bundled"
             if not isinstance(bank, PoseBank) or len(bank) == 0:
                 raise ValueError(f"poses must be a non-empty pose bank, got {self.poses!r}")
@@ -161,30 +162,6 @@ def view_rotation(view: str, rng: np.random.Generator) -> np.ndarray:
     if view == "full":
         return Rotation.random(rng=rng).as_matrix()
     raise ValueError(f"unknown view {view!r}; known views: {', '.join(VIEWS)}")
-
-
-def hand_inside(
-    centers: np.ndarray, radii: np.ndarray, camera: Camera, margin: float = 2.0
-) -> np.ndarray:
-    """Whether every sphere ``(..., S)`` lies ``margin`` pixels inside the image, 50 mm away.
-
-    ``centers`` ``(..., S, 3)`` mm and ``radii`` ``(..., S)``; returns ``(...)`` bool.
-    """
-    z = centers[..., 2]
-    near = z - radii < 50.0
-    z = np.where(near, 1.0e3, z)  # those fail below; keep the projection finite
-    u = camera.fx * centers[..., 0] / z + camera.cx
-    v = camera.fy * centers[..., 1] / z + camera.cy
-    ru = camera.fx * radii / (z - radii)
-    rv = camera.fy * radii / (z - radii)
-    inside = (
-        ~near
-        & (u - ru >= margin)
-        & (u + ru <= camera.width - 1 - margin)
-        & (v - rv >= margin)
-        & (v + rv <= camera.height - 1 - margin)
-    )
-    return np.all(inside, axis=-1)
 
 
 def generate_frame(config: SyntheticConfig, rng: np.random.Generator) -> Frame:
@@ -232,8 +209,6 @@ def generate_frame(config: SyntheticConfig, rng: np.random.Generator) -> Frame:
         meta={"view": config.view},
     )
     if config.alternatives > 0:
-        from handsearch.data.alternatives import sample_alternatives
-
         frame.alt_joints = sample_alternatives(
             frame,
             config.alternatives,
@@ -309,11 +284,6 @@ def synthesize(
         info["poses"] = config.poses.describe()
         info["poses_fraction"] = config.poses_fraction
     if config.alternatives > 0:  # absent at 0, so older data set directories still resume
-        from handsearch.data.alternatives import (
-            ATTEMPTS_PER_ALTERNATIVE,
-            LABEL_TOLERANCE,
-        )
-
         info["alternatives"] = {
             "per_occluded_finger": int(config.alternatives),
             "attempts_per_finger": ATTEMPTS_PER_ALTERNATIVE * int(config.alternatives),

@@ -19,6 +19,7 @@ from handsearch.camera import Camera
 from handsearch.hand.kinematics import forward_kinematics
 from handsearch.hand.shape import HandShape
 from handsearch.hand.skeleton import NUM_JOINTS
+from handsearch.render.poses import render_poses
 
 __all__ = [
     "VISIBILITY_THRESHOLD",
@@ -59,8 +60,6 @@ def _normalised_counts(parts: np.ndarray, depth: np.ndarray) -> np.ndarray:
 
 @lru_cache(maxsize=32)
 def _reference_cached(camera: Camera, shape_key: bytes) -> np.ndarray:
-    from handsearch.render import render_poses  # local: render imports this module
-
     shape = HandShape.from_vector(np.frombuffer(shape_key, dtype=np.float32))
     params = np.zeros(26)
     local = forward_kinematics(params, shape)

@@ -4,7 +4,6 @@ from handsearch.data.datasets.base import (
     INVALID_DEPTH_MM,
     DatasetError,
     DepthDataset,
-    JointMap,
     label_parts,
     parse_label_lines,
     read_depth_png16,
@@ -36,6 +35,7 @@ from handsearch.data.datasets.nyu import (
     read_nyu_labels,
     write_nyu,
 )
+from handsearch.hand.joint_map import JointMap
 
 #: The joint map of each data set's published (evaluated) joints.
 EVAL_JOINT_MAPS: dict[str, JointMap] = {

@@ -1,16 +1,16 @@
-"""What the real data set readers share: errors, joint maps, image and label files, lazy frames.
+"""What the real data set readers share: errors, image and label files, lazy frames.
 
 Each public benchmark labels its own set of joints in its own coordinate convention.
-A :class:`JointMap` says which of our 21 joints (BigHand order, DESIGN.md) each
-dataset joint is, or that it has none (ICVL's palm centre, NYU's wrist and palm
-points); readers convert coordinates to the OpenCV camera frame in mm and give
-:class:`~handsearch.data.frame.Frame` objects with our 21 joints. Joints a data set
-does not label are completed from a least-squares fit of the kinematic model
-(:mod:`handsearch.data.pose_bank`); ``frame.meta["labelled"]`` says which joints are
-real labels and ``frame.meta["labels"]`` holds the dataset's own joints. Part labels
-and visibility are estimated from the labelled skeleton (each hand pixel takes the
-part of the nearest sphere of the sphere model), so a real frame can be stored in a
-shard and summarised like a synthetic one.
+A :class:`~handsearch.hand.joint_map.JointMap` says which of our 21 joints (BigHand
+order, ``docs/design.md``) each dataset joint is, or that it has none (ICVL's palm
+centre, NYU's wrist and palm points); readers convert coordinates to the OpenCV
+camera frame in mm and give :class:`~handsearch.data.frame.Frame` objects with our
+21 joints. Joints a data set does not label are completed from a least-squares fit
+of the kinematic model (:mod:`handsearch.hand.fitting`); ``frame.meta["labelled"]``
+says which joints are real labels and ``frame.meta["labels"]`` holds the dataset's
+own joints. Part labels and visibility are estimated from the labelled skeleton
+(each hand pixel takes the part of the nearest sphere of the sphere model), so a
+real frame can be stored in a shard and summarised like a synthetic one.
 """
 
 from __future__ import annotations
@@ -19,7 +19,6 @@ import io
 import os
 from abc import abstractmethod
 from collections.abc import Iterator, Sequence
-from dataclasses import dataclass
 from functools import cached_property
 from pathlib import Path
 from typing import Any
@@ -29,8 +28,11 @@ import numpy as np
 from handsearch.camera import Camera
 from handsearch.data.frame import Frame
 from handsearch.data.shards import atomic_write_bytes
+from handsearch.hand.fitting import calibrate_skeleton, fit_labels
+from handsearch.hand.joint_map import JointMap
 from handsearch.hand.shape import HandShape
-from handsearch.hand.skeleton import NUM_JOINTS, PALM, layer_of
+from handsearch.hand.spheres import build_spheres
+from handsearch.render.visibility import visibility_from_parts
 
 __all__ = [
     "INVALID_DEPTH_MM",
@@ -46,135 +48,12 @@ __all__ = [
 ]
 
 #: Depth values at or above this are "no measurement" codes of the sensors' exports
-#: (32001 in ICVL, NYU and MSRA); readers turn them into 0 as DESIGN.md requires.
+#: (32001 in ICVL, NYU and MSRA); readers turn them into 0, "no measurement".
 INVALID_DEPTH_MM = 32001
 
 
 class DatasetError(ValueError):
     """A data set file or directory is missing, malformed, or not the data set it claims to be."""
-
-
-# --- joint maps -------------------------------------------------------------------------
-@dataclass(frozen=True)
-class JointMap:
-    """Which of our 21 joints each of a data set's labelled joints is.
-
-    ``names`` are the dataset's joints in file order; ``ours[k]`` is our joint id of
-    dataset joint ``k``, or -1 when it has no counterpart. ``proxies`` gives, for
-    joints without a counterpart, an affine blend ``((our joint, weight), ...)`` of
-    our joints that approximates it, so 21-joint predictions can be written in the
-    dataset's format. ``mirrored`` says the labelled hands are mirror images of our
-    right-hand model in the camera frame (fits are made on the mirror image x -> -x).
-    """
-
-    dataset: str
-    names: tuple[str, ...]
-    ours: tuple[int, ...]
-    proxies: tuple[tuple[int, tuple[tuple[int, float], ...]], ...] = ()
-    mirrored: bool = False
-
-    def __post_init__(self) -> None:
-        if len(self.names) != len(self.ours):
-            raise ValueError(f"{self.dataset}: {len(self.names)} names but {len(self.ours)} ids")
-        mapped = [j for j in self.ours if j >= 0]
-        if any(j >= NUM_JOINTS for j in mapped) or len(set(mapped)) != len(mapped):
-            raise ValueError(f"{self.dataset}: joint ids must be distinct and in 0..20 (or -1)")
-        for k, blend in self.proxies:
-            if self.ours[k] >= 0:
-                raise ValueError(f"{self.dataset}: joint {self.names[k]} has a counterpart")
-            if abs(sum(w for _, w in blend) - 1.0) > 1e-6:
-                raise ValueError(f"{self.dataset}: proxy of {self.names[k]} must sum to 1")
-
-    @property
-    def size(self) -> int:
-        """Number of dataset joints."""
-        return len(self.names)
-
-    @cached_property
-    def mapped(self) -> np.ndarray:
-        """``(K,)`` bool: which dataset joints have a counterpart among ours."""
-        return np.array([j >= 0 for j in self.ours])
-
-    @cached_property
-    def dataset_ids(self) -> np.ndarray:
-        """Indices of the dataset joints that have a counterpart."""
-        return np.flatnonzero(self.mapped)
-
-    @cached_property
-    def our_ids(self) -> np.ndarray:
-        """Our joint id of each of :attr:`dataset_ids`."""
-        return np.array([self.ours[k] for k in self.dataset_ids], dtype=np.int64)
-
-    @cached_property
-    def labelled(self) -> np.ndarray:
-        """``(21,)`` bool: which of our joints the data set labels."""
-        mask = np.zeros(NUM_JOINTS, dtype=bool)
-        mask[self.our_ids] = True
-        return mask
-
-    @cached_property
-    def layers(self) -> np.ndarray:
-        """``(K,)`` hierarchy layer of each dataset joint (joints without counterpart: 0, palm)."""
-        return np.array([layer_of(j) if j >= 0 else 0 for j in self.ours], dtype=np.int64)
-
-    @cached_property
-    def proxy_weights(self) -> np.ndarray:
-        """``(K, 21)`` weights: one-hot rows for mapped joints, the proxy blend otherwise (NaN)."""
-        weights = np.full((self.size, NUM_JOINTS), np.nan)
-        weights[self.mapped] = 0.0
-        weights[self.dataset_ids, self.our_ids] = 1.0
-        for k, blend in self.proxies:
-            weights[k] = 0.0
-            for j, w in blend:
-                weights[k, j] += w
-        return weights
-
-    def to_ours(self, labels: np.ndarray) -> np.ndarray:
-        """Dataset joints ``(..., K, 3)`` -> our joints ``(..., 21, 3)``, NaN where unlabelled."""
-        labels = np.asarray(labels, dtype=np.float64)
-        if labels.shape[-2:] != (self.size, 3):
-            raise ValueError(
-                f"{self.dataset} labels must have shape (..., {self.size}, 3), got {labels.shape}"
-            )
-        out = np.full((*labels.shape[:-2], NUM_JOINTS, 3), np.nan)
-        out[..., self.our_ids, :] = labels[..., self.dataset_ids, :]
-        return out
-
-    def from_ours(self, joints: np.ndarray, *, fill_palm: bool = False) -> np.ndarray:
-        """Our joints ``(..., 21, 3)`` -> the dataset's ``(..., K, 3)``.
-
-        Joints without counterpart take their proxy blend; one without a proxy is an
-        error unless ``fill_palm``, which puts it at the palm centroid (for writing
-        test fixtures, not predictions).
-        """
-        joints = np.asarray(joints, dtype=np.float64)
-        if joints.shape[-2:] != (NUM_JOINTS, 3):
-            raise ValueError(f"joints must have shape (..., 21, 3), got {joints.shape}")
-        weights = self.proxy_weights.copy()
-        missing = np.isnan(weights).any(axis=1)
-        if missing.any():
-            if not fill_palm:
-                names = ", ".join(self.names[k] for k in np.flatnonzero(missing))
-                raise ValueError(
-                    f"{self.dataset}: no counterpart or proxy for joint(s) {names}; "
-                    f"cannot write them from 21 joints"
-                )
-            weights[missing] = 0.0
-            weights[np.ix_(missing, list(PALM))] = 1.0 / len(PALM)
-        return np.einsum("kj,...jc->...kc", weights, joints)
-
-    def subset(self, indices: Sequence[int], dataset: str | None = None) -> JointMap:
-        """The map restricted to some dataset joints (in the given order)."""
-        indices = [int(i) for i in indices]
-        position = {k: n for n, k in enumerate(indices)}
-        proxies = tuple((position[k], blend) for k, blend in self.proxies if k in position)
-        return JointMap(
-            dataset or self.dataset,
-            tuple(self.names[i] for i in indices),
-            tuple(self.ours[i] for i in indices),
-            proxies,
-            self.mirrored,
-        )
 
 
 # --- label text files -------------------------------------------------------------------
@@ -392,8 +271,6 @@ def label_parts(
     sphere of the sphere model (built from ``joints``) takes that sphere's part; all
     other pixels are -1. This is an estimate: the data sets label joints, not parts.
     """
-    from handsearch.hand.spheres import build_spheres
-
     depth = np.asarray(depth, dtype=np.float64)
     parts = np.full(depth.shape, -1, dtype=np.int8)
     spheres = build_spheres(joints, shape)
@@ -480,9 +357,7 @@ class DepthDataset(Sequence[Frame]):
 
     @cached_property
     def skeleton(self) -> HandShape:
-        """The data set's own hand skeleton, calibrated from its labels (see ``pose_bank``)."""
-        from handsearch.data.pose_bank import calibrate_skeleton
-
+        """The data set's own hand skeleton, calibrated from its labels (``hand.fitting``)."""
         step = max(1, len(self.labels) // 2000)
         return calibrate_skeleton(self.labels[::step], self.joint_map)
 
@@ -503,9 +378,6 @@ class DepthDataset(Sequence[Frame]):
 
     def make_frame(self, index: int, depth: np.ndarray) -> Frame:
         """The frame of ``index`` from its depth: 21 joints, estimated parts and visibility."""
-        from handsearch.data.pose_bank import fit_labels
-        from handsearch.render.visibility import visibility_from_parts
-
         labels = self.labels[index]
         joints = self.joint_map.to_ours(labels)
         params = None

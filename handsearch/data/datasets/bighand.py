@@ -19,7 +19,6 @@ from handsearch.camera import Camera
 from handsearch.data.datasets.base import (
     DatasetError,
     DepthDataset,
-    JointMap,
     check_images_match_labels,
     parse_label_lines,
     read_depth_png16,
@@ -27,6 +26,7 @@ from handsearch.data.datasets.base import (
 )
 from handsearch.data.frame import Frame
 from handsearch.data.shards import atomic_write_bytes
+from handsearch.hand.joint_map import JointMap
 from handsearch.hand.skeleton import NUM_JOINTS
 
 __all__ = ["BIGHAND_JOINTS", "BigHandDataset", "read_bighand_annotations", "write_bighand"]

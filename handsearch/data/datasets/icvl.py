@@ -28,7 +28,6 @@ from handsearch.camera import Camera
 from handsearch.data.datasets.base import (
     DatasetError,
     DepthDataset,
-    JointMap,
     check_images_match_labels,
     parse_label_lines,
     read_depth_png16,
@@ -36,6 +35,7 @@ from handsearch.data.datasets.base import (
 )
 from handsearch.data.frame import Frame
 from handsearch.data.shards import atomic_write_bytes
+from handsearch.hand.joint_map import JointMap
 
 __all__ = ["ICVL_JOINTS", "IcvlDataset", "read_icvl_labels", "write_icvl"]
 

@@ -26,12 +26,12 @@ from handsearch.camera import Camera
 from handsearch.data.datasets.base import (
     DatasetError,
     DepthDataset,
-    JointMap,
     _clean_depth,
     parse_label_lines,
 )
 from handsearch.data.frame import Frame
 from handsearch.data.shards import atomic_write_bytes
+from handsearch.hand.joint_map import JointMap
 
 __all__ = [
     "MSRA_GESTURES",

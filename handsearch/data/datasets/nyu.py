@@ -28,13 +28,13 @@ from handsearch.camera import Camera
 from handsearch.data.datasets.base import (
     DatasetError,
     DepthDataset,
-    JointMap,
     parse_label_lines,
     read_depth_png_rgb,
     write_depth_png_rgb,
 )
 from handsearch.data.frame import Frame
 from handsearch.data.shards import atomic_write_bytes
+from handsearch.hand.joint_map import JointMap
 from handsearch.hand.skeleton import FINGERS
 
 __all__ = [
