@@ -19,7 +19,8 @@ import torch
 
 from handsearch.regressors.zoo import default_model_path
 from handsearch.search import VARIANTS, build
-from handsearch.search.run import load_frames, run_pipeline
+from handsearch.data.sources import load_frames
+from handsearch.search.run import run_pipeline
 
 
 def main() -> None:
@@ -36,7 +37,7 @@ def main() -> None:
     torch.set_num_threads(2)
     with tempfile.TemporaryDirectory() as cache:
         os.environ.setdefault("HANDSEARCH_CACHE", cache)
-        frames = load_frames("synthetic:third", args.frames + 1)
+        frames = load_frames("synthetic:third:test", args.frames + 1)
         result = {}
         for name in args.variants:
             if not default_model_path(VARIANTS[name].regressor).is_file():

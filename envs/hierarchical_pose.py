@@ -98,7 +98,7 @@ class HierarchicalPoseEnv(gym.Env):
 
     ## Arguments
 
-    ``data`` (a ``--data`` spec, default ``synthetic:third``), ``frames`` (how many
+    ``data`` (a ``--data`` spec, default ``synthetic:third:test``), ``frames`` (how many
     frames of it, 200), ``regressor`` (name of a shipped regressor, ``forest``),
     ``samples`` (M, 16), ``reward`` (``silver``/``golden``/``both``), ``reward_scale``
     (0.01), ``render_mode`` (``rgb_array`` or None). ``info`` holds the layer, the
@@ -119,7 +119,7 @@ class HierarchicalPoseEnv(gym.Env):
 
     def __init__(
         self,
-        data: str = "synthetic:third",
+        data: str = "synthetic:third:test",
         frames: int = 200,
         regressor: str = "forest",
         samples: int = 16,
@@ -128,7 +128,7 @@ class HierarchicalPoseEnv(gym.Env):
         render_mode: str | None = None,
     ) -> None:
         check_options(reward, samples, frames, render_mode, self.metadata["render_modes"])
-        from handsearch.search.run import load_frames
+        from handsearch.data.sources import load_frames
 
         self.frames = load_frames(data, frames)
         self.count = min(frames, len(self.frames))

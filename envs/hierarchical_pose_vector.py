@@ -118,7 +118,7 @@ class HierarchicalPoseVectorEnv(VectorEnv):
     def __init__(
         self,
         num_envs: int = 1,
-        data: str = "synthetic:third",
+        data: str = "synthetic:third:test",
         frames: int = 200,
         regressor: str = "forest",
         samples: int = 16,
@@ -134,7 +134,7 @@ class HierarchicalPoseVectorEnv(VectorEnv):
         ):
             raise ValueError(f"max_episode_steps must be None or >= 1, got {max_episode_steps!r}")
         check_options(reward, samples, frames, render_mode, self.metadata["render_modes"])
-        from handsearch.search.run import load_frames
+        from handsearch.data.sources import load_frames
 
         self.num_envs = n = int(num_envs)
         self.max_episode_steps = max_episode_steps

@@ -85,7 +85,7 @@ class RefineSource:
     def __init__(self, data: str, frames: int, regressor: str) -> None:
         if frames < 1:
             raise ValueError(f"frames must be >= 1, got {frames}")
-        from handsearch.search.run import load_frames
+        from handsearch.data.sources import load_frames
 
         self.frames = load_frames(data, frames)
         self.count = min(frames, len(self.frames))
@@ -329,7 +329,7 @@ class PoseRefineEnv(gym.Env):
 
     ## Arguments
 
-    ``data`` (a ``--data`` spec, default ``synthetic:third``), ``frames`` (how many
+    ``data`` (a ``--data`` spec, default ``synthetic:third:test``), ``frames`` (how many
     frames of it, 200), ``regressor`` (name of a shipped regressor, ``forest``),
     ``action_space`` (``params`` or ``joints``), ``max_steps`` (10), ``reward_scale``
     (0.01), ``rotation_step`` (rad, 0.05), ``translation_step`` (mm, 5.0),
@@ -352,7 +352,7 @@ class PoseRefineEnv(gym.Env):
 
     def __init__(
         self,
-        data: str = "synthetic:third",
+        data: str = "synthetic:third:test",
         frames: int = 200,
         regressor: str = "forest",
         action_space: str = "params",

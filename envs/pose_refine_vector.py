@@ -55,7 +55,7 @@ class PoseRefineVectorEnv(VectorEnv):
     def __init__(
         self,
         num_envs: int = 1,
-        data: str = "synthetic:third",
+        data: str = "synthetic:third:test",
         frames: int = 200,
         regressor: str = "forest",
         action_space: str = "params",

@@ -17,7 +17,7 @@ import numpy as np
 from handsearch.regressors.zoo import load_regressor
 from handsearch.rl.train import train_ppo
 from handsearch.search import HSO
-from handsearch.search.run import load_frames
+from handsearch.data.sources import load_frames
 
 
 def main() -> None:
@@ -37,7 +37,7 @@ def main() -> None:
         result = train_ppo(policy, timesteps=args.timesteps, samples=16)
         print(f"trained {policy}: {len(result.returns)} episodes, mean return of the last 50 "
               f"{np.mean(result.returns[-50:]):.3f}")  # fmt: skip
-    frames = load_frames("synthetic:third", args.frames)
+    frames = load_frames("synthetic:third:test", args.frames)
     truth = np.stack([frames[i].joints for i in range(args.frames)])
     regressor = load_regressor("forest")
     print(f"\n{'optimizer':<10} {'mean error (mm)':>16} {'silver per layer (mm)':>22}")

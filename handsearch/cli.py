@@ -21,6 +21,9 @@ from handsearch import __version__
 __all__ = ["build_parser", "main"]
 
 
+from handsearch.data.counts import FrameCountError  # noqa: E402
+
+
 class UsageError(Exception):
     """A command line that cannot be carried out as written (exit code 2)."""
 
@@ -98,7 +101,7 @@ def _cmd_data_convert(args: argparse.Namespace) -> int:
     from handsearch.data.convert import convert
     from handsearch.data.sources import open_source
 
-    source = open_source(args.spec, frames=args.limit or 1000)
+    source = open_source(args.spec)
     total = len(source) if args.limit is None else min(args.limit, len(source))
     with tqdm(
         total=total, desc="convert", unit="frame", disable=args.quiet, file=sys.stderr
@@ -317,7 +320,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 def _cmd_eval_dist(args: argparse.Namespace) -> int:
     from handsearch.regressors.zoo import load_regressor
     from handsearch.report.distributions import evaluate_and_write, format_table
-    from handsearch.search.run import load_frames
+    from handsearch.data.sources import load_frames
 
     regressor = load_regressor(args.regressor, args.model)
     frames = load_frames(args.data, args.frames)
@@ -337,7 +340,7 @@ def _cmd_eval_dist(args: argparse.Namespace) -> int:
 def _cmd_train_rl(args: argparse.Namespace) -> int:
     from handsearch.rl.train import train_ppo
 
-    data = args.data or "synthetic:third"
+    data = args.data or "synthetic:third:test"
     frames = 200 if args.frames is None else args.frames
     if frames < 1:
         raise UsageError("handsearch train rl: --frames must be >= 1")
@@ -426,7 +429,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
     from handsearch.data.sources import parse_spec
-    from handsearch.search.run import load_frames, run_pipeline, summarize_run, write_outputs
+    from handsearch.data.sources import load_frames
+    from handsearch.search.run import run_pipeline, summarize_run, write_outputs
     from handsearch.search.variants import build
 
     if args.variant and (args.regressor or args.optimizer or args.space != "joints"):
@@ -502,7 +506,7 @@ def _cmd_grid(args: argparse.Namespace) -> int:
 
     from handsearch.report.grid import write_grid_report
     from handsearch.search.grid import grid_cells, run_grid
-    from handsearch.search.run import load_frames
+    from handsearch.data.sources import load_frames
 
     cells = grid_cells(args.variants, chains=args.N, samples=args.M, sweep=not args.no_sweep,
                        sweep_m=args.sweep_M, sweep_n=args.sweep_N)  # fmt: skip
@@ -745,7 +749,7 @@ def build_parser() -> argparse.ArgumentParser:
                            help="density regressor to evaluate")  # fmt: skip
     eval_dist.add_argument("--model", default=None, metavar="FILE",
                            help="model file; without it, the shipped model")  # fmt: skip
-    eval_dist.add_argument("--data", default="synthetic:ego",
+    eval_dist.add_argument("--data", default="synthetic:ego:test",
                            help="data spec or shard directory (synthetic:ego: the "
                                 "built-in ego test set, seed 7, no alternatives)")  # fmt: skip
     eval_dist.add_argument("--frames", type=_positive_int, default=100, help="frames to use")
@@ -838,7 +842,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument(
         "--data",
-        default="synthetic:third",
+        default="synthetic:third:test",
         help="data spec (synthetic[:view] is the built-in test set, seed 7)",
     )
     run.add_argument("--frames", type=_positive_int, default=100, help="frames K to estimate")
@@ -890,7 +894,7 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     grid.add_argument("--variants", type=_variant_list, default="all", metavar="V1,V2,...",
                       help="comma-separated variants to run, or all")  # fmt: skip
-    grid.add_argument("--data", default="synthetic:third",
+    grid.add_argument("--data", default="synthetic:third:test",
                       help="data spec (synthetic[:view]: the built-in test set)")  # fmt: skip
     grid.add_argument("--frames", type=_positive_int, default=100, help="frames K per cell")
     grid.add_argument("--N", type=_positive_int, default=100, help="chains of the table's cells")
@@ -921,6 +925,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         if debug:
             raise
         print(exc, file=sys.stderr)
+        return 2
+    except FrameCountError as exc:  # a count the data cannot give is a usage error
+        if debug:
+            raise
+        print(f"handsearch: error: {_one_line(exc)}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("handsearch: interrupted", file=sys.stderr)

@@ -235,8 +235,9 @@ def test_joint_maps_round_trip(points):
 
 # --- specs, sources and conversion --------------------------------------------------------
 def test_parse_spec():
-    assert parse_spec("synthetic") == DataSpec("synthetic", None, "third")
-    assert parse_spec("synthetic:ego").option == "ego"
+    assert parse_spec("synthetic:third:test") == DataSpec("synthetic", None, "third", "test")
+    assert parse_spec("synthetic:ego:train").option == "ego"
+    assert str(parse_spec("synthetic:ego:train")) == "synthetic:ego:train"
     assert parse_spec("nyu:/d/nyu") == DataSpec("nyu", Path("/d/nyu"), "test")
     assert parse_spec("nyu:/d/nyu:train").option == "train"
     assert parse_spec("icvl:/d/icvl:train").option == "train"
@@ -246,7 +247,10 @@ def test_parse_spec():
     assert str(parse_spec("bighand:/d/big")) == "bighand:/d/big"
     for bad, message in (
         ("kinect:/x", "unknown data spec"),
-        ("synthetic:side", "unknown view"),
+        ("synthetic:side:test", "unknown view"),
+        ("synthetic:third", "say which built-in set"),
+        ("synthetic:third:val", "say which built-in set"),
+        ("synthetic", "unknown view"),
         ("icvl", "needs a path"),
     ):
         with pytest.raises(ValueError, match=message):
@@ -254,11 +258,11 @@ def test_parse_spec():
 
 
 def test_open_source_kinds(tmp_path, bighand_frames):
-    synthetic = open_source("synthetic:full", frames=3, seed=2)
-    assert len(synthetic) == 3 and synthetic[1].meta["view"] == "full"
+    synthetic = open_source("synthetic:full:test")
+    assert len(synthetic) == 1000 and synthetic[1].meta["view"] == "full"
     np.testing.assert_array_equal(
         synthetic[2].depth,
-        next(generate_frames(1, SyntheticConfig(view="full"), 2, start=2)).depth,
+        next(generate_frames(1, SyntheticConfig(view="full"), 7, start=2)).depth,
     )
     write_bighand(tmp_path / "big", bighand_frames)
     assert isinstance(open_source(f"bighand:{tmp_path / 'big'}"), BigHandDataset)

@@ -241,7 +241,7 @@ def test_eval_dist_on_the_default_ego_set_says_it_has_no_alternatives(files, tmp
     assert main(["eval-dist", "--regressor", "sgn", "--model", str(files / "sgn.pt"),
                  "--frames", "2", "--samples", "1,4", "--out", str(out)]) == 0  # fmt: skip
     metrics = json.loads((out / "metrics.json").read_text())
-    assert metrics["config"]["data"] == "synthetic:ego"
+    assert metrics["config"]["data"] == "synthetic:ego:test"
     assert metrics["alternatives"] is False
     for k in ("1", "4"):
         assert metrics["set_distance_mm"][k] == metrics["min_of_k_mm"][k]["occluded"]
@@ -260,7 +260,7 @@ SGN_FILE = ["--regressor", "sgn", "--model", "{files}/sgn.pt"]
         ([*SGN_FILE, "--samples", "0,10"], 2, "positive"),
         ([*SGN_FILE, "--samples", "a"], 2, "positive"),
         ([*SGN_FILE, "--frames", "0"], 2, "positive"),
-        ([*SGN_FILE, "--data", "{files}/ego-alt", "--frames", "9"], 2, "larger than the 5"),
+        ([*SGN_FILE, "--data", "{files}/ego-alt", "--frames", "9"], 2, "more than the 5"),
     ],
 )
 def test_bad_eval_dist_arguments(argv, code, needle, files, tmp_path, capsys):

@@ -11,6 +11,8 @@ from handsearch.search.grid import Cell, grid_cells, run_grid
 pytestmark = pytest.mark.skipif(not default_model_path("forest").is_file(),
                                 reason="no shipped forest model")  # fmt: skip
 
+DATA = "synthetic:third:test"
+
 
 @pytest.fixture(autouse=True)
 def cache(tmp_path_factory, monkeypatch):
@@ -34,14 +36,14 @@ def test_cells_are_the_variants_then_the_sweep():
 def test_grid_writes_table_report_and_figures_and_resumes(tmp_path):
     cells = [c for c in small() if not c.variant.startswith("HS_CO")]
     seen = []
-    results = run_grid(cells, "synthetic:third", 5, tmp_path, on_cell=lambda r, k: seen.append(k))
+    results = run_grid(cells, DATA, 5, tmp_path, on_cell=lambda r, k: seen.append(k))
     assert seen == [False] * len(cells)
     for r in results:
         assert r.errors.shape == (5, 21) and np.all(np.isfinite(r.errors))
         assert r.metrics["frames"] == 5 and r.metrics["key"] == r.cell.key
     from handsearch.report.grid import write_grid_report
 
-    files = write_grid_report(results, tmp_path, "synthetic:third")
+    files = write_grid_report(results, tmp_path, DATA)
     names = {f.name for f in files}
     assert {"grid.csv", "report.md", "fig5_1_success.png", "fig5_2_layers.png",
             "fig5_9_time.png", "fig5_10_mn.png"} <= names  # fmt: skip
@@ -57,19 +59,19 @@ def test_grid_writes_table_report_and_figures_and_resumes(tmp_path):
     # a second run keeps every finished cell; a corrupt cell runs again
     (tmp_path / "cells" / "HS_FO_N.json").write_text("{ truncated")
     seen.clear()
-    again = run_grid(cells, "synthetic:third", 5, tmp_path, on_cell=lambda r, k: seen.append(k))
+    again = run_grid(cells, DATA, 5, tmp_path, on_cell=lambda r, k: seen.append(k))
     assert seen == [True, False] + [True] * (len(cells) - 2)
     np.testing.assert_array_equal(again[1].errors, results[1].errors)  # seeded per batch
     # another frame count is another experiment: nothing is kept
     seen.clear()
-    run_grid(cells[:1], "synthetic:third", 4, tmp_path, on_cell=lambda r, k: seen.append(k))
+    run_grid(cells[:1], DATA, 4, tmp_path, on_cell=lambda r, k: seen.append(k))
     assert seen == [False]
 
 
 def test_results_do_not_depend_on_the_number_of_workers(tmp_path):
     cell = [Cell("HS_FO_P", chains=3, samples=6)]
-    one = run_grid(cell, "synthetic:third", 8, tmp_path / "one")[0]
-    two = run_grid(cell, "synthetic:third", 8, tmp_path / "two", jobs=2)[0]
+    one = run_grid(cell, DATA, 8, tmp_path / "one")[0]
+    two = run_grid(cell, DATA, 8, tmp_path / "two", jobs=2)[0]
     np.testing.assert_allclose(two.errors, one.errors, atol=1e-9)
     assert two.metrics["jobs"] == 2
 
@@ -91,4 +93,4 @@ def test_cli_grid_runs_and_rejects_bad_input(tmp_path, capsys):
     capsys.readouterr()
     code = main(["grid", "--data", str(data), "--frames", "5", "--no-sweep", "--out", str(out)])
     assert code == 2
-    assert "larger than the 3 frames" in capsys.readouterr().err
+    assert "more than the 3 frames" in capsys.readouterr().err

@@ -3,7 +3,9 @@
 =========================  ==========================================================
 spec                       frames
 =========================  ==========================================================
-``synthetic[:view]``       rendered on the fly (view ``third``, ``ego`` or ``full``)
+``synthetic:VIEW:SPLIT``   a built-in synthetic set (:mod:`handsearch.data.builtin`):
+                           VIEW ``third``, ``ego`` or ``full``; SPLIT ``test`` (seed 7,
+                           1,000 frames, cached) or ``train`` (seed 1, 1,000,000 frames)
 ``shards:DIR``             a handsearch shard directory (a bare DIR means the same)
 ``icvl:DIR[:test|train]``  ICVL label files and ``Depth/`` PNGs (or one label file)
 ``nyu:DIR[:test|train]``   NYU ``joint_data.mat`` and RGB-packed depth PNGs, kinect 1
@@ -12,21 +14,24 @@ spec                       frames
 =========================  ==========================================================
 
 :func:`open_source` gives a lazy sequence of `Frame` (``len``, indexing, iteration,
-``camera``, ``info``); :func:`open_labels` gives just the labels, which needs no
-images (``icvl:FILE``, ``nyu:FILE`` also take the published label files).
+``camera``, ``info``); :func:`load_frames` the first frames a command works on (a
+count honoured or refused, never cut); :func:`open_labels` gives just the labels,
+which needs no images (``icvl:FILE``, ``nyu:FILE`` also take the published label
+files).
 """
 
 from __future__ import annotations
 
 import re
-from collections.abc import Iterator, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
 from handsearch.camera import Camera
+from handsearch.data.builtin import SPLITS, FirstFrames, cached_test_frames, synthetic_set
+from handsearch.data.counts import FrameCountError, frame_count
 from handsearch.data.datasets import (
     BIGHAND_JOINTS,
     ICVL_JOINTS,
@@ -35,7 +40,6 @@ from handsearch.data.datasets import (
     NYU_JOINTS,
     BigHandDataset,
     IcvlDataset,
-    JointMap,
     MsraDataset,
     NyuDataset,
     load_joint_data,
@@ -44,14 +48,23 @@ from handsearch.data.datasets import (
     read_msra_joints,
     read_nyu_labels,
 )
+from handsearch.data.datasets.bighand import _annotation_file
+from handsearch.data.datasets.icvl import _label_files
+from handsearch.data.datasets.msra import _gesture_dirs
+from handsearch.data.datasets.nyu import _find_mat
 from handsearch.data.frame import Frame
+from handsearch.data.shards import ShardDataset
+from handsearch.data.synthetic import VIEWS
+from handsearch.hand.joint_map import JointMap
 
 __all__ = [
     "SPEC_HELP",
     "SPEC_KINDS",
     "DataSpec",
+    "FrameCountError",
     "LabelSet",
-    "SyntheticSource",
+    "frame_count",
+    "load_frames",
     "open_labels",
     "open_source",
     "parse_spec",
@@ -59,7 +72,7 @@ __all__ = [
 
 SPEC_KINDS = ("synthetic", "shards", "icvl", "nyu", "msra", "bighand")
 SPEC_HELP = (
-    "synthetic[:third|ego|full], shards:DIR (or a shard DIR), icvl:DIR[:test|train], "
+    "synthetic:third|ego|full:test|train, shards:DIR (or a shard DIR), icvl:DIR[:test|train], "
     "nyu:DIR[:test|train], msra:DIR[:subject], bighand:DIR"
 )
 _SUBJECT = re.compile(r"^[Pp]?\d+$")
@@ -67,11 +80,15 @@ _SUBJECT = re.compile(r"^[Pp]?\d+$")
 
 @dataclass(frozen=True)
 class DataSpec:
-    """A parsed spec: ``kind``, ``path`` (None for synthetic), ``option`` (view, split, subject)."""
+    """A parsed spec: ``kind``, ``path`` (None for synthetic), ``option`` (split, subject).
+
+    A synthetic spec has its view in ``option`` and its split in ``split``.
+    """
 
     kind: str
     path: Path | None = None
     option: str | None = None
+    split: str | None = None
 
     def __str__(self) -> str:
         parts = [self.kind]
@@ -79,13 +96,13 @@ class DataSpec:
             parts.append(str(self.path))
         if self.option is not None:
             parts.append(self.option)
+        if self.split is not None:
+            parts.append(self.split)
         return ":".join(parts)
 
 
 def parse_spec(text: str | DataSpec) -> DataSpec:
     """Parse ``kind[:path][:option]``; a bare existing directory is ``shards:DIR``."""
-    from handsearch.data.synthetic import VIEWS
-
     if isinstance(text, DataSpec):
         return text
     text = str(text)
@@ -95,12 +112,16 @@ def parse_spec(text: str | DataSpec) -> DataSpec:
             return DataSpec("shards", Path(text))
         raise ValueError(f"unknown data spec {text!r}; expected {SPEC_HELP}")
     if kind == "synthetic":
-        view = rest or "third"
+        view, _, split = rest.partition(":")
         if view not in VIEWS:
-            raise ValueError(
-                f"data spec {text!r}: unknown view {view!r}; views: {', '.join(VIEWS)}"
-            )
-        return DataSpec("synthetic", None, view)
+            views = ", ".join(VIEWS)
+            raise ValueError(f"data spec {text!r}: unknown view {view!r}; expected "
+                             f"synthetic:VIEW:SPLIT with VIEW one of {views}")  # fmt: skip
+        if split not in SPLITS:
+            raise ValueError(f"data spec {text!r}: say which built-in set, "
+                             f"synthetic:{view}:test (seed 7, 1,000 frames) or "
+                             f"synthetic:{view}:train (seed 1, for training)")  # fmt: skip
+        return DataSpec("synthetic", None, view, split)
     if not rest:
         raise ValueError(f"data spec {text!r} needs a path: {kind}:DIR")
     path, option = rest, None
@@ -114,61 +135,16 @@ def parse_spec(text: str | DataSpec) -> DataSpec:
     return DataSpec(kind, Path(path), option)
 
 
-class SyntheticSource(Sequence[Frame]):
-    """The synthetic set as a lazy sequence: frame ``i`` is rendered when asked for."""
-
-    def __init__(self, config: Any, frames: int, seed: int = 0) -> None:
-        if frames < 1:
-            raise ValueError(f"a synthetic source needs >= 1 frames, got {frames}")
-        self.config = config
-        self.frames = int(frames)
-        self.seed = int(seed)
-        self.camera: Camera = config.camera
-        self.info = {"generator": "handsearch synthetic", "view": config.view, "seed": self.seed}
-
-    def __len__(self) -> int:
-        return self.frames
-
-    def __getitem__(self, index: int) -> Frame:  # type: ignore[override]
-        from handsearch.data.synthetic import generate_frames
-
-        if not -self.frames <= index < self.frames:
-            raise IndexError(f"frame index {index} out of range for {self.frames} synthetic frames")
-        index %= self.frames
-        return next(generate_frames(1, self.config, self.seed, start=index))
-
-    def __iter__(self) -> Iterator[Frame]:
-        from handsearch.data.synthetic import generate_frames
-
-        yield from generate_frames(self.frames, self.config, self.seed)
-
-
-def open_source(
-    spec: str | DataSpec,
-    *,
-    frames: int = 1000,
-    seed: int = 0,
-    camera: str = "icvl",
-    poses: Any = None,
-    complete: bool = True,
-) -> Sequence[Frame]:
-    """The frames a spec names, read lazily (``frames``/``seed``/``camera``/``poses``: synthetic).
+def open_source(spec: str | DataSpec, *, complete: bool = True) -> Sequence[Frame]:
+    """The frames a spec names, read lazily (a synthetic set is rendered frame by frame).
 
     Real data sets complete the joints they do not label with a fit of the kinematic
     model unless ``complete`` is False.
     """
     spec = parse_spec(spec)
     if spec.kind == "synthetic":
-        from handsearch.data.pose_bank import load_bank
-        from handsearch.data.synthetic import SyntheticConfig
-
-        config = SyntheticConfig(
-            view=spec.option or "third", camera=Camera.preset(camera), poses=load_bank(poses)
-        )
-        return SyntheticSource(config, frames, seed)
+        return synthetic_set(spec.option, spec.split)
     if spec.kind == "shards":
-        from handsearch.data.shards import ShardDataset
-
         return ShardDataset(spec.path)
     if spec.kind == "icvl":
         return IcvlDataset(spec.path, spec.option, complete=complete)
@@ -177,6 +153,23 @@ def open_source(
     if spec.kind == "msra":
         return MsraDataset(spec.path, spec.option, complete=complete)
     return BigHandDataset(spec.path, complete=complete)
+
+
+def load_frames(
+    spec: str | DataSpec, frames: int | None = None, *, default: int | None = None,
+    flag: str = "--frames", complete: bool = True,
+) -> Sequence[Frame]:  # fmt: skip
+    """The first frames of a data spec that a command works on (see :func:`frame_count`).
+
+    The built-in test sets come from their cache (rendered once); everything else is
+    read lazily. The result has exactly the frames counted, in order.
+    """
+    spec = parse_spec(spec)
+    source = open_source(spec, complete=complete)
+    count = frame_count(frames, len(source), default=default, flag=flag, data=str(spec))
+    if spec.kind == "synthetic" and spec.split == "test":
+        return cached_test_frames(spec.option, count)
+    return FirstFrames(source, count, str(spec))
 
 
 @dataclass(frozen=True)
@@ -200,16 +193,12 @@ class LabelSet:
 
 def open_labels(spec: str | DataSpec) -> LabelSet:
     """The labels a spec names; label files need no images (``icvl:FILE``, ``nyu:FILE``, ...)."""
-    from handsearch.data.datasets.icvl import _label_files
-
     spec = parse_spec(spec)
     text = str(spec)
     path = spec.path
     if spec.kind == "synthetic":
         raise ValueError(f"{text}: synthetic data has no label file; give a real data set")
     if spec.kind == "shards":
-        from handsearch.data.shards import ShardDataset
-
         ds = ShardDataset(path)
         xyz = np.stack([f.joints for f in ds]).astype(np.float64)
         return LabelSet("shards", BIGHAND_JOINTS, xyz, ds.camera, text)
@@ -229,21 +218,15 @@ def open_labels(spec: str | DataSpec) -> LabelSet:
             return LabelSet(
                 "nyu", NYU_EVAL_JOINTS, cam.uvd_to_xyz(read_nyu_labels(path)), cam, text
             )
-        from handsearch.data.datasets.nyu import _find_mat
-
         mat = _find_mat(path, spec.option or "test")
         return LabelSet("nyu", NYU_JOINTS, load_joint_data(mat), cam, text)
     if spec.kind == "msra":
         cam = MsraDataset.camera
         if path.is_file():
             return LabelSet("msra", MSRA_JOINTS, read_msra_joints(path), cam, text)
-        from handsearch.data.datasets.msra import _gesture_dirs
-
         xyz = np.concatenate(
             [read_msra_joints(g / "joint.txt") for g in _gesture_dirs(path, spec.option)]
         )
         return LabelSet("msra", MSRA_JOINTS, xyz, cam, text)
-    from handsearch.data.datasets.bighand import _annotation_file
-
     names, xyz = read_bighand_annotations(_annotation_file(path))
     return LabelSet("bighand", BIGHAND_JOINTS, xyz, BigHandDataset.camera, text, names)

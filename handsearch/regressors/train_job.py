@@ -17,8 +17,7 @@ import numpy as np
 from tqdm import tqdm
 
 from handsearch.data.shards import atomic_write_bytes
-from handsearch.data.sources import open_source
-from handsearch.data.synthetic import SyntheticConfig, generate_frames
+from handsearch.data.sources import load_frames
 from handsearch.regressors.inputs import CropBatch
 from handsearch.regressors.mdn_training import MDNTrainConfig, crops_and_visibility, train_mdn
 from handsearch.regressors.training import TrainConfig, layer_errors_mm, train_cnn
@@ -31,30 +30,31 @@ __all__ = ["DENSITY", "run_training", "training_data", "training_data_with_visib
 DENSITY = ("sgn", "mdn", "hmdn")
 
 
-def _frames(data: str | None, frames: int, seed: int, view: str):
-    """The frames to train on, how many, and the card's record of where they come from."""
-    if data:
-        dataset = open_source(data)
-        n = len(dataset) if frames <= 0 else min(frames, len(dataset))
-        return (dataset[i] for i in range(n)), n, {"data": str(data), "frames": n}
-    source = {"data": f"synthetic:{view} (generated on the fly)", "frames": frames, "seed": seed}
-    return generate_frames(frames, SyntheticConfig(view=view), seed), frames, source
+def _frames(data: str | None, frames: int, view: str):
+    """The frames to train on, how many, and the card's record of where they come from.
+
+    Without ``data``, the built-in training split of ``view``; ``frames`` <= 0 means
+    all of ``data``, and a count the data does not have is refused.
+    """
+    spec = data or f"synthetic:{view}:train"
+    source = load_frames(spec, None if frames <= 0 else frames)
+    return iter(source), len(source), {"data": str(spec), "frames": len(source)}
 
 
 def training_data(
-    data: str | None, frames: int, seed: int, quiet: bool = False, view: str = "third"
+    data: str | None, frames: int, quiet: bool = False, view: str = "third"
 ) -> tuple[CropBatch, dict]:
-    """Labelled crops from a data spec (a bare path: shards), or synthetic frames of ``view``."""
-    iterator, n, source = _frames(data, frames, seed, view)
+    """Labelled crops from a data spec (a bare path: shards), or training frames of ``view``."""
+    iterator, n, source = _frames(data, frames, view)
     frames_iter = tqdm(iterator, total=n, desc="crops", unit="frame", disable=quiet)
     return CropBatch.from_frames(frames_iter), source
 
 
 def training_data_with_visibility(
-    data: str | None, frames: int, seed: int, quiet: bool = False, view: str = "ego"
+    data: str | None, frames: int, quiet: bool = False, view: str = "ego"
 ) -> tuple[CropBatch, np.ndarray, dict]:
     """:func:`training_data` plus the frames' visibility labels ``(B, 21)`` (for HMDN)."""
-    iterator, n, source = _frames(data, frames, seed, view)
+    iterator, n, source = _frames(data, frames, view)
     frames_iter = tqdm(iterator, total=n, desc="crops", unit="frame", disable=quiet)
     batch, visible = crops_and_visibility(frames_iter)
     return batch, visible, source
@@ -81,9 +81,9 @@ def run_training(
     view = "ego" if density else "third"  # default synthetic data; Chapter 6 is egocentric
     visible = None
     if name == "hmdn":
-        batch, visible, source = training_data_with_visibility(data, frames, seed, quiet, view)
+        batch, visible, source = training_data_with_visibility(data, frames, quiet, view)
     else:
-        batch, source = training_data(data, frames, seed, quiet, view)
+        batch, source = training_data(data, frames, quiet, view)
     rng = np.random.default_rng(seed)
     order = rng.permutation(len(batch))
     n_val = max(1, len(batch) // 10)

@@ -69,7 +69,7 @@ def train_ppo(
     samples: int = 16,
     discrete: bool = False,
     form: str = "image",
-    data: str = "synthetic:third",
+    data: str = "synthetic:third:test",
     frames: int = 200,
     n_envs: int = 4,
     seed: int = 0,

@@ -112,7 +112,7 @@ def _estimate_batches(
     cell: Cell, data: str, count: int, seed: int, starts: Sequence[int]
 ) -> list[tuple[int, np.ndarray, float]]:
     """Poses of the frames of each batch starting at ``starts``: (start, poses, seconds)."""
-    from handsearch.search.run import load_frames
+    from handsearch.data.sources import load_frames
 
     if _WORKER.get("data") != (data, count):  # the frames are the same for every cell
         _WORKER.update(data=(data, count), frames=load_frames(data, count))
@@ -218,7 +218,7 @@ def run_grid(
     progress: Callable[[Cell], Callable[[int], None] | None] | None = None,
 ) -> list[GridResult]:
     """Run (or reuse) every cell; ``on_cell(result, reused)`` after each."""
-    from handsearch.search.run import load_frames
+    from handsearch.data.sources import load_frames
 
     out = Path(out)
     frames = load_frames(data, count)

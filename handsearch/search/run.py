@@ -5,14 +5,13 @@ Writes ``OUT/metrics.json`` (a contract scripts read: ``mean_error_mm``,
 of joints), ``fps``, ``frames``, ``variant``, ``config``, plus the success curves),
 ``OUT/predictions_uvd.txt`` (one frame per line, 21 joints as ``u v d`` in the
 frames' camera; for a real data set, its own published joints and format) and
-``OUT/success.png``. The built-in default data is a synthetic third-person test set
-(seed 7; the shipped models were trained on seed 1), generated once and cached.
+``OUT/success.png``. The built-in default data is ``synthetic:third:test``
+(:mod:`handsearch.data.builtin`; the shipped models were trained on other frames).
 """
 
 from __future__ import annotations
 
 import json
-import os
 import time
 from collections.abc import Callable, Sequence
 from pathlib import Path
@@ -22,46 +21,19 @@ import numpy as np
 
 from handsearch.data.frame import Frame
 from handsearch.data.predictions import write_predictions, write_uvd
-from handsearch.data.shards import ShardDataset, ShardError, atomic_write_bytes
-from handsearch.data.sources import open_source, parse_spec
+from handsearch.data.shards import atomic_write_bytes
 from handsearch.hand.skeleton import JOINT_NAMES, LAYERS, NUM_JOINTS
 from handsearch.metrics import success_curves
 from handsearch.search.hso import HSO, Estimate
 from handsearch.search.variants import Variant
 
 __all__ = [
-    "DEFAULT_DATA",
-    "TEST_SEED",
-    "load_frames",
     "run_pipeline",
     "summarize_run",
     "write_outputs",
 ]
 
-DEFAULT_DATA = "synthetic:third"
-TEST_SEED = 7
 WITHIN_MM = (10, 20, 30, 40)
-
-
-def _cache_dir() -> Path:
-    root = os.environ.get("HANDSEARCH_CACHE") or Path.home() / ".cache" / "handsearch"
-    return Path(root)
-
-
-def load_frames(spec: str, frames: int, seed: int = TEST_SEED) -> Sequence[Frame]:
-    """The first ``frames`` frames of a data spec; synthetic sets are cached as shards."""
-    parsed = parse_spec(spec)
-    if parsed.kind == "synthetic":
-        from handsearch.data.synthetic import SyntheticConfig, synthesize
-
-        view = parsed.option or "third"
-        directory = _cache_dir() / f"synthetic-{view}-icvl-seed{seed}-n{frames}"
-        try:
-            source: Sequence[Frame] = ShardDataset(directory)
-        except ShardError:
-            source = synthesize(directory, frames, SyntheticConfig(view=view), seed)
-        return source
-    return open_source(parsed)
 
 
 def run_pipeline(

@@ -1,0 +1,158 @@
+"""The built-in synthetic data sets: one name, one data set, everywhere.
+
+``synthetic:VIEW:SPLIT`` names a fixed sequence of synthetic frames (``VIEW`` is
+``third``, ``ego`` or ``full``):
+
+========  ======  ===============  ===================================================
+split     seed    frames           use
+========  ======  ===============  ===================================================
+``test``  7       1,000            evaluation: ``run``, ``grid``, ``eval-dist``, envs
+``train`` 1       1,000,000        training: ``train``, RL training; never cached
+========  ======  ===============  ===================================================
+
+Frame *i* of a split is drawn from ``numpy.random.default_rng([seed, i])`` with the
+view's default :class:`~handsearch.data.synthetic.SyntheticConfig`, so the first *k*
+frames of a split are the same whatever *k* a command asks for, and the two splits
+never share a frame. A command that asks for more frames than a split has is
+refused, never cut quietly. The test split is rendered once and cached as shards
+(``~/.cache/handsearch``, or ``$HANDSEARCH_CACHE``) in whole blocks of
+:data:`CACHE_BLOCK` frames as far as it has been asked for; training frames are
+cheaper to render than to store and are generated on the fly.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from collections.abc import Iterator, Sequence
+from pathlib import Path
+
+from tqdm import tqdm
+
+from handsearch.camera import Camera
+from handsearch.data.frame import Frame
+from handsearch.data.shards import ShardDataset, ShardError
+from handsearch.data.synthetic import VIEWS, SyntheticConfig, generate_frames, synthesize
+
+__all__ = [
+    "CACHE_BLOCK",
+    "DEFAULT_TEST",
+    "SPLITS",
+    "FirstFrames",
+    "SyntheticSource",
+    "cache_dir",
+    "cached_test_frames",
+    "synthetic_set",
+]
+
+#: The built-in splits: name -> (seed, number of frames).
+SPLITS: dict[str, tuple[int, int]] = {"test": (7, 1000), "train": (1, 1_000_000)}
+#: The data every evaluating command uses when given no ``--data``.
+DEFAULT_TEST = "synthetic:third:test"
+#: The cache holds the test split in blocks of this many frames (one shard each).
+CACHE_BLOCK = 100
+
+
+def cache_dir() -> Path:
+    """Where cached test frames live: ``$HANDSEARCH_CACHE`` or ``~/.cache/handsearch``."""
+    root = os.environ.get("HANDSEARCH_CACHE") or Path.home() / ".cache" / "handsearch"
+    return Path(root)
+
+
+class SyntheticSource(Sequence[Frame]):
+    """A synthetic set as a lazy sequence: frame ``i`` is rendered when asked for."""
+
+    def __init__(self, config: SyntheticConfig, frames: int, seed: int, name: str = "") -> None:
+        if frames < 1:
+            raise ValueError(f"a synthetic source needs >= 1 frames, got {frames}")
+        self.config = config
+        self.frames = int(frames)
+        self.seed = int(seed)
+        self.name = name or f"synthetic:{config.view} (seed {seed})"
+        self.camera: Camera = config.camera
+        self.info = {"generator": "handsearch synthetic", "view": config.view, "seed": self.seed}
+
+    def __len__(self) -> int:
+        return self.frames
+
+    def __getitem__(self, index: int) -> Frame:  # type: ignore[override]
+        if not -self.frames <= index < self.frames:
+            raise IndexError(f"frame index {index} out of range for the {self.frames} frames "
+                             f"of {self.name}")  # fmt: skip
+        index %= self.frames
+        return next(generate_frames(1, self.config, self.seed, start=index))
+
+    def __iter__(self) -> Iterator[Frame]:
+        yield from generate_frames(self.frames, self.config, self.seed)
+
+
+class FirstFrames(Sequence[Frame]):
+    """The first ``count`` frames of a sequence, as a sequence of its own."""
+
+    def __init__(self, source: Sequence[Frame], count: int, name: str = "") -> None:
+        if not 0 <= count <= len(source):
+            raise ValueError(f"{name or 'data'}: {count} frames asked of {len(source)}")
+        self.source, self.count, self.name = source, int(count), name
+        self.camera = getattr(source, "camera", None)
+        self.info = getattr(source, "info", {})
+
+    def __len__(self) -> int:
+        return self.count
+
+    def __getitem__(self, index: int) -> Frame:  # type: ignore[override]
+        if not -self.count <= index < self.count:
+            raise IndexError(f"frame index {index} out of range for {self.count} frames "
+                             f"of {self.name or 'the data'}")  # fmt: skip
+        return self.source[index % self.count]
+
+
+def synthetic_set(view: str, split: str) -> SyntheticSource:
+    """The built-in split ``split`` of ``view`` as a lazy, uncached sequence."""
+    if view not in VIEWS:
+        raise ValueError(f"unknown synthetic view {view!r}; views: {', '.join(VIEWS)}")
+    if split not in SPLITS:
+        raise ValueError(f"unknown synthetic split {split!r}; splits: {', '.join(SPLITS)}")
+    seed, frames = SPLITS[split]
+    return SyntheticSource(SyntheticConfig(view=view), frames, seed, f"synthetic:{view}:{split}")
+
+
+def _cache_key(source: SyntheticSource) -> str:
+    """A name for the cache directory that changes whenever the frames would."""
+    config = source.config
+    recipe = {
+        "view": config.view,
+        "seed": source.seed,
+        "camera": [*map(float, config.camera.to_array())],
+        "image": [config.camera.width, config.camera.height],
+        "sensor": vars(config.sensor),
+        "scale_range": list(config.scale_range),
+        "fill": list(config.fill),
+        "forearm": config.forearm,
+    }
+    digest = hashlib.sha256(json.dumps(recipe, sort_keys=True).encode()).hexdigest()[:10]
+    return f"{config.view}-test-seed{source.seed}-{digest}"
+
+
+def cached_test_frames(view: str, count: int) -> Sequence[Frame]:
+    """The first ``count`` frames of ``synthetic:VIEW:test``, rendered once and cached.
+
+    Identical to ``synthetic_set(view, "test")[:count]``; a progress bar shows the
+    first rendering when standard error is a terminal.
+    """
+    source = synthetic_set(view, "test")
+    if not 1 <= count <= len(source):
+        raise ValueError(f"synthetic:{view}:test has {len(source)} frames, {count} asked")
+    blocks = -(-count // CACHE_BLOCK) * CACHE_BLOCK
+    directory = cache_dir() / _cache_key(source)
+    try:
+        cached: Sequence[Frame] = ShardDataset(directory)
+        if len(cached) >= count:
+            return FirstFrames(cached, count, source.name)
+    except ShardError:
+        pass
+    with tqdm(total=blocks, desc=f"rendering {source.name} (cached for next time)",
+              unit="frame", disable=None, leave=False) as bar:  # fmt: skip
+        cached = synthesize(directory, blocks, source.config, source.seed,
+                            shard_size=CACHE_BLOCK, progress=bar.update)  # fmt: skip
+    return FirstFrames(cached, count, source.name)

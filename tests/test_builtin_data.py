@@ -1,0 +1,81 @@
+"""One spec, one data set: the built-in synthetic splits and frame counts honoured or refused."""
+
+import numpy as np
+import pytest
+
+from handsearch.data.builtin import CACHE_BLOCK, SPLITS, synthetic_set
+from handsearch.data.sources import frame_count, load_frames, open_source
+from handsearch.data.synthetic import SyntheticConfig, generate_frames
+
+
+@pytest.fixture
+def cache(tmp_path, monkeypatch):
+    monkeypatch.setenv("HANDSEARCH_CACHE", str(tmp_path / "cache"))
+    return tmp_path / "cache"
+
+
+@pytest.mark.parametrize("split", ["test", "train"])
+def test_a_split_is_one_fixed_sequence(split):
+    seed, size = SPLITS[split]
+    source = open_source(f"synthetic:ego:{split}")
+    assert len(source) == size
+    expected = next(generate_frames(1, SyntheticConfig(view="ego"), seed, start=3))
+    np.testing.assert_array_equal(source[3].depth, expected.depth)
+    np.testing.assert_array_equal(source[3].joints, expected.joints)
+
+
+def test_train_and_test_frames_differ():
+    test, train = synthetic_set("third", "test"), synthetic_set("third", "train")
+    assert SPLITS["test"][0] != SPLITS["train"][0]
+    assert not np.allclose(test[0].joints, train[0].joints)
+
+
+def test_cached_test_frames_equal_the_lazy_ones_and_grow_in_blocks(cache):
+    lazy = open_source("synthetic:third:test")
+    first = load_frames("synthetic:third:test", 3)
+    assert len(first) == 3
+    for i in range(3):
+        np.testing.assert_array_equal(first[i].depth, lazy[i].depth)
+    (directory,) = cache.iterdir()
+    shard = directory / "shard-00000.npz"
+    assert shard.is_file() and len(load_frames("synthetic:third:test", CACHE_BLOCK)) == CACHE_BLOCK
+    stamp = shard.stat().st_mtime_ns
+    more = load_frames("synthetic:third:test", CACHE_BLOCK + 1)  # one more block, the first kept
+    assert shard.stat().st_mtime_ns == stamp and len(list(directory.glob("shard-*.npz"))) == 2
+    np.testing.assert_array_equal(more[CACHE_BLOCK].depth, lazy[CACHE_BLOCK].depth)
+    with pytest.raises(IndexError, match="out of range"):
+        more[CACHE_BLOCK + 1]
+
+
+def test_training_frames_are_not_cached(cache):
+    frames = load_frames("synthetic:third:train", 50_000)  # lazy: nothing rendered yet
+    assert len(frames) == 50_000 and frames[7].meta["view"] == "third"
+    assert not cache.exists()
+
+
+@pytest.mark.parametrize(
+    ("spec", "count", "message"),
+    [
+        (
+            "synthetic:third:test",
+            1001,
+            "--frames 1001 is more than the 1000 frames of synthetic:third:test",
+        ),
+        ("synthetic:third:train", 0, "--frames must be >= 1"),
+        ("synthetic:third", 5, "say which built-in set"),
+    ],
+)
+def test_counts_are_honoured_or_refused(spec, count, message):
+    with pytest.raises(ValueError, match=message):
+        load_frames(spec, count)
+
+
+def test_a_default_adapts_an_explicit_count_does_not():
+    assert frame_count(None, 50, default=100) == 50
+    assert frame_count(None, 500, default=100) == 100
+    assert frame_count(None, 500) == 500
+    assert frame_count(80, 500, default=100) == 80
+    with pytest.raises(ValueError, match="--limit 600 is more than the 500 frames of x"):
+        frame_count(600, 500, default=100, flag="--limit", data="x")
+    with pytest.raises(ValueError, match="whole number"):
+        frame_count(2.5, 500)
