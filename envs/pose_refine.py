@@ -27,7 +27,7 @@ from handsearch.render import render_poses
 __all__ = ["ACTION_SPACES", "PoseRefineEnv", "RefineSetup", "RefineSource"]
 
 ACTION_SPACES = ("params", "joints")
-CROP_SIZE = 64  # the crop every regressor and energy works in (DESIGN.md)
+CROP_SIZE = 64  # the crop every regressor and energy works in (docs/design.md)
 CUBE_MM = 250.0
 HALF_CUBE = CUBE_MM / 2
 

@@ -1,6 +1,6 @@
 """Pinhole camera, uvd <-> xyz, hand-centre estimate and the cube crop.
 
-This is the one implementation of the camera and crop conventions of DESIGN.md:
+This is the one implementation of the camera and crop conventions of docs/design.md:
 OpenCV frame (x right, y down, z forward), millimetres, depth 0 = no measurement,
 a cube of side ``cube_mm`` around the hand centre projected to a square crop of
 ``size`` pixels, crop depth normalised to [-1, 1] with background = 1, and joints

@@ -21,7 +21,7 @@ from handsearch import __version__
 __all__ = ["build_parser", "main"]
 
 
-from handsearch.data.counts import FrameCountError  # noqa: E402
+from handsearch.data.counts import FrameCountError
 
 
 class UsageError(Exception):
@@ -318,9 +318,9 @@ def _cmd_eval(args: argparse.Namespace) -> int:
 
 
 def _cmd_eval_dist(args: argparse.Namespace) -> int:
+    from handsearch.data.sources import load_frames
     from handsearch.regressors.zoo import load_regressor
     from handsearch.report.distributions import evaluate_and_write, format_table
-    from handsearch.data.sources import load_frames
 
     regressor = load_regressor(args.regressor, args.model)
     frames = load_frames(args.data, args.frames)
@@ -428,8 +428,7 @@ def _parse_options(pairs: list[str]) -> dict:
 def _cmd_run(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
-    from handsearch.data.sources import parse_spec
-    from handsearch.data.sources import load_frames
+    from handsearch.data.sources import load_frames, parse_spec
     from handsearch.search.run import run_pipeline, summarize_run, write_outputs
     from handsearch.search.variants import build
 
@@ -504,9 +503,9 @@ def _int_list(text: str) -> list[int]:
 def _cmd_grid(args: argparse.Namespace) -> int:
     from tqdm import tqdm
 
+    from handsearch.data.sources import load_frames
     from handsearch.report.grid import write_grid_report
     from handsearch.search.grid import grid_cells, run_grid
-    from handsearch.data.sources import load_frames
 
     cells = grid_cells(args.variants, chains=args.N, samples=args.M, sweep=not args.no_sweep,
                        sweep_m=args.sweep_M, sweep_n=args.sweep_N)  # fmt: skip

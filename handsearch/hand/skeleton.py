@@ -1,6 +1,6 @@
 """The 21-joint hand skeleton: joint names and order, parents, fingers, bones and layers.
 
-Joint order is BigHand2.2M / HANDS2017 (DESIGN.md): 0 wrist; 1-5 the MCPs of thumb,
+Joint order is BigHand2.2M / HANDS2017 (docs/design.md): 0 wrist; 1-5 the MCPs of thumb,
 index, middle, ring, pinky; then PIP, DIP, TIP of each finger (6-8 thumb, 9-11 index,
 12-14 middle, 15-17 ring, 18-20 pinky). For the thumb, joint 1 is its root on the
 rigid palm and 6-8 the next three joints, so every finger has the same four-joint

@@ -3,7 +3,7 @@
 The hand model is a union of spheres; this module turns ``P`` hypotheses of ``S``
 spheres each into ``P`` depth images (float32 mm, 0 where no sphere is seen) and
 ``P`` part-label images (int8, -1 background), in the OpenCV camera frame of
-DESIGN.md (x right, y down, z forward, millimetres).
+docs/design.md (x right, y down, z forward, millimetres).
 
 Geometry: the pixel at column ``u``, row ``v`` (integer pixel centres) casts the ray
 ``r = ((u - cx)/fx, (v - cy)/fy, 1)``; a point on it is ``t·r`` so its depth is
