@@ -34,7 +34,7 @@ import numpy as np
 from handsearch.data.frame import Frame
 from handsearch.energy import GoldenEnergy, SilverEnergy
 from handsearch.hand.skeleton import LAYERS, NUM_JOINTS
-from handsearch.optimizers import BatchProblem, Optimizer, minimize_batch
+from handsearch.optimizers import BatchProblem, Optimizer, make, minimize_batch
 from handsearch.regressors.base import Context, Regressor
 from handsearch.regressors.inputs import CropBatch
 from handsearch.search.bone_space import BoneSpace
@@ -169,8 +169,6 @@ class HSO:
         ones (PSO: its swarm), but at least 30 (or M) so their spread is a fair scale."""
         if self.optimizer is None or not self.silver:
             return self.samples
-        from handsearch.optimizers import make
-
         probe = (make(self.optimizer, **self.optimizer_options)
                  if isinstance(self.optimizer, str) else self.optimizer)  # fmt: skip
         needed = probe.initial_needed(self.samples)
