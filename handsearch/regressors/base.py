@@ -1,10 +1,15 @@
-"""The regressor protocol: fit on frames, propose a distribution over the next partial pose.
+"""The regressor protocol: propose a distribution over the next partial pose, save, predict.
 
 ``propose(batch, context)`` answers for every frame of a :class:`CropBatch` and every
 hierarchy chain at once: ``context.fixed`` holds, per frame and chain, the joints
 already fixed by earlier layers (normalised crop uvd), and the returned
 :class:`Proposal` has batch shape ``(frames, chains)`` over the flattened joints of
 ``context.layer`` (``3 × K`` numbers, joints in the order of ``LAYERS[layer]``).
+
+Training is not part of the protocol: the forests learn with their own ``fit(batch)``;
+the networks are trained by :func:`handsearch.regressors.training.train_cnn` and
+:func:`handsearch.regressors.mdn_training.train_mdn`, which import the models (a model
+module never imports its trainer).
 """
 
 from __future__ import annotations
@@ -79,10 +84,6 @@ class Regressor(ABC):
     name: str = ""
     #: Whether proposals depend on the joints fixed by earlier layers.
     hierarchical: bool = False
-
-    @abstractmethod
-    def fit(self, batch: CropBatch, rng: np.random.Generator | int | None = None) -> Regressor:
-        """Learn from labelled crops; returns self."""
 
     @abstractmethod
     def propose(self, batch: CropBatch, context: Context) -> Proposal:

@@ -20,11 +20,14 @@ HierCNN:
   advises: the finest patch must contain the child).
 
 Models are saved as a ``state_dict`` plus plain metadata and loaded with
-``torch.load(weights_only=True)``.
+``torch.load(weights_only=True)``. Training lives in :mod:`handsearch.regressors.training`
+(:func:`~handsearch.regressors.training.train_cnn`), which imports this module, not the
+other way round.
 """
 
 from __future__ import annotations
 
+import io
 from abc import abstractmethod
 from pathlib import Path
 
@@ -33,6 +36,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from handsearch.data.shards import atomic_write_bytes
 from handsearch.hand.skeleton import FINGERS, LAYERS, NUM_JOINTS
 from handsearch.regressors.base import Context, Regressor, check_model_header
 from handsearch.regressors.inputs import CropBatch, in_plane_angle
@@ -193,10 +197,6 @@ class _CNNRegressor(Regressor):
 
     def save(self, path: str | Path) -> None:
         """``state_dict``, spread and plain metadata via ``torch.save``, atomically."""
-        import io
-
-        from handsearch.data.shards import atomic_write_bytes
-
         net = self._check_fitted()
         self.std_ = self.std_.astype(np.float32).astype(np.float64)  # as stored
         buffer = io.BytesIO()
@@ -244,13 +244,6 @@ class _CNNRegressor(Regressor):
     def _gaussian(self, mean: np.ndarray, layer: int) -> Gaussian:
         std = self.std_[list(LAYERS[layer])].reshape(-1)
         return Gaussian(mean, np.broadcast_to(std, mean.shape))
-
-    def fit(self, batch: CropBatch, rng: np.random.Generator | int | None = None) -> Regressor:
-        """Train with the defaults of :func:`handsearch.regressors.training.train_cnn`."""
-        from handsearch.regressors.training import train_cnn
-
-        self.log_ = train_cnn(self, batch, seed=self.seed if rng is None else rng)
-        return self
 
 
 class HolisticCNN(_CNNRegressor):

@@ -23,6 +23,7 @@ import numba
 import numpy as np
 from sklearn.ensemble import RandomForestRegressor
 
+from handsearch.data.shards import atomic_write_bytes
 from handsearch.hand.skeleton import FINGERS, LAYERS, NUM_JOINTS
 from handsearch.regressors.base import Context, Regressor, check_model_header
 from handsearch.regressors.inputs import CropBatch, in_plane_angle, rotation_2d
@@ -284,8 +285,6 @@ class _ForestRegressor(Regressor):
         """Write the forests and options to an ``.npz`` of plain arrays, atomically."""
         self._check_fitted()
         import io
-
-        from handsearch.data.shards import atomic_write_bytes
 
         meta = {"format": FORMAT, "version": VERSION, "kind": self.kind,
                 "options": self.get_params()}  # fmt: skip

@@ -26,7 +26,9 @@ mixture weights are a softmax (log-softmax in the loss), w a sigmoid.
 
 Every regressor is holistic: ``propose`` returns the density of the layer's joints,
 the same for every chain. Models are saved as a ``state_dict`` (float16) plus plain
-metadata and loaded with ``torch.load(weights_only=True)``.
+metadata and loaded with ``torch.load(weights_only=True)``. Training lives in
+:mod:`handsearch.regressors.mdn_training` (:func:`~handsearch.regressors.mdn_training.train_mdn`),
+which imports this module, not the other way round.
 """
 
 from __future__ import annotations
@@ -43,6 +45,7 @@ import torch.nn.functional as F
 from scipy.special import expit
 from torch import nn
 
+from handsearch.data.shards import atomic_write_bytes
 from handsearch.hand.skeleton import LAYERS, NUM_JOINTS
 from handsearch.regressors.base import Context, Regressor, check_model_header
 from handsearch.regressors.inputs import CropBatch
@@ -253,8 +256,6 @@ class _DensityRegressor(Regressor):
 
     def save(self, path: str | Path) -> None:
         """``state_dict`` (float16) and plain metadata via ``torch.save``, atomically."""
-        from handsearch.data.shards import atomic_write_bytes
-
         net = self._check_fitted()
         # Stored as float16; the weights in memory are rounded the same way first, so the
         # model in hand is exactly the model on disk (as HolisticCNN does).
@@ -294,20 +295,6 @@ class _DensityRegressor(Regressor):
     @classmethod
     def _from_meta(cls, meta: dict) -> _DensityRegressor:
         return cls(**{k: int(meta[k]) for k in ("components", "width", "hidden", "seed")})
-
-    # --- training ------------------------------------------------------------------
-    def fit(
-        self,
-        batch: CropBatch,
-        rng: np.random.Generator | int | None = None,
-        *,
-        visible: np.ndarray | None = None,
-    ) -> Regressor:
-        """Train with the defaults of :func:`handsearch.regressors.mdn_training.train_mdn`."""
-        from handsearch.regressors.mdn_training import train_mdn
-
-        self.log_ = train_mdn(self, batch, visible=visible, seed=self.seed if rng is None else rng)
-        return self
 
     # --- inference -----------------------------------------------------------------
     @torch.no_grad()

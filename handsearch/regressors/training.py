@@ -22,6 +22,7 @@ import torch.nn.functional as F
 
 from handsearch.hand.skeleton import FINGERS, LAYERS, NUM_JOINTS
 from handsearch.regressors.base import Context
+from handsearch.regressors.cnn import HierCNN, HolisticCNN
 from handsearch.regressors.inputs import CropBatch, in_plane_angle, rotation_2d
 from handsearch.regressors.transforms import rotation, to_patch
 
@@ -121,7 +122,7 @@ def _one_step_residuals(model, batch: CropBatch) -> np.ndarray:
 
 
 def train_cnn(
-    model,
+    model: HolisticCNN | HierCNN,
     batch: CropBatch,
     *,
     val: CropBatch | None = None,
@@ -137,8 +138,6 @@ def train_cnn(
     weights; writes the best model to ``checkpoint`` after each improvement.
     ``progress(epoch, loss, val_mm_per_layer)`` is called after every epoch.
     """
-    from handsearch.regressors.cnn import HierCNN
-
     cfg = config or TrainConfig()
     if batch.joints is None:
         raise ValueError("training needs labelled crops (joints)")

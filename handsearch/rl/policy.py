@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 from gymnasium import spaces
 
+from handsearch.data.shards import atomic_write_bytes
 from handsearch.rl.observations import MAX_JOINTS, _check_form, observation_space
 
 __all__ = ["FORMAT", "PolicyFile", "build_policy", "load_policy", "policy_class", "policy_kwargs"]
@@ -80,8 +81,6 @@ class PolicyFile:
     def save(self, path: str | Path) -> None:
         """Weights (float32) and header via ``torch.save``, atomically."""
         import torch
-
-        from handsearch.data.shards import atomic_write_bytes
 
         buffer = io.BytesIO()
         state = {k: v.detach().cpu() for k, v in self.policy.state_dict().items()}
