@@ -88,22 +88,26 @@ def test_tiny_network_error_falls_and_proposals_have_the_right_shape(cls, crops)
 
 
 @pytest.mark.parametrize("name", ["cnn", "cnn-holistic"])
-def test_save_load_gives_identical_proposals(name, crops, tmp_path):
+def test_a_loaded_model_is_exactly_its_file(name, crops, tmp_path):
     model = make_regressor(name, width=4)
     train_cnn(model, crops.subset(range(12)), val=crops.subset(range(12, 16)),
               config=TrainConfig(epochs=1, batch_size=6), seed=1)  # fmt: skip
-    path = tmp_path / "m.pt"
-    model.save(path)
-    again = load_regressor(name, path)
+    model.save(tmp_path / "m.pt")
+    loaded = load_regressor(name, tmp_path / "m.pt")
+    loaded.save(tmp_path / "again.pt")
+    again = load_regressor(name, tmp_path / "again.pt")
     test = crops.subset(range(16, 24))
     fixed = np.repeat(test.joints[:, None].astype(np.float64), 2, axis=1)
     for layer in range(4):
         a, b = (
-            model.propose(test, Context(layer, fixed)),
+            loaded.propose(test, Context(layer, fixed)),
             again.propose(test, Context(layer, fixed)),
         )
         np.testing.assert_array_equal(a.mean, b.mean)
         np.testing.assert_array_equal(a.sample(4, 3), b.sample(4, 3))
+        # the model in hand keeps float32 weights: within float16 rounding of its file
+        live = model.propose(test, Context(layer, fixed))
+        np.testing.assert_allclose(live.mean, a.mean, atol=2e-3)
 
 
 def test_bad_model_files(crops, tmp_path):

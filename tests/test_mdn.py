@@ -283,17 +283,21 @@ def test_errors_and_options(ego):
 
 # --- model files ---------------------------------------------------------------------
 @pytest.mark.parametrize("cls", CLASSES)
-def test_save_then_load_gives_identical_proposals(cls, ego, tmp_path):
+def test_a_loaded_model_is_exactly_its_file(cls, ego, tmp_path):
     batch, _ = ego
     model = untrained(cls, seed=3)
     if cls is HMDN:
         model.loss = "hard"
     path = tmp_path / f"{cls.name}.pt"
     model.save(path)
-    back = cls.load(path)
-    assert back.get_params() == model.get_params()
+    loaded = cls.load(path)
+    assert loaded.get_params() == model.get_params()
+    loaded.save(tmp_path / "again.pt")
+    back = cls.load(tmp_path / "again.pt")
     context = Context(3, np.zeros((len(batch), 2, 21, 3)))
-    a, b = model.propose(batch, context), back.propose(batch, context)
+    a, b = loaded.propose(batch, context), back.propose(batch, context)
+    # the model in hand keeps float32 weights: within float16 rounding of its file
+    np.testing.assert_allclose(model.propose(batch, context).mean, a.mean, atol=2e-3)
     np.testing.assert_array_equal(a.sample(9, 1), b.sample(9, 1))
     np.testing.assert_array_equal(a.mean, b.mean)
     x = a.sample(3, 2)

@@ -19,10 +19,10 @@ HierCNN:
   the offset range of the training set (its 99th percentile, as Chapter 4.5.3
   advises: the finest patch must contain the child).
 
-Models are saved as a ``state_dict`` plus plain metadata and loaded with
-``torch.load(weights_only=True)``. Training lives in :mod:`handsearch.regressors.training`
-(:func:`~handsearch.regressors.training.train_cnn`), which imports this module, not the
-other way round.
+Models are saved as a ``state_dict`` (float16, see :mod:`handsearch.regressors.weights`)
+plus plain metadata and loaded with ``torch.load(weights_only=True)``. Training lives
+in :mod:`handsearch.regressors.training` (:func:`~handsearch.regressors.training.train_cnn`),
+which imports this module, not the other way round.
 """
 
 from __future__ import annotations
@@ -43,6 +43,7 @@ from handsearch.regressors.inputs import CropBatch, in_plane_angle
 from handsearch.regressors.patch_sampler import sample_rotated_patches
 from handsearch.regressors.proposals import Gaussian, Proposal
 from handsearch.regressors.transforms import from_patch, sample_multiscale, sample_patches
+from handsearch.regressors.weights import loaded_state, stored_state
 
 __all__ = ["HierCNN", "HolisticCNN", "MultiResTrunk"]
 
@@ -196,17 +197,14 @@ class _CNNRegressor(Regressor):
                 "seed": self.seed}  # fmt: skip
 
     def save(self, path: str | Path) -> None:
-        """``state_dict``, spread and plain metadata via ``torch.save``, atomically."""
+        """``state_dict`` (float16), spread and plain metadata via ``torch.save``, atomically.
+
+        Only the written copy is rounded: the network in hand is left as it is (a training
+        run goes on from it after each checkpoint); :meth:`load` gives the rounded weights.
+        """
         net = self._check_fitted()
-        self.std_ = self.std_.astype(np.float32).astype(np.float64)  # as stored
         buffer = io.BytesIO()
-        # Weights are stored as float16 (half the size). The in-memory weights are rounded
-        # the same way first, so the model in hand is exactly the model on disk.
-        state = {k: v.half() if v.is_floating_point() else v for k, v in net.state_dict().items()}
-        net.load_state_dict(
-            {k: v.float() if v.is_floating_point() else v for k, v in state.items()}
-        )
-        torch.save({"meta": self._meta(), "state": state,
+        torch.save({"meta": self._meta(), "state": stored_state(net),
                     "std": torch.from_numpy(self.std_.astype(np.float32))}, buffer)  # fmt: skip
         atomic_write_bytes(path, buffer.getvalue())
 
@@ -223,9 +221,8 @@ class _CNNRegressor(Regressor):
         model = cls._from_meta(meta)
         net = model._build()
         try:
-            state = {k: v.float() if v.is_floating_point() else v for k, v in blob["state"].items()}
-            net.load_state_dict(state)
-        except (RuntimeError, KeyError) as exc:
+            net.load_state_dict(loaded_state(blob["state"]))
+        except (RuntimeError, KeyError, AttributeError) as exc:
             raise ValueError(f"{path}: weights do not fit the {cls.kind} network ({exc})") from exc
         std = np.asarray(blob.get("std"), dtype=np.float64)
         if std.shape != (NUM_JOINTS, 3):

@@ -25,10 +25,11 @@ thesis makes it, and bounded, so that no batch can drive a density to 0 or ∞;
 mixture weights are a softmax (log-softmax in the loss), w a sigmoid.
 
 Every regressor is holistic: ``propose`` returns the density of the layer's joints,
-the same for every chain. Models are saved as a ``state_dict`` (float16) plus plain
-metadata and loaded with ``torch.load(weights_only=True)``. Training lives in
-:mod:`handsearch.regressors.mdn_training` (:func:`~handsearch.regressors.mdn_training.train_mdn`),
-which imports this module, not the other way round.
+the same for every chain. Models are saved as a ``state_dict`` (float16, see
+:mod:`handsearch.regressors.weights`) plus plain metadata and loaded with
+``torch.load(weights_only=True)``. Training lives in :mod:`handsearch.regressors.mdn_training`
+(:func:`~handsearch.regressors.mdn_training.train_mdn`), which imports this module, not the
+other way round.
 """
 
 from __future__ import annotations
@@ -52,6 +53,7 @@ from handsearch.regressors.inputs import CropBatch
 from handsearch.regressors.mdn_losses import HMDN_LOSSES, hmdn_nll, mixture_nll, sgn_nll
 from handsearch.regressors.occlusion_proposal import OcclusionProposal
 from handsearch.regressors.proposals import Gaussian, GaussianMixture, Independent, Proposal
+from handsearch.regressors.weights import loaded_state, stored_state
 
 __all__ = ["HMDN", "MDN", "SGN", "DensityNet", "HMDNParams", "MixtureParams", "SGNParams"]
 
@@ -255,15 +257,14 @@ class _DensityRegressor(Regressor):
         return {"format": FORMAT, "version": VERSION, "kind": self.kind, **self.get_params()}
 
     def save(self, path: str | Path) -> None:
-        """``state_dict`` (float16) and plain metadata via ``torch.save``, atomically."""
+        """``state_dict`` (float16) and plain metadata via ``torch.save``, atomically.
+
+        Only the written copy is rounded: the network in hand is left as it is (a training
+        run goes on from it after each checkpoint); :meth:`load` gives the rounded weights.
+        """
         net = self._check_fitted()
-        # Stored as float16; the weights in memory are rounded the same way first, so the
-        # model in hand is exactly the model on disk (as HolisticCNN does).
-        state = {k: v.half() if v.is_floating_point() else v for k, v in net.state_dict().items()}
-        net.load_state_dict({k: v.float() if v.is_floating_point() else v
-                             for k, v in state.items()})  # fmt: skip
         buffer = io.BytesIO()
-        torch.save({"meta": self._meta(), "state": state}, buffer)
+        torch.save({"meta": self._meta(), "state": stored_state(net)}, buffer)
         atomic_write_bytes(path, buffer.getvalue())
 
     @classmethod
@@ -285,8 +286,7 @@ class _DensityRegressor(Regressor):
         if not isinstance(state, dict):
             raise ValueError(f"{path}: no weights in the file")
         try:
-            net.load_state_dict({k: v.float() if v.is_floating_point() else v
-                                 for k, v in state.items()})  # fmt: skip
+            net.load_state_dict(loaded_state(state))
         except (RuntimeError, AttributeError) as exc:
             raise ValueError(f"{path}: weights do not fit the {cls.kind} network ({exc})") from exc
         model.net_ = net.eval()

@@ -114,6 +114,8 @@ def run_training(
                             checkpoint=out)  # fmt: skip
         bar.close()
         best_epoch = log.best_epoch + 1
+        # The card describes the file: its float16 weights, not the float32 ones in hand.
+        model = type(model).load(out)
     else:
         model.fit(train, rng)
         model.save(out)
