@@ -28,6 +28,7 @@ import numpy as np
 
 from handsearch.data.synthetic import SyntheticConfig, generate_frames
 from handsearch.hand import LAYERS
+from handsearch.metrics import joint_errors
 from handsearch.regressors import Context, CropBatch
 from handsearch.regressors.training import layer_errors_mm
 from handsearch.regressors.zoo import REGRESSORS, default_model_path, load_regressor
@@ -40,13 +41,15 @@ def min_of_m(model, batch: CropBatch, rng: np.random.Generator) -> np.ndarray:
     """``(4, len(M_VALUES))`` lowest layer error (mm) among m samples, earlier layers true."""
     fixed = batch.joints[:, None].astype(np.float64)
     truth = batch.to_xyz(batch.joints)
+    n, m_max = len(batch), max(M_VALUES)
     out = np.zeros((4, len(M_VALUES)))
     for layer in range(4):
         ids = list(LAYERS[layer])
-        samples = model.propose(batch, Context(layer, fixed)).sample(max(M_VALUES), rng)
-        samples = samples[:, 0].reshape(len(batch), max(M_VALUES), len(ids), 3)
-        xyz = batch.to_xyz(samples)
-        err = np.linalg.norm(xyz - truth[:, None, ids], axis=-1).mean(axis=-1)  # (B, m)
+        samples = model.propose(batch, Context(layer, fixed)).sample(m_max, rng)
+        xyz = batch.to_xyz(samples[:, 0].reshape(n, m_max, len(ids), 3))
+        err = joint_errors(xyz.reshape(n * m_max, len(ids), 3),
+                           np.repeat(truth[:, ids], m_max, axis=0))  # fmt: skip
+        err = err.reshape(n, m_max, len(ids)).mean(axis=-1)  # (B, m)
         for k, m in enumerate(M_VALUES):
             out[layer, k] = err[:, :m].min(axis=1).mean()
     return out

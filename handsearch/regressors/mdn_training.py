@@ -1,9 +1,10 @@
 """Training of SGN, MDN and HMDN: maximum likelihood with Adam, augmentation, early stop.
 
-The loop of :func:`handsearch.regressors.training.train_cnn`, with its
-:class:`TrainConfig` and its augmentation (in-plane rotation, translation and scale
-of image and joints alike, Chapter 6.6.2), and the negative log-likelihoods of
-:mod:`handsearch.regressors.mdn_losses` as the loss. The augmentation is a
+The epoch loop of :func:`handsearch.regressors.training.train_cnn`
+(:func:`handsearch.regressors.fit_loop.fit_epochs`), with its :class:`TrainConfig` and
+its augmentation (in-plane rotation, translation and scale of image and joints alike,
+Chapter 6.6.2), and the negative log-likelihoods of :mod:`handsearch.regressors.mdn_losses`
+as the loss. The augmentation is a
 similarity of the image plane, so each joint keeps its visibility label: the labels
 travel with their frames unchanged. The validation score that selects the epoch is
 the held-out negative log-likelihood (the training objective, without augmentation);
@@ -17,7 +18,6 @@ a ``visible`` attribute supplies its own.
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -27,10 +27,11 @@ import torch
 
 from handsearch.data.frame import Frame
 from handsearch.hand.skeleton import NUM_JOINTS
+from handsearch.regressors.fit_loop import TrainLog, fit_epochs
 from handsearch.regressors.inputs import CropBatch
 from handsearch.regressors.mdn import _DensityRegressor, density_loss
 from handsearch.regressors.mdn_losses import reduce
-from handsearch.regressors.training import TrainConfig, TrainLog, _augment, layer_errors_mm
+from handsearch.regressors.training import TrainConfig, _augment, layer_errors_mm
 
 __all__ = [
     "MDNTrainConfig",
@@ -128,7 +129,8 @@ def train_mdn(
     ignored by the others). Holds out ``val_fraction`` of ``batch`` unless ``val`` (with
     ``val_visible`` for HMDN) is given; stops after ``patience`` epochs without a lower
     validation NLL and keeps the best weights; writes the best model to ``checkpoint``
-    after each improvement. ``progress(epoch, loss, val_mm_per_layer)`` is called after
+    after each improvement (the network in hand keeps its float32 weights; the file
+    holds them as float16). ``progress(epoch, loss, val_mm_per_layer)`` is called after
     every epoch, as by :func:`~handsearch.regressors.training.train_cnn`.
     """
     cfg = config or MDNTrainConfig()
@@ -166,42 +168,27 @@ def train_mdn(
     images = torch.from_numpy(batch.images[:, None].astype(np.float32))
     joints = torch.from_numpy(batch.joints.astype(np.float32))
     labels = None if visible is None else torch.from_numpy(visible)
-    log, best, best_state, stale = MDNTrainLog(), math.inf, None, 0
-    for epoch in range(cfg.epochs):
-        net.train()
-        perm = torch.randperm(len(images), generator=gen)
-        total, count = 0.0, 0
-        for start in range(0, len(perm), cfg.batch_size):
-            idx = perm[start : start + cfg.batch_size]
-            x, y = _augment(images[idx], joints[idx], cfg, gen)
-            v = None if labels is None else labels[idx]
-            loss = reduce(density_loss(net.decode(net(x)), y, v, mode))
-            opt.zero_grad()
-            loss.backward()
-            torch.nn.utils.clip_grad_norm_(net.parameters(), clip)
-            opt.step()
-            total += float(loss.detach()) * len(idx)
-            count += len(idx)
-        net.eval()
+    log = MDNTrainLog()
+
+    def batch_loss(idx: torch.Tensor) -> torch.Tensor:
+        x, y = _augment(images[idx], joints[idx], cfg, gen)
+        v = None if labels is None else labels[idx]
+        return reduce(density_loss(net.decode(net(x)), y, v, mode))
+
+    def validate() -> tuple[float, np.ndarray]:
         val_nll = validation_nll(model, val, val_visible)
-        val_mm = layer_errors_mm(model.predict(val), val)
-        log.loss.append(total / count)
         log.val_nll.append(val_nll)
-        log.val_mm.append(val_mm.tolist())
-        if val_nll < best:
-            best, stale, log.best_epoch = val_nll, 0, epoch
-            best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
-            if checkpoint is not None:
-                model.save(checkpoint)
-        else:
-            stale += 1
-        if progress:
-            progress(epoch, total / count, val_mm)
-        if stale >= cfg.patience:
-            break
-    if best_state is not None:
-        net.load_state_dict(best_state)
-    net.eval()
+        return val_nll, layer_errors_mm(model.predict(val), val)
+
+    def save_checkpoint() -> None:
+        model.save(checkpoint)
+
+    fit_epochs(
+        net, opt, batch_loss, validate, frames=len(images), epochs=cfg.epochs,
+        batch_size=cfg.batch_size, patience=cfg.patience, generator=gen, log=log,
+        grad_clip=clip, on_improvement=None if checkpoint is None else save_checkpoint,
+        progress=progress,
+    )  # fmt: skip
     if checkpoint is not None:
         model.save(checkpoint)
     return log

@@ -7,13 +7,14 @@ parents and θ perturbed by noise, so that they tolerate imperfect earlier layer
 After training, the Gaussian spread of every joint coordinate is the standard
 deviation of the one-step residuals on the held-out frames (earlier layers at the
 ground truth), i.e. the spread of the conditional distribution HSO samples from.
+The epochs, early stop and checkpoints are :func:`handsearch.regressors.fit_loop.fit_epochs`.
 """
 
 from __future__ import annotations
 
 import math
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -21,8 +22,10 @@ import torch
 import torch.nn.functional as F
 
 from handsearch.hand.skeleton import FINGERS, LAYERS, NUM_JOINTS
+from handsearch.metrics import joint_errors
 from handsearch.regressors.base import Context
 from handsearch.regressors.cnn import HierCNN, HolisticCNN
+from handsearch.regressors.fit_loop import TrainLog, fit_epochs
 from handsearch.regressors.inputs import CropBatch, in_plane_angle, rotation_2d
 from handsearch.regressors.transforms import rotation, to_patch
 
@@ -45,18 +48,17 @@ class TrainConfig:
     angle_noise: float = 0.1
 
 
-@dataclass
-class TrainLog:
-    """Per-epoch training loss and validation error per layer (mm)."""
-
-    loss: list[float] = field(default_factory=list)
-    val_mm: list[list[float]] = field(default_factory=list)
-    best_epoch: int = -1
-
-
 def layer_errors_mm(pred: np.ndarray, batch: CropBatch) -> np.ndarray:
-    """Mean 3D joint error (mm) of each layer for predictions ``(B, 21, 3)`` in crop uvd."""
-    err = np.linalg.norm(batch.to_xyz(pred) - batch.to_xyz(batch.joints), axis=-1)
+    """Mean 3D joint error (mm) of each layer for predictions ``(B, 21, 3)`` in crop uvd.
+
+    The per-joint errors are :func:`handsearch.metrics.joint_errors`. A joint whose
+    prediction is not finite (a diverged network) has a NaN error, so its layer's mean
+    is NaN: a training epoch that predicts NaN counts as no improvement.
+    """
+    pred = np.asarray(pred, dtype=np.float64)
+    finite = np.isfinite(pred).all(axis=-1)
+    pred_mm = batch.to_xyz(np.where(finite[..., None], pred, 0.0))
+    err = np.where(finite, joint_errors(pred_mm, batch.to_xyz(batch.joints)), np.nan)
     return np.array([err[:, list(layer)].mean() for layer in LAYERS])
 
 
@@ -135,7 +137,8 @@ def train_cnn(
 
     Holds out ``val_fraction`` of ``batch`` unless ``val`` is given; stops early after
     ``patience`` epochs without a better mean validation error and keeps the best
-    weights; writes the best model to ``checkpoint`` after each improvement.
+    weights; writes the best model to ``checkpoint`` after each improvement (the
+    network in hand keeps its float32 weights; the file holds them as float16).
     ``progress(epoch, loss, val_mm_per_layer)`` is called after every epoch.
     """
     cfg = config or TrainConfig()
@@ -157,45 +160,30 @@ def train_cnn(
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     images = torch.from_numpy(batch.images[:, None].astype(np.float32))
     joints = torch.from_numpy(batch.joints.astype(np.float32))
-    log, best, best_state, stale = TrainLog(), math.inf, None, 0
-    for epoch in range(cfg.epochs):
-        net.train()
-        perm = torch.randperm(len(images), generator=gen)
-        total, count = 0.0, 0
-        for start in range(0, len(perm), cfg.batch_size):
-            idx = perm[start : start + cfg.batch_size]
-            x, y = _augment(images[idx], joints[idx], cfg, gen)
-            if hier:
-                initial, refined = net.palm_forward(x)
-                palm = y[:, list(LAYERS[0])]
-                loss = F.mse_loss(initial, palm) + F.mse_loss(refined, palm)
-                loss = loss + _finger_loss(net, x, y, cfg, gen)
-            else:
-                out, _ = net(x)
-                loss = F.mse_loss(out, y)
-            opt.zero_grad()
-            loss.backward()
-            opt.step()
-            total += float(loss.detach()) * len(idx)
-            count += len(idx)
-        net.eval()
+
+    def batch_loss(idx: torch.Tensor) -> torch.Tensor:
+        x, y = _augment(images[idx], joints[idx], cfg, gen)
+        if not hier:
+            out, _ = net(x)
+            return F.mse_loss(out, y)
+        initial, refined = net.palm_forward(x)
+        palm = y[:, list(LAYERS[0])]
+        loss = F.mse_loss(initial, palm) + F.mse_loss(refined, palm)
+        return loss + _finger_loss(net, x, y, cfg, gen)
+
+    def validate() -> tuple[float, np.ndarray]:
         val_mm = layer_errors_mm(model.predict(val), val)
-        log.loss.append(total / count)
-        log.val_mm.append(val_mm.tolist())
-        if val_mm.mean() < best:
-            best, stale, log.best_epoch = float(val_mm.mean()), 0, epoch
-            best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
-            if checkpoint is not None:
-                model.std_ = _one_step_residuals(model, val).std(axis=0) + 1e-4
-                model.save(checkpoint)
-        else:
-            stale += 1
-        if progress:
-            progress(epoch, total / count, val_mm)
-        if stale >= cfg.patience:
-            break
-    net.load_state_dict(best_state)
-    net.eval()
+        return float(val_mm.mean()), val_mm
+
+    def save_checkpoint() -> None:
+        model.std_ = _one_step_residuals(model, val).std(axis=0) + 1e-4
+        model.save(checkpoint)
+
+    log = fit_epochs(
+        net, opt, batch_loss, validate, frames=len(images), epochs=cfg.epochs,
+        batch_size=cfg.batch_size, patience=cfg.patience, generator=gen, log=TrainLog(),
+        on_improvement=None if checkpoint is None else save_checkpoint, progress=progress,
+    )  # fmt: skip
     model.std_ = _one_step_residuals(model, val).std(axis=0) + 1e-4
     if checkpoint is not None:
         model.save(checkpoint)
