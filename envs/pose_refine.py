@@ -18,8 +18,8 @@ from handsearch.data.frame import Frame
 from handsearch.energy import GoldenEnergy
 from handsearch.hand.kinematics import NUM_PARAMS, forward_kinematics, joint_limits
 from handsearch.hand.shape import HandShape
-from handsearch.hand.skeleton import LAYERS, NUM_JOINTS
-from handsearch.regressors.base import Context
+from handsearch.hand.skeleton import NUM_JOINTS
+from handsearch.regressors.base import chained_mean
 from handsearch.regressors.inputs import CropBatch
 from handsearch.regressors.zoo import load_regressor
 from handsearch.render import render_poses
@@ -107,12 +107,7 @@ class RefineSource:
         from handsearch.data.pose_bank import fit_labels
 
         batch = CropBatch.from_frames(frames, cube_mm=CUBE_MM, size=CROP_SIZE)
-        n = len(frames)
-        fixed = np.zeros((n, 1, NUM_JOINTS, 3))
-        for layer, ids in enumerate(LAYERS):
-            proposal = self.regressor.propose(batch, Context(layer, fixed))
-            fixed[:, :, list(ids)] = np.asarray(proposal.mean).reshape(n, 1, len(ids), 3)
-        estimates = batch.to_xyz(fixed)[:, 0]  # (n, 21, 3) mm
+        estimates = batch.to_xyz(chained_mean(self.regressor, batch))  # (n, 21, 3) mm
         out = []
         for b, frame in enumerate(frames):
             fit = fit_labels(estimates[b][None], BIGHAND_JOINTS, skeleton=HandShape.default(),

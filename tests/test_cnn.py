@@ -7,6 +7,7 @@ from hypothesis import strategies as st
 from handsearch.data.synthetic import SyntheticConfig, generate_frames
 from handsearch.hand import LAYERS
 from handsearch.regressors import Context, CropBatch
+from handsearch.regressors.base import chained_mean
 from handsearch.regressors.cnn import PATCH, SCALES, HierCNN, HolisticCNN
 from handsearch.regressors.patch_sampler import sample_rotated_patches
 from handsearch.regressors.training import TrainConfig, train_cnn
@@ -17,6 +18,7 @@ from handsearch.regressors.transforms import (
     to_patch,
 )
 from handsearch.regressors.zoo import load_regressor, make_regressor
+from handsearch.search.hso import HSO
 
 torch.set_num_threads(2)
 
@@ -131,3 +133,29 @@ def test_bad_model_files(crops, tmp_path):
         make_regressor("svm")
     with pytest.raises(FileNotFoundError, match="check the path"):
         load_regressor("cnn", tmp_path / "absent.pt")
+
+
+def test_the_chained_mean_conditions_each_layer_on_the_earlier_means(crops):
+    torch.manual_seed(0)
+    model = HierCNN(width=4)
+    model.net_, model.std_ = model._build().eval(), np.full((21, 3), 0.05)
+    test = crops.subset(range(4))
+    pose = chained_mean(model, test)
+    np.testing.assert_array_equal(model.predict(test), pose)
+    noise = np.random.default_rng(0).normal(0, 0.5, pose.shape)
+    for layer in range(1, 4):
+        # the layer given the chain's earlier means; the later layers play no part
+        done = [j for ids in LAYERS[:layer] for j in ids]
+        fixed = noise.copy()
+        fixed[:, done] = pose[:, done]
+        mean = model.propose(test, Context(layer, fixed[:, None])).mean
+        np.testing.assert_array_equal(mean.reshape(4, -1, 3), pose[:, list(LAYERS[layer])])
+        # and not the truth: conditioning on other earlier joints changes the proposal
+        truth = model.propose(test, Context(layer, test.joints[:, None].astype(np.float64))).mean
+        assert not np.allclose(truth.reshape(4, -1, 3), pose[:, list(LAYERS[layer])])
+    # HSO's deterministic mode is the chained mean
+    frames = list(generate_frames(3, SyntheticConfig(view="third"), seed=9))
+    batch = CropBatch.from_frames(frames)
+    estimates = HSO(model, optimizer=None).estimate(frames, 0)
+    np.testing.assert_array_equal(np.stack([e.pose for e in estimates]),
+                                  batch.to_xyz(chained_mean(model, batch)))  # fmt: skip

@@ -10,6 +10,11 @@ Training is not part of the protocol: the forests learn with their own ``fit(bat
 the networks are trained by :func:`handsearch.regressors.training.train_cnn` and
 :func:`handsearch.regressors.mdn_training.train_mdn`, which import the models (a model
 module never imports its trainer).
+
+:func:`chained_mean` is the regressor's deterministic estimate — layer by layer the
+proposal's mean, each layer conditioned on the means of the earlier ones — that
+``Regressor.predict``, ``HSO(regressor, optimizer=None)`` and the starting pose of
+``PoseRefine-v0`` share.
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ from handsearch.hand.skeleton import LAYERS, NUM_JOINTS
 from handsearch.regressors.inputs import CropBatch
 from handsearch.regressors.proposals import Proposal
 
-__all__ = ["Context", "Regressor", "check_model_header"]
+__all__ = ["Context", "Regressor", "chained_mean", "check_model_header"]
 
 
 def check_model_header(meta: object, where: str, fmt: str, version: int, kind: str) -> dict:
@@ -94,10 +99,19 @@ class Regressor(ABC):
         """Write the model to a file that loads without executing code."""
 
     def predict(self, batch: CropBatch) -> np.ndarray:
-        """Deterministic full poses ``(B, 21, 3)`` (crop uvd): each layer's mean in turn."""
-        n = len(batch)
-        pose = np.zeros((n, 1, NUM_JOINTS, 3))
-        for layer in range(4):
-            mean = self.propose(batch, Context(layer, pose)).mean
-            pose[:, :, list(LAYERS[layer])] = mean.reshape(n, 1, len(LAYERS[layer]), 3)
-        return pose[:, 0]
+        """Deterministic full poses ``(B, 21, 3)`` (crop uvd): :func:`chained_mean`."""
+        return chained_mean(self, batch)
+
+
+def chained_mean(regressor: Regressor, batch: CropBatch) -> np.ndarray:
+    """The deterministic hierarchical estimate ``(B, 21, 3)`` (crop uvd), one chain per frame.
+
+    Layer by layer, the mean of the proposal given the earlier layers fixed at the means
+    proposed for them (joints of later layers are zero while they are not yet proposed).
+    """
+    n = len(batch)
+    pose = np.zeros((n, 1, NUM_JOINTS, 3))
+    for layer in range(4):
+        mean = np.asarray(regressor.propose(batch, Context(layer, pose)).mean)
+        pose[:, :, list(LAYERS[layer])] = mean.reshape(n, 1, len(LAYERS[layer]), 3)
+    return pose[:, 0]

@@ -35,7 +35,7 @@ from handsearch.data.frame import Frame
 from handsearch.energy import GoldenEnergy, SilverEnergy
 from handsearch.hand.skeleton import LAYERS, NUM_JOINTS
 from handsearch.optimizers import BatchProblem, Optimizer, minimize_batch
-from handsearch.regressors.base import Context, Regressor
+from handsearch.regressors.base import Context, Regressor, chained_mean
 from handsearch.regressors.inputs import CropBatch
 from handsearch.search.bone_space import BoneSpace
 
@@ -128,14 +128,16 @@ class HSO:
         n, chains = len(frames), self.chains
         fixed = np.zeros((n, chains, NUM_JOINTS, 3))
         best_silver = np.full((n, chains, 4), np.nan)
-        for layer, ids in enumerate(LAYERS):
+        if self.deterministic:  # one chain: each layer's mean given the earlier means
+            t0 = time.perf_counter()
+            fixed[:, 0] = chained_mean(self.regressor, batch)
+            times["propose"] += time.perf_counter() - t0
+        for layer, ids in [] if self.deterministic else enumerate(LAYERS):
             t0 = time.perf_counter()
             proposal = self.regressor.propose(batch, Context(layer, fixed))
             times["propose"] += time.perf_counter() - t0
             t0 = time.perf_counter()
-            if self.deterministic:
-                x = proposal.mean
-            elif not self.silver:
+            if not self.silver:
                 x = proposal.sample(1, rng)[:, :, 0]
             else:
                 prior = self.space == "bones" and self.bone_samples == "prior"
