@@ -7,6 +7,7 @@ from hypothesis import strategies as st
 from handsearch.data.synthetic import SyntheticConfig, generate_frames
 from handsearch.hand import LAYERS
 from handsearch.regressors import Context, CropBatch
+from handsearch.regressors.base import chained_mean
 from handsearch.regressors.cnn import PATCH, SCALES, HierCNN, HolisticCNN
 from handsearch.regressors.patch_sampler import sample_rotated_patches
 from handsearch.regressors.training import TrainConfig, train_cnn
@@ -17,6 +18,7 @@ from handsearch.regressors.transforms import (
     to_patch,
 )
 from handsearch.regressors.zoo import load_regressor, make_regressor
+from handsearch.search.hso import HSO
 
 torch.set_num_threads(2)
 
@@ -88,22 +90,26 @@ def test_tiny_network_error_falls_and_proposals_have_the_right_shape(cls, crops)
 
 
 @pytest.mark.parametrize("name", ["cnn", "cnn-holistic"])
-def test_save_load_gives_identical_proposals(name, crops, tmp_path):
+def test_a_loaded_model_is_exactly_its_file(name, crops, tmp_path):
     model = make_regressor(name, width=4)
     train_cnn(model, crops.subset(range(12)), val=crops.subset(range(12, 16)),
               config=TrainConfig(epochs=1, batch_size=6), seed=1)  # fmt: skip
-    path = tmp_path / "m.pt"
-    model.save(path)
-    again = load_regressor(name, path)
+    model.save(tmp_path / "m.pt")
+    loaded = load_regressor(name, tmp_path / "m.pt")
+    loaded.save(tmp_path / "again.pt")
+    again = load_regressor(name, tmp_path / "again.pt")
     test = crops.subset(range(16, 24))
     fixed = np.repeat(test.joints[:, None].astype(np.float64), 2, axis=1)
     for layer in range(4):
         a, b = (
-            model.propose(test, Context(layer, fixed)),
+            loaded.propose(test, Context(layer, fixed)),
             again.propose(test, Context(layer, fixed)),
         )
         np.testing.assert_array_equal(a.mean, b.mean)
         np.testing.assert_array_equal(a.sample(4, 3), b.sample(4, 3))
+        # the model in hand keeps float32 weights: within float16 rounding of its file
+        live = model.propose(test, Context(layer, fixed))
+        np.testing.assert_allclose(live.mean, a.mean, atol=2e-3)
 
 
 def test_bad_model_files(crops, tmp_path):
@@ -127,3 +133,29 @@ def test_bad_model_files(crops, tmp_path):
         make_regressor("svm")
     with pytest.raises(FileNotFoundError, match="check the path"):
         load_regressor("cnn", tmp_path / "absent.pt")
+
+
+def test_the_chained_mean_conditions_each_layer_on_the_earlier_means(crops):
+    torch.manual_seed(0)
+    model = HierCNN(width=4)
+    model.net_, model.std_ = model._build().eval(), np.full((21, 3), 0.05)
+    test = crops.subset(range(4))
+    pose = chained_mean(model, test)
+    np.testing.assert_array_equal(model.predict(test), pose)
+    noise = np.random.default_rng(0).normal(0, 0.5, pose.shape)
+    for layer in range(1, 4):
+        # the layer given the chain's earlier means; the later layers play no part
+        done = [j for ids in LAYERS[:layer] for j in ids]
+        fixed = noise.copy()
+        fixed[:, done] = pose[:, done]
+        mean = model.propose(test, Context(layer, fixed[:, None])).mean
+        np.testing.assert_array_equal(mean.reshape(4, -1, 3), pose[:, list(LAYERS[layer])])
+        # and not the truth: conditioning on other earlier joints changes the proposal
+        truth = model.propose(test, Context(layer, test.joints[:, None].astype(np.float64))).mean
+        assert not np.allclose(truth.reshape(4, -1, 3), pose[:, list(LAYERS[layer])])
+    # HSO's deterministic mode is the chained mean
+    frames = list(generate_frames(3, SyntheticConfig(view="third"), seed=9))
+    batch = CropBatch.from_frames(frames)
+    estimates = HSO(model, optimizer=None).estimate(frames, 0)
+    np.testing.assert_array_equal(np.stack([e.pose for e in estimates]),
+                                  batch.to_xyz(chained_mean(model, batch)))  # fmt: skip
