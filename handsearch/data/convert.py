@@ -16,12 +16,12 @@ from collections.abc import Callable, Sequence
 from typing import Any
 
 from handsearch.data.frame import Frame
-from handsearch.data.shards import ShardDataset, write_resumable
+from handsearch.data.shards import CONVERT_RECIPE, ShardDataset, write_resumable
 from handsearch.data.sources import open_source, parse_spec
 
 __all__ = ["RECIPE_FILE", "convert"]
 
-RECIPE_FILE = "convert.json"
+RECIPE_FILE = CONVERT_RECIPE
 
 
 def _describe(spec: str) -> str:

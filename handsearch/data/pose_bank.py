@@ -41,6 +41,7 @@ from handsearch.hand.alignment import kabsch
 from handsearch.hand.kinematics import forward_kinematics, joint_limits, sample_articulations
 from handsearch.hand.shape import HandShape
 from handsearch.hand.skeleton import FINGERS, NUM_JOINTS, PALM
+from handsearch.safe_load import load_npz
 
 __all__ = [
     "BUNDLED_BANK",
@@ -397,11 +398,7 @@ class PoseBank:
         path = Path(path)
         if not path.is_file():
             raise BankError(f"{path}: pose bank not found")
-        try:
-            with np.load(path, allow_pickle=False) as npz:
-                arrays = {key: npz[key] for key in npz.files}
-        except (OSError, ValueError, EOFError) as exc:
-            raise BankError(f"{path}: not a readable .npz pose bank ({exc})") from exc
+        arrays = load_npz(path, ".npz pose bank", error=BankError)  # headers checked first
         _validate_bank(str(path), arrays)
         meta: dict[str, Any] = {}
         if "meta" in arrays:

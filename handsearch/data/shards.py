@@ -20,8 +20,7 @@ import io
 import json
 import os
 import tempfile
-import zipfile
-from collections.abc import Callable, Iterable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -31,9 +30,12 @@ from handsearch.camera import Camera
 from handsearch.data.frame import Frame
 from handsearch.hand.shape import SHAPE_VECTOR_SIZE, HandShape
 from handsearch.hand.skeleton import NUM_JOINTS
+from handsearch.safe_load import ArrayHeader, load_npz
 
 __all__ = [
+    "CONVERT_RECIPE",
     "DATASET_FILE",
+    "SYNTH_RECIPE",
     "ShardDataset",
     "ShardError",
     "atomic_write_bytes",
@@ -46,6 +48,13 @@ __all__ = [
 DATASET_FILE = "dataset.json"
 FORMAT_NAME = "handsearch-shards"
 FORMAT_VERSION = 1
+#: The recipe files of the resumable writers, and the command that resumes each.
+SYNTH_RECIPE = "synth.json"
+CONVERT_RECIPE = "convert.json"
+_RECIPES = {
+    SYNTH_RECIPE: ("synthetic data set", "handsearch data synth"),
+    CONVERT_RECIPE: ("converted data set", "handsearch data convert"),
+}
 
 
 class ShardError(ValueError):
@@ -117,64 +126,101 @@ def write_shard(path: str | os.PathLike[str], frames: Sequence[Frame]) -> None:
     atomic_write_bytes(path, buffer.getvalue())
 
 
-def _load_arrays(path: Path) -> dict[str, np.ndarray]:
-    if not path.is_file():
-        raise ShardError(f"{path}: shard file not found")
-    try:
-        with np.load(path, allow_pickle=False) as npz:
-            return {key: npz[key] for key in npz.files}
-    except (zipfile.BadZipFile, OSError, EOFError, ValueError) as exc:
-        raise ShardError(f"{path}: not a readable .npz shard ({exc})") from exc
+def _check_layout(
+    path: Path,
+    headers: Mapping[str, ArrayHeader],
+    frames: int | None = None,
+    size: tuple[int, int] | None = None,
+) -> None:
+    """Refuse missing keys and wrong dtypes or shapes from the declared headers, before reading.
 
-
-def _validate(path: Path, arrays: dict[str, np.ndarray]) -> None:
-    missing = [k for k in _REQUIRED if k not in arrays]
+    ``frames`` and ``size`` (width, height) are what ``dataset.json`` says the shard
+    holds; a shard that declares more (or other) is refused without allocating it.
+    """
+    missing = [k for k in _REQUIRED if k not in headers]
     if missing:
         raise ShardError(f"{path}: missing key(s) {', '.join(missing)}; a shard needs {_REQUIRED}")
-    depth = arrays["depth"]
-    if depth.ndim != 3:
-        raise ShardError(f"{path}: key 'depth' must have shape (N, H, W), got {depth.shape}")
-    dims = {"N": depth.shape[0], "H": depth.shape[1], "W": depth.shape[2]}
-    for key, arr in arrays.items():
+    depth = headers["depth"].shape
+    if len(depth) != 3:
+        raise ShardError(f"{path}: key 'depth' must have shape (N, H, W), got {depth}")
+    dims = {"N": depth[0], "H": depth[1], "W": depth[2]}
+    if frames is not None and dims["N"] != frames:
+        raise ShardError(f"{path}: has {dims['N']} frames, {DATASET_FILE} says {frames}")
+    if size is not None and (dims["W"], dims["H"]) != size:
+        raise ShardError(
+            f"{path}: images are {dims['W']}x{dims['H']}, {DATASET_FILE} says {size[0]}x{size[1]}"
+        )
+    for key, header in headers.items():
         if key not in _SCHEMA:
             continue
         dtype, spec = _SCHEMA[key]
-        if arr.dtype != dtype:
-            raise ShardError(f"{path}: key {key!r} has dtype {arr.dtype}, expected {dtype}")
+        if header.dtype != dtype:
+            raise ShardError(f"{path}: key {key!r} has dtype {header.dtype}, expected {dtype}")
         expected = tuple(dims[s] if isinstance(s, str) else s for s in spec)
-        if arr.shape != expected:
-            raise ShardError(f"{path}: key {key!r} has shape {arr.shape}, expected {expected}")
-        if arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
+        if header.shape != expected:
+            raise ShardError(f"{path}: key {key!r} has shape {header.shape}, expected {expected}")
+    _check_alternatives_layout(path, headers, dims["N"])
+
+
+def _check_alternatives_layout(path: Path, headers: Mapping[str, ArrayHeader], n: int) -> None:
+    present = [k for k in _ALT_KEYS if k in headers]
+    if not present:
+        return
+    if len(present) == 1:
+        other = next(k for k in _ALT_KEYS if k not in headers)
+        raise ShardError(f"{path}: key {present[0]!r} needs key {other!r} too")
+    count, alt = headers["alt_count"], headers["alt_joints"]
+    if count.dtype != np.int32:
+        raise ShardError(f"{path}: key 'alt_count' has dtype {count.dtype}, expected int32")
+    if count.shape != (n,):
+        raise ShardError(f"{path}: key 'alt_count' has shape {count.shape}, expected ({n},)")
+    if alt.dtype != np.float32:
+        raise ShardError(f"{path}: key 'alt_joints' has dtype {alt.dtype}, expected float32")
+    if len(alt.shape) != 3 or alt.shape[1:] != (NUM_JOINTS, 3):
+        raise ShardError(
+            f"{path}: key 'alt_joints' has shape {alt.shape}, expected (M, {NUM_JOINTS}, 3)"
+        )
+
+
+def _load_arrays(
+    path: Path, frames: int | None = None, size: tuple[int, int] | None = None
+) -> dict[str, np.ndarray]:
+    if path.is_dir():
+        raise ShardError(f"{path}: is a directory, expected a shard file")
+    if not path.is_file():
+        raise ShardError(f"{path}: shard file not found")
+    return load_npz(
+        path, ".npz shard", error=ShardError,
+        check=lambda headers: _check_layout(path, headers, frames, size),
+    )  # fmt: skip
+
+
+def _validate(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    """Check the values of arrays whose layout :func:`_check_layout` has passed."""
+    for key, arr in arrays.items():
+        if key in _SCHEMA and arr.dtype.kind == "f" and not np.all(np.isfinite(arr)):
             raise ShardError(f"{path}: key {key!r} contains NaN or inf")
+    depth = arrays["depth"]
+    n, h, w = depth.shape
     if np.any(depth < 0):
         raise ShardError(f"{path}: key 'depth' has negative values")
     parts = arrays["parts"]
     if parts.size and (parts.min() < -1 or parts.max() >= NUM_JOINTS):
         raise ShardError(f"{path}: key 'parts' has labels outside -1..{NUM_JOINTS - 1}")
     try:
-        Camera.from_array(arrays["camera"], dims["W"], dims["H"])
+        Camera.from_array(arrays["camera"], w, h)
     except ValueError as exc:
         raise ShardError(f"{path}: key 'camera' is not a valid camera: {exc}") from exc
-    _validate_alternatives(path, arrays, dims["N"])
+    _validate_alternatives(path, arrays, n)
 
 
 def _validate_alternatives(path: Path, arrays: dict[str, np.ndarray], n: int) -> None:
-    present = [k for k in _ALT_KEYS if k in arrays]
-    if not present:
+    if "alt_count" not in arrays:
         return
-    if len(present) == 1:
-        other = next(k for k in _ALT_KEYS if k not in arrays)
-        raise ShardError(f"{path}: key {present[0]!r} needs key {other!r} too")
     count, alt = arrays["alt_count"], arrays["alt_joints"]
-    if count.dtype != np.int32:
-        raise ShardError(f"{path}: key 'alt_count' has dtype {count.dtype}, expected int32")
-    if count.shape != (n,):
-        raise ShardError(f"{path}: key 'alt_count' has shape {count.shape}, expected ({n},)")
     if n and count.min() < -1:
         raise ShardError(f"{path}: key 'alt_count' has values below -1 (-1 = not computed)")
     total = int(np.maximum(count, 0).sum())
-    if alt.dtype != np.float32:
-        raise ShardError(f"{path}: key 'alt_joints' has dtype {alt.dtype}, expected float32")
     if alt.shape != (total, NUM_JOINTS, 3):
         raise ShardError(
             f"{path}: key 'alt_joints' has shape {alt.shape}, expected ({total}, {NUM_JOINTS}, 3) "
@@ -194,17 +240,26 @@ def _split_alternatives(arrays: dict[str, np.ndarray]) -> list[np.ndarray | None
     return [None if c < 0 else alt[e - c : e] for c, e in zip(count.tolist(), ends.tolist())]
 
 
-def read_shard(path: str | os.PathLike[str]) -> list[Frame]:
-    """The frames of one shard, after checking every key's dtype, shape and values."""
+def read_shard(
+    path: str | os.PathLike[str],
+    *,
+    frames: int | None = None,
+    size: tuple[int, int] | None = None,
+) -> list[Frame]:
+    """The frames of one shard, after checking every key's dtype, shape and values.
+
+    ``frames`` and ``size`` (width, height), when given, are what the shard must hold;
+    they are checked against the arrays' declared headers before anything is read.
+    """
     path = Path(path)
-    arrays = _load_arrays(path)
+    arrays = _load_arrays(path, frames, size)
     _validate(path, arrays)
     n, h, w = arrays["depth"].shape
     camera = Camera.from_array(arrays["camera"], w, h)
     alternatives = _split_alternatives(arrays)
-    frames = []
+    out = []
     for i in range(n):
-        frames.append(
+        out.append(
             Frame(
                 depth=arrays["depth"][i],
                 camera=camera,
@@ -217,7 +272,7 @@ def read_shard(path: str | os.PathLike[str]) -> list[Frame]:
                 alt_joints=alternatives[i],
             )
         )
-    return frames
+    return out
 
 
 def write_dataset_index(
@@ -241,6 +296,61 @@ def write_dataset_index(
     atomic_write_bytes(Path(directory) / DATASET_FILE, data)
 
 
+def _no_index(directory: Path) -> str:
+    """Why ``directory`` has no index: an interrupted writer (and how to resume it), or nothing."""
+    for recipe, (what, command) in _RECIPES.items():
+        if (directory / recipe).is_file():
+            written = len(list(directory.glob("shard-*.npz")))
+            return (
+                f"{directory}: no {DATASET_FILE}: an interrupted {what} ({recipe}, {written} "
+                f"shard(s) written); '{command}' with the same options and --out {directory} "
+                f"resumes it"
+            )
+    return (
+        f"{directory}: no {DATASET_FILE}; not a handsearch shard directory "
+        f"(make one with 'handsearch data synth')"
+    )
+
+
+def _plain_name(name: object) -> bool:
+    """Whether a shard entry is a plain file name inside the directory (no path, no '..')."""
+    return (
+        isinstance(name, str)
+        and name not in ("", ".", "..")
+        and "/" not in name
+        and "\\" not in name
+        and "\0" not in name
+    )
+
+
+def _parse_shards(index_path: Path, entries: object) -> list[tuple[str, int]]:
+    """The ``(file, frames)`` entries of an index, each a plain name with a count >= 0."""
+    if not isinstance(entries, list):
+        raise ShardError(
+            f"{index_path}: field 'shards' must be a list, got {type(entries).__name__}"
+        )
+    shards: list[tuple[str, int]] = []
+    for k, entry in enumerate(entries):
+        if not isinstance(entry, dict) or "file" not in entry or "frames" not in entry:
+            raise ShardError(
+                f"{index_path}: shards[{k}] must be an object with 'file' and 'frames'"
+            )
+        name, count = entry["file"], entry["frames"]
+        if not _plain_name(name):
+            raise ShardError(
+                f"{index_path}: shards[{k}] file {name!r} must be a plain file name inside "
+                f"the directory (no path, no '..')"
+            )
+        if isinstance(count, bool) or not isinstance(count, int) or count < 0:
+            raise ShardError(
+                f"{index_path}: shards[{k}] ({name}) frames must be an integer >= 0, got {count!r}"
+            )
+        if any(name == other for other, _ in shards):
+            raise ShardError(f"{index_path}: shards[{k}] lists {name} a second time")
+        shards.append((name, count))
+    return shards
+
+
 class ShardDataset:
     """A directory of shards read lazily: ``len``, indexing and iteration give `Frame`s."""
 
@@ -250,10 +360,7 @@ class ShardDataset:
         if not self.directory.is_dir():
             raise ShardError(f"{self.directory}: not a directory")
         if not index_path.is_file():
-            raise ShardError(
-                f"{self.directory}: no {DATASET_FILE}; not a handsearch shard directory "
-                f"(make one with 'handsearch data synth')"
-            )
+            raise ShardError(_no_index(self.directory))
         try:
             index = json.loads(index_path.read_text())
         except (json.JSONDecodeError, UnicodeDecodeError) as exc:
@@ -265,12 +372,17 @@ class ShardDataset:
                 f"{index_path}: format version {index.get('version')!r}, "
                 f"this handsearch reads version {FORMAT_VERSION}"
             )
+        if "shards" not in index:
+            raise ShardError(f"{index_path}: malformed index (no field 'shards')")
+        self._shards = _parse_shards(index_path, index["shards"])
         try:
-            self._shards = [(str(s["file"]), int(s["frames"])) for s in index["shards"]]
             self.camera = Camera.from_array(index["camera"], index["width"], index["height"])
         except (KeyError, TypeError, ValueError) as exc:
             raise ShardError(f"{index_path}: malformed index ({exc})") from exc
-        self.info: dict[str, Any] = dict(index.get("info", {}))
+        info = index.get("info", {})
+        if not isinstance(info, dict):
+            raise ShardError(f"{index_path}: field 'info' must be an object")
+        self.info: dict[str, Any] = dict(info)
         self._starts = np.cumsum([0] + [n for _, n in self._shards])
         self._cache: tuple[int, list[Frame]] | None = None
 
@@ -280,12 +392,12 @@ class ShardDataset:
     def _shard(self, k: int) -> list[Frame]:
         if self._cache is None or self._cache[0] != k:
             name, count = self._shards[k]
-            frames = read_shard(self.directory / name)
-            if len(frames) != count:
-                raise ShardError(
-                    f"{self.directory / name}: has {len(frames)} frames, "
-                    f"{DATASET_FILE} says {count}"
-                )
+            # the count and image size are checked against the headers before reading
+            frames = read_shard(
+                self.directory / name,
+                frames=count,
+                size=(self.camera.width, self.camera.height),
+            )
             self._cache = (k, frames)
         return self._cache[1]
 
@@ -302,6 +414,49 @@ class ShardDataset:
     def __iter__(self) -> Iterator[Frame]:
         for k in range(len(self._shards)):
             yield from self._shard(k)
+
+
+def _describe_index(directory: Path) -> str:
+    """A few words on the data set indexed in ``directory`` (for refusals)."""
+    try:
+        index = json.loads((directory / DATASET_FILE).read_text())
+        info = index.get("info") or {}
+        where = info.get("converted_from") or info.get("generator") or info.get("dataset")
+        return f"{int(index['frames'])} frames" + (f" of {where}" if where else "")
+    except (OSError, ValueError, TypeError, KeyError, AttributeError):
+        return "unreadable"
+
+
+def _refuse_other_dataset(out: Path, recipe_file: str) -> None:
+    """Refuse to write into ``out`` when it holds another data set than this writer's own.
+
+    A directory with this writer's recipe file is its own (the recipe is compared
+    next, so only the same settings resume). Any other writer's recipe, an index or
+    shard files without the recipe belong to another data set, which writing would
+    overwrite in part and orphan in part.
+    """
+    if not out.exists():
+        return
+    if not out.is_dir():
+        raise ShardError(f"{out}: exists and is not a directory; choose another --out")
+    for other, (what, _) in _RECIPES.items():
+        if other != recipe_file and (out / other).exists():
+            raise ShardError(
+                f"{out}: holds a {what} ({other}); choose another --out or delete the directory"
+            )
+    if (out / recipe_file).is_file():
+        return
+    if (out / DATASET_FILE).exists():
+        raise ShardError(
+            f"{out}: holds another data set ({DATASET_FILE}: {_describe_index(out)}); "
+            f"choose another --out or delete the directory"
+        )
+    shards = sorted(p.name for p in out.glob("shard-*.npz"))
+    if shards:
+        raise ShardError(
+            f"{out}: holds shard files of another data set ({shards[0]}, {len(shards)} in all) "
+            f"but no {recipe_file}; choose another --out or delete the directory"
+        )
 
 
 def write_resumable(
@@ -327,6 +482,7 @@ def write_resumable(
     if shard_size < 1:
         raise ValueError(f"shard size must be >= 1, got {shard_size}")
     out = Path(out_dir)
+    _refuse_other_dataset(out, recipe_file)
     out.mkdir(parents=True, exist_ok=True)
     recipe = json.loads(json.dumps(recipe))  # as it reads back from the file
     recipe_path = out / recipe_file
@@ -348,8 +504,8 @@ def write_resumable(
         name = f"shard-{k:05d}.npz"
         path = out / name
         if path.is_file():
-            try:
-                if len(read_shard(path)) == count:
+            try:  # a shard of another count or image size fails on its headers, unread
+                if len(read_shard(path, frames=count, size=(camera.width, camera.height))) == count:
                     shards.append((name, count))
                     if progress:
                         progress(count)

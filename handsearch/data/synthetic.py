@@ -36,7 +36,7 @@ from scipy.spatial.transform import Rotation
 
 from handsearch.camera import Camera
 from handsearch.data.frame import Frame
-from handsearch.data.shards import ShardDataset, write_resumable
+from handsearch.data.shards import SYNTH_RECIPE, ShardDataset, write_resumable
 from handsearch.hand.kinematics import forward_kinematics, sample_articulations
 from handsearch.hand.shape import HandShape
 from handsearch.hand.spheres import build_spheres
@@ -58,7 +58,7 @@ __all__ = [
 
 VIEWS: tuple[str, ...] = ("third", "ego", "full")
 _CUBE_MM = 250.0
-_RECIPE_FILE = "synth.json"
+_RECIPE_FILE = SYNTH_RECIPE
 
 
 @dataclass(frozen=True)
