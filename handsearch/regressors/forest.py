@@ -27,6 +27,7 @@ from handsearch.hand.skeleton import FINGERS, LAYERS, NUM_JOINTS
 from handsearch.regressors.base import Context, Regressor, check_model_header
 from handsearch.regressors.inputs import CropBatch, in_plane_angle, rotation_2d
 from handsearch.regressors.proposals import Empirical, Independent, Proposal
+from handsearch.safe_load import load_npz
 
 __all__ = ["Forest", "HierForest", "HolisticForest", "depth_features"]
 
@@ -116,6 +117,16 @@ def _gather_leaves(leaves, leaf_start, leaf_count, sample_ids, targets, samples,
 
 
 # --- one forest as arrays -------------------------------------------------------------
+#: field -> (dtype kind, stored dtype, dimensions) of the arrays of one forest
+_FOREST_LAYOUT = {
+    "left": ("i", np.int32, 1), "right": ("i", np.int32, 1), "feature": ("i", np.int32, 1),
+    "threshold": ("f", np.float64, 1), "roots": ("i", np.int64, 1),
+    "leaf_start": ("i", np.int64, 1), "leaf_count": ("i", np.int64, 1),
+    "sample_ids": ("i", np.int32, 1), "targets": ("f", np.float32, 2),
+    "offsets": ("f", np.float64, 3),
+}  # fmt: skip
+
+
 @dataclass
 class Forest:
     """One forest as arrays: node tables of all trees, leaf sample lists and targets."""
@@ -217,27 +228,83 @@ class Forest:
 
     @classmethod
     def from_arrays(cls, arrays: dict[str, np.ndarray], prefix: str, where: str) -> Forest:
-        """Rebuild a forest from ``arrays``, checking that every table is present and sized."""
-        try:
-            parts = {k: arrays[f"{prefix}/{k}"] for k in cls.FIELDS}
-        except KeyError as exc:
-            raise ValueError(f"{where}: forest file lacks array {exc.args[0]!r}") from None
+        """Rebuild a forest from ``arrays``, checking every table before the kernels see it.
+
+        Each array must be there with numbers of the right kind (integers or floats,
+        converted to the kernels' dtypes), the right shape and finite values; every
+        index (children, features, roots, leaf sample ranges, sample ids) must point
+        inside its array, and children after their parent, so that traversal ends.
+        """
+        parts = {}
+        for k, (kind, dtype, ndim) in _FOREST_LAYOUT.items():
+            name = f"{prefix}/{k}"
+            if name not in arrays:
+                raise ValueError(f"{where}: forest file lacks array {name!r}")
+            arr = arrays[name]
+            ok = arr.dtype.kind in ("iu" if kind == "i" else "f")
+            if not ok or arr.ndim != ndim:
+                what = "integers" if kind == "i" else "floats"
+                raise ValueError(
+                    f"{where}: array {name} must hold {what} in {ndim} dimension(s), "
+                    f"got {arr.dtype} of shape {arr.shape}"
+                )
+            if kind == "f" and not np.all(np.isfinite(arr)):
+                raise ValueError(f"{where}: array {name} contains NaN or inf")
+            if kind == "i" and arr.size and (arr.min() < -1 or arr.max() >= np.iinfo(dtype).max):
+                raise ValueError(f"{where}: array {name} has out-of-range values")
+            parts[k] = np.ascontiguousarray(arr, dtype=dtype)
         nodes = parts["left"].shape[0]
         for k in ("right", "feature", "threshold", "leaf_start", "leaf_count"):
             if parts[k].shape != (nodes,):
-                raise ValueError(f"{where}: array {prefix}/{k} has shape {parts[k].shape}")
-        if parts["targets"].ndim != 2 or parts["offsets"].shape[1:] != (2, 2):
-            raise ValueError(f"{where}: forest {prefix} has malformed targets or offsets")
-        forest = cls(**parts)
-        inner = forest.left >= 0
-        if (
-            np.any(forest.left[inner] >= nodes) or np.any(forest.right[inner] >= nodes)
-            or np.any(forest.feature[inner] >= len(forest.offsets))
-            or np.any(forest.sample_ids >= len(forest.targets))
-            or np.any(forest.roots >= nodes)
-        ):  # fmt: skip
-            raise ValueError(f"{where}: forest {prefix} has out-of-range node or sample indices")
-        return forest
+                raise ValueError(
+                    f"{where}: array {prefix}/{k} has shape {parts[k].shape}, expected ({nodes},)"
+                )
+        if parts["offsets"].shape[1:] != (2, 2):
+            raise ValueError(
+                f"{where}: array {prefix}/offsets has shape {parts['offsets'].shape}, "
+                f"expected (F, 2, 2)"
+            )
+        if nodes == 0 or parts["roots"].shape[0] == 0:
+            raise ValueError(f"{where}: forest {prefix} has no trees")
+        cls._check_indices(parts, prefix, where)
+        return cls(**parts)
+
+    @staticmethod
+    def _check_indices(parts: dict[str, np.ndarray], prefix: str, where: str) -> None:
+        """Refuse any index that would read outside its array or make traversal loop."""
+        nodes = parts["left"].shape[0]
+        ids = np.arange(nodes)
+        inner = parts["left"] >= 0
+        leaf = ~inner
+        start, count = parts["leaf_start"][leaf], parts["leaf_count"][leaf]
+        total = parts["sample_ids"].shape[0]
+        checks = {
+            "left": np.any(parts["left"][inner] <= ids[inner])
+            | np.any(parts["left"][inner] >= nodes),
+            "right": np.any(parts["right"][inner] <= ids[inner])
+            | np.any(parts["right"][inner] >= nodes),
+            "feature": np.any(parts["feature"][inner] < 0)
+            | np.any(parts["feature"][inner] >= len(parts["offsets"])),
+            "roots": np.any(parts["roots"] < 0) | np.any(parts["roots"] >= nodes),
+            "leaf_start": np.any(start < 0) | np.any(start >= total),
+            "leaf_count": np.any(count < 1) | np.any(start + count > total),
+            "sample_ids": np.any(parts["sample_ids"] < 0)
+            | np.any(parts["sample_ids"] >= len(parts["targets"])),
+        }
+        meaning = {
+            "left": f"children must come after their node and lie in 0..{nodes - 1}",
+            "right": f"children must come after their node and lie in 0..{nodes - 1}",
+            "feature": f"features must lie in 0..{len(parts['offsets']) - 1}",
+            "roots": f"roots must lie in 0..{nodes - 1}",
+            "leaf_start": f"leaves must start in the {total} sample ids",
+            "leaf_count": f"every leaf holds at least one sample, within the {total} sample ids",
+            "sample_ids": f"sample ids must lie in 0..{len(parts['targets']) - 1}",
+        }
+        for k, bad in checks.items():
+            if bad:
+                raise ValueError(
+                    f"{where}: array {prefix}/{k} has out-of-range indices ({meaning[k]})"
+                )
 
 
 def _random_offsets(rng: np.random.Generator, count: int, radius: float) -> np.ndarray:
@@ -300,11 +367,7 @@ class _ForestRegressor(Regressor):
     def load(cls, path: str | Path) -> _ForestRegressor:
         """Load a forest file written by :meth:`save` (no unpickling)."""
         path = Path(path)
-        try:
-            with np.load(path, allow_pickle=False) as npz:
-                arrays = {k: npz[k] for k in npz.files}
-        except (OSError, ValueError, EOFError) as exc:
-            raise ValueError(f"{path}: not a readable forest file ({exc})") from exc
+        arrays = load_npz(path, "forest file")  # headers checked against the archive first
         if "meta" not in arrays:
             raise ValueError(f"{path}: not a handsearch forest file (no 'meta')")
         try:
@@ -312,14 +375,41 @@ class _ForestRegressor(Regressor):
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise ValueError(f"{path}: corrupt forest metadata ({exc})") from exc
         check_model_header(meta, str(path), FORMAT, VERSION, cls.kind)
-        model = cls(**meta["options"])
+        model = cls(**cls._checked_options(meta.get("options"), str(path)))
         prefixes = sorted({k.split("/")[0] for k in arrays})
         model.forests_ = {p: Forest.from_arrays(arrays, p, str(path)) for p in prefixes}
         model._validate_loaded(str(path))
         return model
 
+    @classmethod
+    def _checked_options(cls, options: object, where: str) -> dict:
+        """The options of a file's metadata, each a known option of this regressor."""
+        if not isinstance(options, dict):
+            raise ValueError(f"{where}: forest metadata 'options' must be an object")
+        known = cls().get_params()
+        unknown = [k for k in options if k not in known]
+        if unknown:
+            raise ValueError(
+                f"{where}: unknown {cls.kind} option {unknown[0]!r} in the metadata; "
+                f"known options: {', '.join(known)}"
+            )
+        for key, value in options.items():
+            default = known[key]
+            kind = bool if isinstance(default, bool) else (int, float)
+            if (type(value) is bool and kind is not bool) or not isinstance(value, kind):
+                what = "true or false" if kind is bool else "a number"
+                raise ValueError(f"{where}: forest option {key!r} is {value!r}, not {what}")
+        return options
+
     def _validate_loaded(self, where: str) -> None:
         """Check that every forest the regressor needs is there."""
+
+    def _check_targets(self, where: str, sizes: dict[str, int]) -> None:
+        """Each forest's targets have the number of columns its proposals read."""
+        for key, size in sizes.items():
+            got = self.forests_[key].targets.shape[1]
+            if got != size:
+                raise ValueError(f"{where}: array {key}/targets has {got} columns, expected {size}")
 
 
 class HolisticForest(_ForestRegressor):
@@ -344,6 +434,7 @@ class HolisticForest(_ForestRegressor):
     def _validate_loaded(self, where: str) -> None:
         if set(self.forests_) != {"all"}:
             raise ValueError(f"{where}: a holistic forest file must hold exactly the forest 'all'")
+        self._check_targets(where, {"all": NUM_JOINTS * 3})
 
     def propose(self, batch: CropBatch, context: Context) -> Proposal:
         self._check_fitted()
@@ -383,6 +474,7 @@ class HierForest(_ForestRegressor):
         expected = {"palm"} | {f"L{layer}F{f}" for layer in (1, 2, 3) for f in range(5)}
         if set(self.forests_) != expected:
             raise ValueError(f"{where}: a hierarchical forest file must hold {sorted(expected)}")
+        self._check_targets(where, {k: 3 * len(LAYERS[0]) if k == "palm" else 3 for k in expected})
 
     def fit(self, batch: CropBatch, rng: np.random.Generator | int | None = None) -> HierForest:
         if batch.joints is None:
