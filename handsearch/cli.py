@@ -280,8 +280,9 @@ def _cmd_eval(args: argparse.Namespace) -> int:
             f"handsearch eval: {len(args.pred)} prediction files but {len(names)} --names"
         )
     result, curves = evaluate_files(args.dataset, args.gt, args.pred, names)
+    text = json.dumps(result, indent=2, allow_nan=False)  # refuses NaN/inf: not JSON
     if args.json:
-        print(json.dumps(result, indent=2))
+        print(text)
     else:
         width = max(11, *(len(n) for n in names))
         layers = list(result["predictions"][0]["per_layer_mm"])
@@ -307,7 +308,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
         from handsearch.report.frames import save_figure
 
         out = Path(args.out)
-        atomic_write_bytes(out / "metrics.json", (json.dumps(result, indent=2) + "\n").encode())
+        atomic_write_bytes(out / "metrics.json", (text + "\n").encode())
         title = f"{args.dataset.upper()}: {result['frames']} frames, {result['joints']} joints"
         save_figure(plot_success_curves(curves, title=title), out / "success.png")
         print(f"wrote {out / 'metrics.json'} and {out / 'success.png'}")

@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from handsearch.camera import Camera
-from handsearch.data.datasets import EVAL_JOINT_MAPS, JointMap, parse_label_lines
+from handsearch.data.datasets import EVAL_JOINT_MAPS, DatasetError, JointMap, parse_label_lines
 from handsearch.data.shards import atomic_write_bytes
 from handsearch.hand.skeleton import NUM_JOINTS
 
@@ -87,9 +87,21 @@ def format_for(dataset: str) -> PublishedFormat:
     return FORMATS[key]
 
 
-def read_uvd(path: str | os.PathLike[str], joints: int) -> np.ndarray:
-    """A prediction or label file as ``(N, joints, 3)`` uvd; bad lines name the file and line."""
+def read_uvd(path: str | os.PathLike[str], joints: int, *, what: str = "label file") -> np.ndarray:
+    """A prediction or label file as ``(N, joints, 3)`` uvd; bad lines name the file and line.
+
+    A directory, a missing file or a file without a frame is refused naming the file
+    and saying what is expected (``what``: ``label file``, ``prediction file``).
+    """
+    path = Path(path)
+    expected = f"one line per frame of {joints} joints × u v d"
+    if path.is_dir():
+        raise DatasetError(f"{path}: is a directory; expected a {what} ({expected})")
+    if not path.exists():
+        raise DatasetError(f"{path}: {what} not found")
     _, uvd = parse_label_lines(path, joints, names=False)
+    if len(uvd) == 0:
+        raise DatasetError(f"{path}: {what} holds no frame; expected {expected}")
     return uvd
 
 
