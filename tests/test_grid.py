@@ -57,7 +57,8 @@ def test_grid_writes_table_report_and_figures_and_resumes(tmp_path):
     # a second run keeps every finished cell; a corrupt cell runs again
     (tmp_path / "cells" / "HS_FO_N.json").write_text("{ truncated")
     seen.clear()
-    again = run_grid(cells, "synthetic:third", 5, tmp_path, on_cell=lambda r, k: seen.append(k))
+    with pytest.warns(RuntimeWarning, match=r"HS_FO_N\.json: corrupt grid cell"):
+        again = run_grid(cells, "synthetic:third", 5, tmp_path, on_cell=lambda r, k: seen.append(k))
     assert seen == [True, False] + [True] * (len(cells) - 2)
     np.testing.assert_array_equal(again[1].errors, results[1].errors)  # seeded per batch
     # another frame count is another experiment: nothing is kept

@@ -19,6 +19,7 @@ import io
 import json
 import os
 import time
+import warnings
 from collections.abc import Callable, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
@@ -29,6 +30,7 @@ from typing import Any
 import numpy as np
 
 from handsearch.data.shards import atomic_write_bytes
+from handsearch.safe_load import load_npz
 from handsearch.search.variants import VARIANTS, build
 
 __all__ = [
@@ -139,15 +141,44 @@ def _config(cell: Cell, data: str, frames: int, seed: int) -> dict[str, Any]:
 
 
 def load_cell(directory: str | Path, cell: Cell, config: dict[str, Any]) -> GridResult | None:
-    """A finished cell from ``directory/cells`` if it was run with this configuration."""
+    """A finished cell from ``directory/cells`` if it was run with this configuration.
+
+    None when the cell has not finished (no JSON: it is written last) or was run with
+    another configuration; a corrupt cell (truncated arrays, JSON that is not a cell's
+    metrics) also gives None, with a warning naming the file, so that it runs again.
+    """
     base = Path(directory) / "cells" / cell.key
+    meta_path, arrays_path = base.with_suffix(".json"), base.with_suffix(".npz")
+    if not meta_path.exists():
+        return None
+    bad = meta_path
     try:
-        metrics = json.loads(base.with_suffix(".json").read_text())
-        with np.load(base.with_suffix(".npz"), allow_pickle=False) as arrays:
-            errors, seconds = arrays["errors"], arrays["seconds"]
-    except (OSError, ValueError, KeyError):
-        return None  # missing, partial or corrupt: run it again
-    if metrics.get("config") != config or errors.shape != (config["frames"], 21):
+        metrics = json.loads(meta_path.read_text())
+        if not isinstance(metrics, dict):
+            raise ValueError(f"holds a JSON {type(metrics).__name__}, not a cell's metrics")
+        if metrics.get("config") != config:
+            return None  # another experiment: run it again
+        bad = arrays_path
+        arrays = load_npz(arrays_path, "grid cell file")
+        missing = [k for k in ("errors", "seconds") if k not in arrays]
+        if missing:
+            raise ValueError(f"lacks array {missing[0]!r}")
+        errors, seconds = arrays["errors"], arrays["seconds"]
+        frames = config["frames"]
+        if errors.shape != (frames, 21) or seconds.shape != (frames,):
+            raise ValueError(
+                f"arrays of shape {errors.shape} and {seconds.shape}, expected ({frames}, 21) "
+                f"and ({frames},)"
+            )
+        if errors.dtype.kind != "f" or seconds.dtype.kind != "f":
+            raise ValueError(f"arrays of dtype {errors.dtype} and {seconds.dtype}, not floats")
+    except (OSError, ValueError) as exc:
+        reason = str(exc).removeprefix(f"{bad}: ")
+        warnings.warn(
+            f"{bad}: corrupt grid cell ({reason}); running cell {cell.key} again",
+            RuntimeWarning,
+            stacklevel=2,
+        )
         return None
     return GridResult(cell, metrics, errors, seconds)
 
