@@ -13,8 +13,10 @@ packages add optimizers through the entry-point group ``handsearch.optimizers``:
     sa = "handsearch_sa:SimulatedAnnealing"
 
 Entry points are loaded lazily, on the first :func:`available`, :func:`make` or
-:func:`describe`; one that fails to load gives a warning naming its distribution and
-is skipped, so a broken plugin never breaks the library. :func:`refresh` forgets them
+:func:`describe`; one that fails to load (any exception at import, ``SystemExit``
+included; only ``KeyboardInterrupt`` passes) gives a warning naming the entry point,
+its distribution and the exception, is skipped and is listed by :func:`broken`, so a
+broken plugin never breaks the library. :func:`refresh` forgets them
 and looks again (after installing a plugin into a running process, or in tests).
 
 Names with a colon are *families*: ``nevergrad:<Name>`` builds any Nevergrad
@@ -36,6 +38,7 @@ __all__ = [
     "ENTRY_POINT_GROUP",
     "OptimizerInfo",
     "available",
+    "broken",
     "describe",
     "make",
     "refresh",
@@ -74,6 +77,7 @@ class _Family:
 
 
 _entries: dict[str, OptimizerInfo] = {}
+_broken: dict[str, str] = {}  # entry points that failed to load: name -> why
 _families: dict[str, _Family] = {}
 _discovered = False
 _loading: str | None = None  # origin of registrations made while an entry point loads
@@ -162,6 +166,7 @@ def refresh() -> None:
     global _discovered
     for name in [n for n, e in _entries.items() if e.origin.startswith("entry point")]:
         del _entries[name]
+    _broken.clear()
     _discovered = False
 
 
@@ -197,15 +202,25 @@ def _discover() -> None:
                 raise ValueError(f"the name is already registered ({old.origin})")
             _entries.pop(ep.name, None)
             register(ep.name, **(old.defaults if old else {}))(obj)
-        except Exception as exc:  # a broken plugin must not break the library
+        except KeyboardInterrupt:
+            raise
+        except BaseException as exc:  # SystemExit at import too: skip the plugin, name it
+            reason = f"{type(exc).__name__}: {exc}" if str(exc) else type(exc).__name__
+            _broken[ep.name] = f"{ep.value} of distribution {dist!r}: {reason}"
             warnings.warn(
                 f"handsearch.optimizers: entry point {ep.name!r} = {ep.value!r} of distribution "
-                f"{dist!r} failed to load and is skipped: {type(exc).__name__}: {exc}",
+                f"{dist!r} failed to load and is skipped: {reason}",
                 RuntimeWarning,
                 stacklevel=3,
             )
         finally:
             _loading = None
+
+
+def broken() -> dict[str, str]:
+    """Entry points that failed to load and were skipped: name -> what and why (one line)."""
+    _discover()
+    return dict(_broken)
 
 
 def available() -> list[str]:
