@@ -14,7 +14,9 @@ from typing import Any
 import numpy as np
 
 __all__ = [
+    "MAX_BUDGET",
     "all_finite",
+    "as_energies",
     "as_generator",
     "callable_name",
     "check_budget",
@@ -26,32 +28,78 @@ __all__ = [
 ]
 
 
-def as_generator(rng: Any, *, owner: str = "rng") -> np.random.Generator:
-    """A ``numpy.random.Generator`` from a Generator, an int seed or a SeedSequence.
+#: The most energy evaluations a budget may ask for (the loop counts them in int64).
+MAX_BUDGET = 10**18
+
+
+def _short(value: Any) -> str:
+    """``repr(value)``, cut to a readable length for an error message."""
+    text = repr(value)
+    return text if len(text) <= 60 else text[:57] + "..."
+
+
+def as_generator(rng: Any, *, owner: str = "") -> np.random.Generator:
+    """A ``numpy.random.Generator`` from a Generator, an int seed >= 0 or a SeedSequence.
 
     ``None`` is refused on purpose: the project's convention is that every stochastic
     function is seeded explicitly, so that the same seed gives the same result.
+    ``owner`` prefixes the message (``"pso: "``).
     """
     if isinstance(rng, np.random.Generator):
         return rng
-    if isinstance(rng, (numbers.Integral, np.random.SeedSequence)) and not isinstance(rng, bool):
+    if isinstance(rng, np.random.SeedSequence):
         return np.random.default_rng(rng)
+    if isinstance(rng, numbers.Integral) and not isinstance(rng, bool):
+        if rng < 0:
+            raise ValueError(f"{owner}rng must be a seed >= 0, got rng={int(rng)}")
+        return np.random.default_rng(int(rng))
     raise TypeError(
-        f"{owner} must be a numpy.random.Generator, an int seed or a numpy.random.SeedSequence, "
-        f"got {type(rng).__name__}"
+        f"{owner}rng must be a numpy.random.Generator, an int seed or a "
+        f"numpy.random.SeedSequence, got rng={_short(rng)} ({type(rng).__name__})"
     )
 
 
 def check_budget(budget: Any) -> int:
-    """The budget as an int: energy evaluations, at least one."""
+    """The budget as an int: energy evaluations, at least one and at most :data:`MAX_BUDGET`."""
     if isinstance(budget, bool) or not isinstance(budget, numbers.Integral):
         raise TypeError(
-            f"budget must be an integer number of energy evaluations, got {budget!r} "
+            f"budget must be an integer number of energy evaluations, got budget={_short(budget)} "
             f"({type(budget).__name__})"
         )
     if budget < 1:
-        raise ValueError(f"budget must be >= 1 energy evaluation, got {int(budget)}")
+        raise ValueError(f"budget must be >= 1 energy evaluation, got budget={int(budget)}")
+    if budget > MAX_BUDGET:
+        raise ValueError(
+            f"budget must be at most 10**18 energy evaluations, got budget={int(budget)}"
+        )
     return int(budget)
+
+
+def as_energies(values: Any, energy: Callable[..., Any]) -> np.ndarray:
+    """What ``energy`` returned, as float64; anything that is not numbers names the energy.
+
+    Integers and floats convert; strings, complex numbers, dates or objects that are
+    not numbers are refused (NumPy would say only ``could not convert string to float``,
+    or drop an imaginary part with a warning).
+    """
+    try:
+        raw = np.asarray(values)
+    except (TypeError, ValueError) as exc:  # ragged lists
+        raise ValueError(
+            f"energy {callable_name(energy)} returned {_short(values)}, not an array of "
+            f"numbers ({exc})"
+        ) from None
+    if raw.dtype.kind in "iuf":
+        return raw.astype(np.float64, copy=False)
+    if raw.dtype.kind == "O":
+        try:
+            return np.array([float(v) for v in raw.ravel()], dtype=np.float64).reshape(raw.shape)
+        except (TypeError, ValueError):
+            pass
+    raise ValueError(
+        f"energy {callable_name(energy)} returned {raw.dtype} values, not numbers "
+        f"(got {_short(values)}); an energy returns one real number per point"
+    )
 
 
 def check_positive_int(value: Any, option: str, owner: str) -> int:

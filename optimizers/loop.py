@@ -27,6 +27,7 @@ from typing import Any
 import numpy as np
 from handsearch.optimizers._validation import (
     all_finite,
+    as_energies,
     as_generator,
     callable_name,
     check_budget,
@@ -212,7 +213,7 @@ def _evaluate(
     batch: BatchProblem, X: np.ndarray, padding: np.ndarray | None, label: str, single: bool
 ) -> np.ndarray:
     """``batch.energy(X)`` checked: shape ``(B, P)``, finite wherever a point is real."""
-    F = np.asarray(batch.energy(X), dtype=np.float64)
+    F = as_energies(batch.energy(X), batch.energy)
     if F.shape != X.shape[:2]:
         expected = f"({X.shape[1]},)" if single else str(X.shape[:2])
         got = F.shape[1:] if single and F.ndim == 2 and F.shape[0] == 1 else F.shape

@@ -47,7 +47,14 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
-from handsearch.optimizers._validation import all_finite, as_generator, callable_name, first_bad
+from handsearch.optimizers._validation import (
+    all_finite,
+    as_energies,
+    as_generator,
+    callable_name,
+    check_budget,
+    first_bad,
+)
 
 __all__ = ["BatchProblem", "Optimizer", "Problem", "Result"]
 
@@ -168,7 +175,7 @@ class _StackedEnergy:
     def __call__(self, X: np.ndarray) -> np.ndarray:
         rows = []
         for b, energy in enumerate(self.energies):
-            f = np.asarray(energy(X[b]), dtype=np.float64)
+            f = as_energies(energy(X[b]), energy)
             if f.shape != (X.shape[1],):
                 raise ValueError(
                     f"energy {callable_name(energy)} returned shape {f.shape} for points of shape "
@@ -194,7 +201,7 @@ class _SlicedEnergy:
         X = np.asarray(X, dtype=np.float64)
         full = np.repeat(self.batch.initial[:, :1], X.shape[0], axis=1)
         full[self.index] = X
-        return np.asarray(self.batch.energy(full), dtype=np.float64)[self.index]
+        return as_energies(self.batch.energy(full), self.batch.energy)[self.index]
 
 
 @dataclass(frozen=True, kw_only=True, eq=False, repr=False)
@@ -395,7 +402,8 @@ class Optimizer:
     def tell(self, X: Any, f: Any) -> None:
         """Report the energies ``f (k,)`` of the points ``X (k, d)``, a prefix of the last ask."""
         self._require(single=True)
-        self._accept(*self._checked_tell(np.asarray(X, float)[None], np.asarray(f, float)[None]))
+        X, f = self._numbers(X, "X", "points"), self._numbers(f, "f", "energies")
+        self._accept(*self._checked_tell(X[None], f[None]))
 
     @property
     def best(self) -> tuple[np.ndarray, float]:
@@ -436,7 +444,8 @@ class Optimizer:
     def tell_batch(self, X: Any, F: Any) -> None:
         """Report energies ``F (B, k)`` of ``X (B, k, d)``, a prefix of the last ask per problem."""
         self._require(single=False)
-        self._accept(*self._checked_tell(np.asarray(X, float), np.asarray(F, float)))
+        X, F = self._numbers(X, "X", "points"), self._numbers(F, "F", "energies")
+        self._accept(*self._checked_tell(X, F))
 
     @property
     def best_batch(self) -> tuple[np.ndarray, np.ndarray]:
@@ -470,7 +479,9 @@ class Optimizer:
 
     # -- machinery ---------------------------------------------------------------------
     def _start(self, rng: Any, budget: int | None, batch: BatchProblem, single: bool) -> None:
-        self.rng_ = as_generator(rng, owner=f"{self.label}: rng")
+        self.rng_ = as_generator(rng, owner=f"{self.label}: ")
+        if budget is not None:
+            check_budget(budget)
         self.budget_ = budget
         self.batch_ = batch
         self._single = single
@@ -479,6 +490,13 @@ class Optimizer:
         self._best_f = np.full(batch.size, np.inf)
         self._rows = np.arange(batch.size)
         self._bounded = bool(np.isfinite(batch.lower).any() or np.isfinite(batch.upper).any())
+
+    def _numbers(self, value: Any, name: str, what: str) -> np.ndarray:
+        """A told array as float64; anything that is not numbers names the argument."""
+        try:
+            return np.asarray(value, dtype=np.float64)
+        except (TypeError, ValueError) as exc:
+            raise ValueError(f"{self.label}: tell got {name} that are not {what} ({exc})") from None
 
     def _require(self, *, single: bool) -> None:
         if not hasattr(self, "_single"):
