@@ -39,6 +39,7 @@ from handsearch.regressors.inputs import CropBatch, in_plane_angle
 from handsearch.regressors.patch_sampler import sample_rotated_patches
 from handsearch.regressors.proposals import Gaussian, Proposal
 from handsearch.regressors.transforms import from_patch, sample_multiscale, sample_patches
+from handsearch.safe_load import load_torch
 
 __all__ = ["HierCNN", "HolisticCNN", "MultiResTrunk"]
 
@@ -214,10 +215,7 @@ class _CNNRegressor(Regressor):
     def load(cls, path: str | Path) -> _CNNRegressor:
         """Load a model written by :meth:`save`; refuses other kinds, versions and shapes."""
         path = Path(path)
-        try:
-            blob = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception as exc:  # torch raises many types for corrupt files
-            raise ValueError(f"{path}: not a readable handsearch CNN file ({exc})") from exc
+        blob = load_torch(path, "handsearch CNN file")  # weights_only; refusals name the file
         meta = blob.get("meta") if isinstance(blob, dict) else None
         check_model_header(meta, str(path), FORMAT, VERSION, cls.kind)
         model = cls._from_meta(meta)

@@ -49,6 +49,7 @@ from handsearch.regressors.inputs import CropBatch
 from handsearch.regressors.mdn_losses import HMDN_LOSSES, hmdn_nll, mixture_nll, sgn_nll
 from handsearch.regressors.occlusion_proposal import OcclusionProposal
 from handsearch.regressors.proposals import Gaussian, GaussianMixture, Independent, Proposal
+from handsearch.safe_load import load_torch
 
 __all__ = ["HMDN", "MDN", "SGN", "DensityNet", "HMDNParams", "MixtureParams", "SGNParams"]
 
@@ -269,10 +270,7 @@ class _DensityRegressor(Regressor):
     def load(cls, path: str | Path) -> _DensityRegressor:
         """Load a model written by :meth:`save`; refuses other kinds, versions and shapes."""
         path = Path(path)
-        try:
-            blob = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception as exc:  # torch raises many types for corrupt files
-            raise ValueError(f"{path}: not a readable handsearch mdn file ({exc})") from exc
+        blob = load_torch(path, "handsearch mdn file")  # weights_only; refusals name the file
         meta = blob.get("meta") if isinstance(blob, dict) else None
         check_model_header(meta, str(path), FORMAT, VERSION, cls.kind)
         try:

@@ -22,6 +22,7 @@ import numpy as np
 from gymnasium import spaces
 
 from handsearch.rl.observations import MAX_JOINTS, _check_form, observation_space
+from handsearch.safe_load import load_torch
 
 __all__ = ["FORMAT", "PolicyFile", "build_policy", "load_policy", "policy_class", "policy_kwargs"]
 
@@ -113,17 +114,10 @@ class PolicyFile:
 
 def load_policy(path: str | Path) -> PolicyFile:
     """Load a policy file written by :meth:`PolicyFile.save`; refuses other files clearly."""
-    import torch
-
     from handsearch.regressors.base import check_model_header
 
     path = Path(path)
-    try:
-        blob = torch.load(path, map_location="cpu", weights_only=True)
-    except FileNotFoundError:
-        raise
-    except Exception as exc:  # torch raises many types for corrupt files
-        raise ValueError(f"{path}: not a readable handsearch policy file ({exc})") from exc
+    blob = load_torch(path, "handsearch policy file")  # weights_only; refusals name the file
     meta = blob.get("meta") if isinstance(blob, dict) else None
     check_model_header(meta, str(path), FORMAT, VERSION, "ppo")
     try:
