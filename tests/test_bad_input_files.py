@@ -207,7 +207,7 @@ def _snapshot(directory: Path) -> dict[str, bytes]:
 
 
 def _write_convert(out: Path, frames) -> None:
-    convert("synthetic:third", out, shard_size=2, source=frames[:4])
+    convert("synthetic:third:test", out, shard_size=2, source=frames[:4])
 
 
 def _write_synth(out: Path, frames) -> None:
@@ -264,7 +264,7 @@ def test_the_same_writer_resumes_its_own_directory(writer, tmp_path, third_frame
 def test_cli_convert_into_a_synthetic_set_is_one_line(tmp_path, synth_dir, capsys):
     out = _copy(synth_dir, tmp_path / "set")
     before = _snapshot(out)
-    assert main(["data", "convert", "synthetic:third", "--limit", "2", "--out", str(out),
+    assert main(["data", "convert", "synthetic:third:test", "--limit", "2", "--out", str(out),
                  "--quiet"]) == 1  # fmt: skip
     line = _one_error_line(capsys)
     assert str(out) in line and "synth.json" in line
@@ -467,7 +467,7 @@ def test_eval_metrics_json_is_strict_json(eval_files, tmp_path, capsys):
 
 # --- grid cells -----------------------------------------------------------------------------
 CELL = Cell("HS_FO_N", chains=3, samples=6)
-CONFIG = {"data": "synthetic:third", "frames": 4, "seed": 0, "cell": "HS_FO_N"}
+CONFIG = {"data": "synthetic:third:test", "frames": 4, "seed": 0, "cell": "HS_FO_N"}
 
 
 @pytest.fixture
