@@ -9,14 +9,14 @@ import torch
 from handsearch.cli import main
 from handsearch.data.shards import ShardDataset
 from handsearch.data.synthetic import SyntheticConfig, generate_frames, synthesize
-from handsearch.dist_metrics import (
+from handsearch.hand import LAYERS
+from handsearch.metrics.distributions import (
     check_sample_counts,
     draw_joint_samples,
     evaluate_distributions,
     joint_errors_of_samples,
     label_sets,
 )
-from handsearch.hand import LAYERS
 from handsearch.regressors.base import Regressor
 from handsearch.regressors.inputs import CropBatch
 from handsearch.regressors.mdn import HMDN, SGN

@@ -1,7 +1,7 @@
 """The Chapter 6.6 evaluation of a density regressor: metrics.json, Fig. 6.9a, Fig. 6.6, a table.
 
 :func:`evaluate_and_write` is what ``handsearch eval-dist`` runs: it samples the
-regressor's distributions on the frames (:mod:`handsearch.dist_metrics` defines every
+regressor's distributions on the frames (:mod:`handsearch.metrics.distributions` defines every
 number) and writes
 
 * ``OUT/metrics.json`` — ``visible_mm``, ``occluded_mm`` (expected sample error,
@@ -30,8 +30,8 @@ import numpy as np
 
 from handsearch.data.frame import Frame
 from handsearch.data.shards import atomic_write_bytes
-from handsearch.dist_metrics import DistributionErrors, evaluate_distributions
 from handsearch.hand.skeleton import BONES, LAYERS
+from handsearch.metrics.distributions import DistributionErrors, evaluate_distributions
 from handsearch.regressors.base import Regressor
 from handsearch.report.frames import _FINGER_COLOURS, _view_box, save_figure
 

@@ -52,7 +52,7 @@ import numpy as np
 
 from handsearch.data.frame import Frame
 from handsearch.hand.skeleton import LAYERS, NUM_JOINTS
-from handsearch.metrics import DEFAULT_THRESHOLDS_MM
+from handsearch.metrics.joints import DEFAULT_THRESHOLDS_MM
 from handsearch.regressors.base import Context, Regressor
 from handsearch.regressors.inputs import CropBatch
 
