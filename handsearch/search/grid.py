@@ -30,7 +30,11 @@ from typing import Any
 import numpy as np
 
 from handsearch.data.shards import atomic_write_bytes
+from handsearch.data.sources import load_frames
+from handsearch.metrics import joint_errors
 from handsearch.safe_load import load_npz
+from handsearch.search.hso import Estimate
+from handsearch.search.run import summarize_run
 from handsearch.search.variants import VARIANTS, build
 
 __all__ = [
@@ -114,8 +118,6 @@ def _estimate_batches(
     cell: Cell, data: str, count: int, seed: int, starts: Sequence[int]
 ) -> list[tuple[int, np.ndarray, float]]:
     """Poses of the frames of each batch starting at ``starts``: (start, poses, seconds)."""
-    from handsearch.data.sources import load_frames
-
     if _WORKER.get("data") != (data, count):  # the frames are the same for every cell
         _WORKER.update(data=(data, count), frames=load_frames(data, count))
     if _WORKER.get("cell") != cell:
@@ -206,9 +208,6 @@ def run_cell(
     progress: Callable[[int], None] | None = None,
 ) -> GridResult:
     """Run one cell on the first ``count`` frames (split over ``pool``'s workers if given)."""
-    from handsearch.search.hso import Estimate
-    from handsearch.search.run import summarize_run
-
     starts = list(range(0, count, BATCH))
     chunks = [starts[i::jobs] for i in range(jobs)] if pool else [[s] for s in starts]
     chunks = [c for c in chunks if c]
@@ -234,7 +233,7 @@ def run_cell(
     metrics.update(key=cell.key, jobs=jobs, ms_per_frame=1000 * float(seconds.mean()))
     metrics.pop("ms_per_frame_by_stage", None)
     truth = np.stack([frames[i].joints for i in range(count)]).astype(np.float64)
-    return GridResult(cell, metrics, np.linalg.norm(poses - truth, axis=-1), seconds)
+    return GridResult(cell, metrics, joint_errors(poses, truth), seconds)
 
 
 def run_grid(
@@ -249,8 +248,6 @@ def run_grid(
     progress: Callable[[Cell], Callable[[int], None] | None] | None = None,
 ) -> list[GridResult]:
     """Run (or reuse) every cell; ``on_cell(result, reused)`` after each."""
-    from handsearch.data.sources import load_frames
-
     out = Path(out)
     frames = load_frames(data, count)
     if count > len(frames):
