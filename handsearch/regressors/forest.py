@@ -97,6 +97,69 @@ def _apply_kernel(left, right, feature, threshold, roots, offsets, images, img_i
             out[i, t] = node
 
 
+@numba.njit(cache=True)
+def sample_parts_serial(left, right, feature, threshold, roots, offsets, leaf_start, leaf_count,
+                        sample_ids, targets, images, img_idx, refs, rots, local, uniforms,
+                        out):  # fmt: skip
+    """Traverse K forests per reference and draw M samples of each one's proposal, serially.
+
+    The serial counterpart of :func:`_apply_kernel` followed by the forest's
+    :class:`Empirical` proposal, for callers that draw for a few references per call
+    (the environments: a parallel launch costs more than the work, and building the
+    ``Empirical`` about 0.2 ms). ``roots (K, T)`` are the trees of K forests whose tables
+    are concatenated (the five fingers of a layer, or the palm alone); ``refs (n, K, 3)``
+    each forest's reference point (the parent joint; zero for the palm), ``rots (n, 2,
+    2)`` the in-plane rotation; ``uniforms (n, K, M)`` in [0, 1): a uniform picks a tree
+    (each weighs 1/T, as in :meth:`Forest.leaf_samples`), then a sample of its leaf
+    uniformly. ``local`` targets are offsets from the reference (u, v rotated, d not:
+    :meth:`HierForest._to_local`). Writes the samples, clipped to the crop, to
+    ``out[i, m, 3k + ...]`` (forest k's ``dim`` columns at ``k * dim``).
+
+    The traversal is the parallel kernel's, line for line (``tests/test_env_vector.py``
+    checks they reach the same leaves). Call it from Python only, never from another
+    cached kernel, whose cache would not see a change here.
+    """
+    n, parts, m = uniforms.shape
+    trees = roots.shape[1]
+    dim = targets.shape[1]
+    size = images.shape[1]
+    leaves = np.empty(trees, dtype=np.int64)
+    for i in range(n):
+        img = images[img_idx[i]]
+        r00, r01, r10, r11 = rots[i, 0, 0], rots[i, 0, 1], rots[i, 1, 0], rots[i, 1, 1]
+        for k in range(parts):
+            pu, pv, pd = refs[i, k, 0], refs[i, k, 1], refs[i, k, 2]
+            for t in range(trees):
+                node = roots[k, t]
+                while left[node] >= 0:
+                    o = offsets[feature[node]]
+                    a = _probe(img, size, pu, pv, r00, r01, r10, r11, o[0, 0], o[0, 1])
+                    b = _probe(img, size, pu, pv, r00, r01, r10, r11, o[1, 0], o[1, 1])
+                    value = a - b
+                    node = left[node] if value <= threshold[node] else right[node]
+                leaves[t] = node
+            base = k * dim
+            for j in range(m):
+                x = uniforms[i, k, j] * trees
+                t = min(int(x), trees - 1)
+                leaf = leaves[t]
+                count = leaf_count[leaf]
+                pick = min(int((x - t) * count), count - 1)
+                row = sample_ids[leaf_start[leaf] + pick]
+                if local:
+                    lu = np.float64(targets[row, 0])
+                    lv = np.float64(targets[row, 1])
+                    wu = pu + r00 * lu + r01 * lv
+                    wv = pv + r10 * lu + r11 * lv
+                    wd = pd + np.float64(targets[row, 2])
+                    out[i, j, base] = min(max(wu, -1.0), 1.0)
+                    out[i, j, base + 1] = min(max(wv, -1.0), 1.0)
+                    out[i, j, base + 2] = min(max(wd, -1.0), 1.0)
+                else:
+                    for d in range(dim):
+                        out[i, j, base + d] = min(max(np.float64(targets[row, d]), -1.0), 1.0)
+
+
 @numba.njit(parallel=True, cache=True)
 def _gather_leaves(leaves, leaf_start, leaf_count, sample_ids, targets, samples, weights):
     trees = leaves.shape[1]

@@ -4,12 +4,22 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
+
 from handsearch.regressors.base import Regressor
 from handsearch.regressors.cnn import HierCNN, HolisticCNN
 from handsearch.regressors.forest import HierForest, HolisticForest
 from handsearch.regressors.mdn import HMDN, MDN, SGN
 
-__all__ = ["MODEL_DIR", "REGRESSORS", "default_model_path", "load_regressor", "make_regressor"]
+__all__ = [
+    "MODEL_DIR",
+    "REGRESSORS",
+    "default_model_path",
+    "load_model_file",
+    "load_regressor",
+    "make_regressor",
+    "model_file_kind",
+]
 
 #: Regressor classes by registered name.
 REGRESSORS: dict[str, type] = {
@@ -56,3 +66,47 @@ def load_regressor(name: str, path: str | Path | None = None) -> Regressor:
                 else "check the path")  # fmt: skip
         raise FileNotFoundError(f"no {name} model at {file}; {hint}")
     return REGRESSORS[name].load(file)
+
+
+def model_file_kind(path: str | Path) -> str:
+    """The regressor kind a model file's header names (``.npz`` forests, ``.pt`` networks).
+
+    Reads only the header (no code runs: ``allow_pickle=False``, ``weights_only=True``);
+    the full checks are the loading class's.
+    """
+    import json
+    import pickle
+
+    file = Path(path)
+    if not file.is_file():
+        raise FileNotFoundError(f"no model file at {file}")
+    if file.suffix == ".npz":
+        try:
+            with np.load(file, allow_pickle=False) as npz:
+                meta = json.loads(npz["meta"].tobytes().decode()) if "meta" in npz.files else None
+        except (OSError, ValueError, EOFError, UnicodeDecodeError) as exc:
+            raise ValueError(f"{file}: not a readable model file ({exc})") from exc
+    elif file.suffix == ".pt":
+        import torch
+
+        try:
+            blob = torch.load(file, map_location="cpu", weights_only=True)
+        except pickle.UnpicklingError:
+            raise ValueError(f"{file}: holds objects other than weights; not loaded") from None
+        except Exception as exc:  # torch raises many types for corrupt files
+            raise ValueError(f"{file}: not a readable model file ({exc})") from exc
+        meta = blob.get("meta") if isinstance(blob, dict) else None
+    else:
+        raise ValueError(f"{file}: a model file ends in .npz (forests) or .pt (networks)")
+    kind = meta.get("kind") if isinstance(meta, dict) else None
+    if kind not in REGRESSORS:
+        raise ValueError(
+            f"{file}: not a regressor model file (header kind {kind!r}); "
+            f"known regressors: {_known()}"
+        )
+    return kind
+
+
+def load_model_file(path: str | Path) -> Regressor:
+    """The regressor in a model file, of the kind its header names."""
+    return load_regressor(model_file_kind(path), path)
