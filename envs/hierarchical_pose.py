@@ -2,25 +2,34 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+import os
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import gymnasium as gym
-import numba
 import numpy as np
 from gymnasium import spaces
+from handsearch.envs._checks import (
+    as_actions,
+    check_choice,
+    check_data,
+    check_frame,
+    check_int,
+    check_real,
+    check_reset_options,
+    resolve_regressor,
+)
 
+from handsearch._resources import check_fits, single_thread
 from handsearch.camera import Crop
 from handsearch.data.frame import Frame
 from handsearch.energy import GoldenEnergy, SilverEnergy
 from handsearch.hand.skeleton import FINGERS, LAYERS, NUM_JOINTS
 from handsearch.regressors.base import Context, Regressor
-from handsearch.regressors.forest import Forest, HierForest
+from handsearch.regressors.forest import Forest, HierForest, sample_parts_serial
 from handsearch.regressors.inputs import CropBatch, in_plane_angle, rotation_2d
 from handsearch.regressors.proposals import Proposal
-from handsearch.regressors.zoo import load_regressor
 
 __all__ = ["HierarchicalPoseEnv"]
 
@@ -92,19 +101,23 @@ class HierarchicalPoseEnv(gym.Env):
     ## Episode End
 
     1. Termination: after the fourth step (the tips), the pose is complete.
-    2. Truncation: none from the environment itself. The registration's
-       ``max_episode_steps=4`` (Gymnasium's ``TimeLimit`` under ``gym.make``)
-       coincides with termination, so it also flags the fourth step truncated.
+    2. Truncation: none. The id is registered without ``max_episode_steps``, so
+       ``gym.make`` adds no ``TimeLimit``: an episode ends for one reason, never
+       terminated and truncated at once.
 
     ## Arguments
 
     ``data`` (a ``--data`` spec, default ``synthetic:third``), ``frames`` (how many
-    frames of it, 200), ``regressor`` (name of a shipped regressor, ``forest``),
-    ``samples`` (M, 16), ``reward`` (``silver``/``golden``/``both``), ``reward_scale``
-    (0.01), ``render_mode`` (``rgb_array`` or None). ``info`` holds the layer, the
-    energies (``silver`` every step, ``golden`` at the last) and, for analysis only,
-    ``joint_error_mm``: the error of the fixed joints against the truth (mm, in
-    joint-id order; NaN for frames without labels). ``reset`` reports the ``frame``.
+    frames of it, 200), ``regressor`` (the name of a shipped regressor, default
+    ``forest``; a model file written by a regressor's ``save``, ``.npz`` or ``.pt``,
+    whose header says its kind; or a :class:`~handsearch.regressors.base.Regressor`
+    instance), ``samples`` (M, 16), ``reward`` (``silver``/``golden``/``both``),
+    ``reward_scale`` (finite, 0.01), ``render_mode`` (``rgb_array`` or None). Each is
+    checked, and a wrong one refused with an error that names it. ``info`` holds the
+    layer, the energies (``silver`` every step, ``golden`` at the last) and, for
+    analysis only, ``joint_error_mm``: the error of the fixed joints against the truth
+    (mm, in joint-id order; NaN for frames without labels). ``reset`` reports the
+    ``frame``; its only option is ``frame``, and other keys are refused.
 
     ## Examples
 
@@ -121,19 +134,19 @@ class HierarchicalPoseEnv(gym.Env):
         self,
         data: str = "synthetic:third",
         frames: int = 200,
-        regressor: str = "forest",
+        regressor: str | os.PathLike[str] | Regressor = "forest",
         samples: int = 16,
         reward: str = "silver",
         reward_scale: float = 0.01,
         render_mode: str | None = None,
     ) -> None:
-        check_options(reward, samples, frames, render_mode, self.metadata["render_modes"])
-        from handsearch.search.run import load_frames
-
-        self.frames = load_frames(data, frames)
+        options = check_options(data, frames, samples, reward, reward_scale, render_mode,
+                                self.metadata["render_modes"])  # fmt: skip
+        frames, samples, reward_scale = options
+        self.regressor = resolve_regressor(regressor)
+        self.frames = load_data(data, frames)
         self.count = min(frames, len(self.frames))
-        self.regressor = load_regressor(regressor)
-        self.samples, self.reward_mode, self.reward_scale = samples, reward, float(reward_scale)
+        self.samples, self.reward_mode, self.reward_scale = samples, reward, reward_scale
         self.render_mode = render_mode
         self._cache = FrameCache(self.frames, self.count)
         self._proposer = make_proposer(self.regressor, self._cache, samples)
@@ -146,7 +159,7 @@ class HierarchicalPoseEnv(gym.Env):
     # --- gymnasium API ----------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        index = frame_option(options, self.count)
+        index = check_frame(check_reset_options(options, ("frame",)), self.count)
         if index is None:
             index = int(self.np_random.integers(self.count))
         self._index = index
@@ -163,11 +176,7 @@ class HierarchicalPoseEnv(gym.Env):
     def step(self, action):
         if self._layer > 3:
             raise RuntimeError("step() called before reset() or after the episode terminated")
-        action = np.asarray(action, dtype=np.float64).reshape(-1)
-        if action.shape != (WIDTH,):
-            raise ValueError(f"action must have shape ({WIDTH},), got {np.shape(action)}")
-        if not np.isfinite(action).all():
-            raise ValueError("action contains NaN or inf")
+        action = as_actions(action, (WIDTH,))
         record, layer = self._record, self._layer
         ids = _LAYER_IDS[layer]
         joints = np.clip(action[: 3 * len(ids)], -BOUND, BOUND).reshape(len(ids), 3)
@@ -182,7 +191,7 @@ class HierarchicalPoseEnv(gym.Env):
         self._layer += 1
         terminated = self._layer == 4
         if terminated:
-            with serial_numba():
+            with single_thread():
                 golden = float(record.golden(self._xyz[None])[0])
             info["golden"] = golden
             if self._golden_reward:
@@ -214,28 +223,42 @@ class HierarchicalPoseEnv(gym.Env):
 
 
 # --- shared with the vector environment -------------------------------------------------
+#: About the bytes each proposal sample costs one copy (the proposals of the step, their
+#: copy in the observation, the space's bounds, the regressor's float64 samples).
+SAMPLE_BYTES = 640
+#: About the bytes each frame costs the per-frame cache (its crop, truth and constants).
+FRAME_BYTES = 2**15
+
+
 def check_options(
-    reward: str, samples: int, frames: int, render_mode: str | None, render_modes: Sequence[str]
-) -> None:
-    """Refuse bad constructor options, naming the option and what is expected."""
-    if reward not in REWARDS:
-        raise ValueError(f"unknown reward {reward!r}; known rewards: {', '.join(REWARDS)}")
-    if int(samples) != samples or samples < 1:
-        raise ValueError(f"samples (M) must be an integer >= 1, got {samples}")
-    if int(frames) != frames or frames < 1:
-        raise ValueError(f"frames must be an integer >= 1, got {frames}")
-    if render_mode is not None and render_mode not in render_modes:
-        raise ValueError(f"unknown render_mode {render_mode!r}; known: {', '.join(render_modes)}")
+    data: Any,
+    frames: Any,
+    samples: Any,
+    reward: Any,
+    reward_scale: Any,
+    render_mode: Any,
+    render_modes: Sequence[str],
+) -> tuple[int, int, float]:
+    """Refuse bad constructor options, naming the option; ``(frames, samples, reward_scale)``.
+
+    Sizes that cannot fit in memory are refused here, before anything is allocated.
+    """
+    check_data(data)
+    check_choice("reward", reward, REWARDS, "known rewards")
+    samples = check_int("samples", samples)
+    check_fits("samples", samples, samples * SAMPLE_BYTES)
+    frames = check_int("frames", frames)
+    check_fits("frames", frames, frames * FRAME_BYTES)
+    reward_scale = check_real("reward_scale", reward_scale)
+    check_choice("render_mode", render_mode, [None, *render_modes])
+    return frames, samples, reward_scale
 
 
-def frame_option(options: dict[str, Any] | None, count: int) -> int | None:
-    """The frame index ``options["frame"]`` asks for (None: draw one), checked."""
-    if not options or options.get("frame") is None:
-        return None
-    index = options["frame"]
-    if isinstance(index, bool) or int(index) != index or not 0 <= index < count:
-        raise ValueError(f"options['frame'] must be an integer in 0..{count - 1}, got {index!r}")
-    return int(index)
+def load_data(data: str, frames: int) -> Sequence[Frame]:
+    """The first ``frames`` frames of the data spec ``data`` (see ``load_frames``)."""
+    from handsearch.search.run import load_frames
+
+    return load_frames(data, frames)
 
 
 def observation_space(samples: int) -> spaces.Dict:
@@ -251,31 +274,18 @@ def observation_space(samples: int) -> spaces.Dict:
     )
 
 
-@contextmanager
-def serial_numba() -> Iterator[None]:
-    """Run Numba-parallel kernels on one thread (this thread only) inside the block.
-
-    For one hypothesis a parallel launch costs far more than the work (about 0.2 ms
-    against 0.04 ms for a golden energy on a busy 2-core machine).
-    """
-    threads = numba.get_num_threads()
-    numba.set_num_threads(1)
-    try:
-        yield
-    finally:
-        numba.set_num_threads(threads)
-
-
 def render_rgb(image: np.ndarray, pose: np.ndarray, fixed: np.ndarray, proposals: np.ndarray,
                layer: int) -> np.ndarray:  # fmt: skip
-    """An RGB image of the crop with the fixed joints (yellow) and the proposals (cyan)."""
-    import matplotlib
+    """An RGB image of the crop with the fixed joints (yellow) and the proposals (cyan).
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Drawn on a :class:`matplotlib.figure.Figure` of its own (Agg canvas), not through
+    pyplot: no backend is chosen and no pyplot figure is left open.
+    """
+    from handsearch.report.canvas import figure_rgb, new_figure
 
     size = image.shape[0]
-    fig, ax = plt.subplots(figsize=(3, 3), dpi=80)
+    fig = new_figure(figsize=(3, 3), dpi=80)
+    ax = fig.subplots()
     ax.imshow(image, cmap="gray", vmin=-1, vmax=1)
     px = (pose + 1) * size / 2 - 0.5
     mask = fixed.astype(bool)
@@ -287,10 +297,7 @@ def render_rgb(image: np.ndarray, pose: np.ndarray, fixed: np.ndarray, proposals
     ax.set_xlim(-0.5, size - 0.5)
     ax.set_ylim(size - 0.5, -0.5)
     ax.axis("off")
-    fig.canvas.draw()
-    rgb = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
-    plt.close(fig)
-    return rgb
+    return figure_rgb(fig)
 
 
 @dataclass
@@ -412,84 +419,23 @@ class Proposer:
         return record.proposals[layer]
 
 
-@numba.njit(cache=True, inline="always")
-def _probe(img, size, pu, pv, r00, r01, r10, r11, ou, ov):
-    """The forest's probe (``handsearch.regressors.forest._probe``), the same arithmetic.
-
-    Repeated rather than imported so that this file's cached kernel cannot go stale
-    when that one changes; ``tests/test_env_vector.py`` checks both give the same leaves.
-    """
-    u = pu + (r00 * ou + r01 * ov)
-    v = pv + (r10 * ou + r11 * ov)
-    col = int(np.floor((u + 1.0) * 0.5 * size))
-    row = int(np.floor((v + 1.0) * 0.5 * size))
-    if 0 <= col < size and 0 <= row < size:
-        return img[row, col]
-    return np.float32(1.0)
-
-
-@numba.njit(cache=True)
-def _forest_samples(left, right, feature, threshold, offsets, roots, leaf_start, leaf_count,
-                    sample_ids, targets, images, img_idx, refs, rots, local, uniforms,
-                    out):  # fmt: skip
-    """Traverse K forests per copy and draw M leaf samples of each, serially.
-
-    ``roots (K, T)`` are the trees of the K parts (fingers, or the palm) in one
-    concatenated node table; ``refs (B, K, 3)`` each part's reference point (the
-    parent joint; zero for the palm), ``rots (B, 2, 2)`` the in-plane rotation,
-    ``uniforms (B, K, M)`` in [0, 1): a uniform picks a tree (each weighs 1/T, as
-    in the forest's :class:`Empirical`), then a sample of its leaf uniformly.
-    ``local`` targets are offsets from the reference (u, v rotated, d not). Writes
-    the clipped samples to ``out[b, m, 3k + ...]``.
-    """
-    n, parts, m = uniforms.shape
-    trees = roots.shape[1]
-    dim = targets.shape[1]
-    size = images.shape[1]
-    leaves = np.empty(trees, dtype=np.int64)
-    for i in range(n):
-        img = images[img_idx[i]]
-        r00, r01, r10, r11 = rots[i, 0, 0], rots[i, 0, 1], rots[i, 1, 0], rots[i, 1, 1]
-        for k in range(parts):
-            pu, pv, pd = refs[i, k, 0], refs[i, k, 1], refs[i, k, 2]
-            for t in range(trees):
-                node = roots[k, t]
-                while left[node] >= 0:
-                    o = offsets[feature[node]]
-                    a = _probe(img, size, pu, pv, r00, r01, r10, r11, o[0, 0], o[0, 1])
-                    b = _probe(img, size, pu, pv, r00, r01, r10, r11, o[1, 0], o[1, 1])
-                    value = a - b
-                    node = left[node] if value <= threshold[node] else right[node]
-                leaves[t] = node
-            for j in range(m):
-                x = uniforms[i, k, j] * trees
-                t = min(int(x), trees - 1)
-                leaf = leaves[t]
-                count = leaf_count[leaf]
-                pick = min(int((x - t) * count), count - 1)
-                row = sample_ids[leaf_start[leaf] + pick]
-                base = k * dim
-                if local:
-                    lu = np.float64(targets[row, 0])
-                    lv = np.float64(targets[row, 1])
-                    wu = pu + r00 * lu + r01 * lv
-                    wv = pv + r10 * lu + r11 * lv
-                    wd = pd + np.float64(targets[row, 2])
-                    out[i, j, base] = min(max(wu, -1.0), 1.0)
-                    out[i, j, base + 1] = min(max(wv, -1.0), 1.0)
-                    out[i, j, base + 2] = min(max(wd, -1.0), 1.0)
-                else:
-                    for d in range(dim):
-                        out[i, j, base + d] = min(max(np.float64(targets[row, d]), -1.0), 1.0)
+_KINDS = {"left": np.int32, "right": np.int32, "feature": np.int32, "threshold": np.float64,
+          "offsets": np.float64, "roots": np.int64, "leaf_start": np.int64,
+          "leaf_count": np.int64, "sample_ids": np.int64, "targets": np.float32}  # fmt: skip
 
 
 @dataclass
 class _Bank:
-    """The forests of one layer's parts in one node table (for :func:`_forest_samples`)."""
+    """The forests of one layer's parts in one node table (for :func:`sample_parts_serial`)."""
 
-    arrays: tuple[np.ndarray, ...]
+    tables: dict[str, np.ndarray]  # Forest.FIELDS, concatenated; roots (K, T)
     parts: int
     local: bool
+
+    def __post_init__(self) -> None:
+        order = ("left", "right", "feature", "threshold", "roots", "offsets", "leaf_start",
+                 "leaf_count", "sample_ids", "targets")  # fmt: skip
+        self.arrays = tuple(self.tables[k] for k in order)  # sample_parts_serial's order
 
     @classmethod
     def of(cls, forests: list[Forest], local: bool) -> _Bank | None:
@@ -515,16 +461,9 @@ class _Bank:
             parts["targets"].append(f.targets)
             nodes, feats = nodes + len(f.left), feats + len(f.offsets)
             rows, ids = rows + len(f.targets), ids + len(f.sample_ids)
-        kinds = {"left": np.int32, "right": np.int32, "feature": np.int32,
-                 "threshold": np.float64, "offsets": np.float64, "leaf_start": np.int64,
-                 "leaf_count": np.int64, "sample_ids": np.int64, "targets": np.float32}  # fmt: skip
-        cat = {k: np.ascontiguousarray(np.concatenate(v), dtype=kinds[k])
-               for k, v in parts.items() if k != "roots"}  # fmt: skip
-        roots = np.ascontiguousarray(np.stack(parts["roots"]), dtype=np.int64)
-        order = ("left", "right", "feature", "threshold", "offsets")
-        arrays = (*(cat[k] for k in order), roots, cat["leaf_start"], cat["leaf_count"],
-                  cat["sample_ids"], cat["targets"])  # fmt: skip
-        return cls(arrays, len(forests), local)
+        join = {k: np.stack if k == "roots" else np.concatenate for k in parts}
+        tables = {k: np.ascontiguousarray(join[k](v), dtype=_KINDS[k]) for k, v in parts.items()}
+        return cls(tables, len(forests), local)
 
 
 class ForestProposer(Proposer):
@@ -533,9 +472,11 @@ class ForestProposer(Proposer):
     ``HierForest.propose`` builds every finger's leaf-sample set as an
     :class:`Empirical` — about 0.2 ms of fixed cost per call, most of a step for one
     copy. This draws the same distribution (each tree weighs 1/T, then a leaf sample
-    uniformly) in one serial kernel over the forest's own tables: the trees of a
-    layer's five fingers traversed around the parent joints, rotated by the palm's
-    in-plane angle, local offsets turned back into crop coordinates.
+    uniformly) with the forest's serial kernel
+    (:func:`~handsearch.regressors.forest.sample_parts_serial`) over the forest's own
+    tables, the five fingers of a layer concatenated into one: their trees traversed
+    around the parent joints, rotated by the palm's in-plane angle, local offsets
+    turned back into crop coordinates.
     """
 
     def __init__(self, regressor: HierForest, cache: FrameCache, samples: int) -> None:
@@ -566,8 +507,8 @@ class ForestProposer(Proposer):
             rots = np.ascontiguousarray(rotation_2d(in_plane_angle(pose)))
         uniforms = rng.random((n, bank.parts, self.samples))
         out = np.zeros((n, self.samples, WIDTH), dtype=np.float32)
-        _forest_samples(*bank.arrays, self.cache.images, index, refs, rots, bank.local,
-                        uniforms, out)  # fmt: skip
+        sample_parts_serial(*bank.arrays, self.cache.images, index, refs, rots, bank.local,
+                            uniforms, out)  # fmt: skip
         return out
 
 

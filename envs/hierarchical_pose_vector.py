@@ -2,28 +2,40 @@
 
 from __future__ import annotations
 
+import os
 from typing import Any, ClassVar
 
 import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
+from handsearch.envs._checks import (
+    as_actions,
+    check_int,
+    check_reset_options,
+    resolve_regressor,
+)
 from handsearch.envs.hierarchical_pose import (
     _LAYER_IDS,
     BOUND,
+    SAMPLE_BYTES,
     WIDTH,
     FrameCache,
     check_options,
+    load_data,
     make_proposer,
     observation_space,
     render_rgb,
-    serial_numba,
 )
 
+from handsearch._resources import check_fits, single_thread
 from handsearch.hand.skeleton import NUM_JOINTS
-from handsearch.regressors.zoo import load_regressor
+from handsearch.regressors.base import Regressor
 
 __all__ = ["HierarchicalPoseVectorEnv"]
+
+#: About the bytes of one copy's state and observation besides its proposals.
+COPY_BYTES = 2**15
 
 
 class HierarchicalPoseVectorEnv(VectorEnv):
@@ -34,7 +46,7 @@ class HierarchicalPoseVectorEnv(VectorEnv):
     object, stepped as arrays, as Gymnasium's ``CartPoleVectorEnv`` is for CartPole:
     one proposal draw per step for all copies at a layer (``regressor.propose`` on a
     batch of their frames with one chain each; for the forest, one call of the
-    single environment's forest kernel), the crop-to-mm conversion and the errors of
+    forest's serial sampling kernel), the crop-to-mm conversion and the errors of
     all copies at once, and per-frame crops, energies and layer-0 proposals computed
     once and shared by every copy. The silver and golden energies are one frame's
     each, so they are called once per copy. Reached with
@@ -78,9 +90,9 @@ class HierarchicalPoseVectorEnv(VectorEnv):
     Per copy, as the single environment under ``gym.make``:
 
     1. Termination: after the fourth step.
-    2. Truncation: after ``max_episode_steps`` steps (4 when made by ``make_vec``,
-       the registered limit, so the fourth step is also flagged truncated exactly
-       as ``TimeLimit`` flags it for the single environment).
+    2. Truncation: only after ``max_episode_steps`` steps when one is given (the id
+       registers none, so ``make_vec`` passes none: an episode ends for one reason,
+       as the single environment's).
 
     Autoreset: ``AutoresetMode.NEXT_STEP``. The step after a copy's episode ended
     ignores its action, starts its next episode and returns the first observation,
@@ -89,9 +101,10 @@ class HierarchicalPoseVectorEnv(VectorEnv):
     ## Arguments
 
     ``num_envs`` (>= 1) and ``max_episode_steps`` (None: no limit), then the single
-    environment's ``data``, ``frames``, ``regressor``, ``samples``, ``reward``,
-    ``reward_scale``, ``render_mode`` (``rgb_array``: ``render()`` returns one image
-    per copy).
+    environment's ``data``, ``frames``, ``regressor`` (a name, a model file or a
+    ``Regressor``), ``samples``, ``reward``, ``reward_scale``, ``render_mode``
+    (``rgb_array``: ``render()`` returns one image per copy), checked as there.
+    ``reset`` takes one option, ``reset_mask``; other keys are refused.
 
     ``info`` follows Gymnasium's vector convention, each key with a boolean mask
     ``_key`` of the copies that have it: ``layer``, ``silver`` and ``joint_error_mm``
@@ -120,28 +133,26 @@ class HierarchicalPoseVectorEnv(VectorEnv):
         num_envs: int = 1,
         data: str = "synthetic:third",
         frames: int = 200,
-        regressor: str = "forest",
+        regressor: str | os.PathLike[str] | Regressor = "forest",
         samples: int = 16,
         reward: str = "silver",
         reward_scale: float = 0.01,
         render_mode: str | None = None,
         max_episode_steps: int | None = None,
     ) -> None:
-        if isinstance(num_envs, bool) or int(num_envs) != num_envs or num_envs < 1:
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
-        if max_episode_steps is not None and (
-            int(max_episode_steps) != max_episode_steps or max_episode_steps < 1
-        ):
-            raise ValueError(f"max_episode_steps must be None or >= 1, got {max_episode_steps!r}")
-        check_options(reward, samples, frames, render_mode, self.metadata["render_modes"])
-        from handsearch.search.run import load_frames
-
-        self.num_envs = n = int(num_envs)
+        n = check_int("num_envs", num_envs)
+        if max_episode_steps is not None:
+            max_episode_steps = check_int("max_episode_steps", max_episode_steps)
+        options = check_options(data, frames, samples, reward, reward_scale, render_mode,
+                                self.metadata["render_modes"])  # fmt: skip
+        frames, samples, reward_scale = options
+        check_fits("num_envs", n, n * (samples * SAMPLE_BYTES + COPY_BYTES))
+        self.num_envs = n
         self.max_episode_steps = max_episode_steps
-        self.frames = load_frames(data, frames)
+        self.regressor = resolve_regressor(regressor)
+        self.frames = load_data(data, frames)
         self.count = min(frames, len(self.frames))
-        self.regressor = load_regressor(regressor)
-        self.samples, self.reward_mode, self.reward_scale = samples, reward, float(reward_scale)
+        self.samples, self.reward_mode, self.reward_scale = samples, reward, reward_scale
         self.render_mode = render_mode
         self._silver_reward = reward in ("silver", "both")
         self._golden_reward = reward in ("golden", "both")
@@ -165,8 +176,9 @@ class HierarchicalPoseVectorEnv(VectorEnv):
     # --- gymnasium API ----------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
+        options = check_reset_options(options, ("reset_mask",))
         mask = np.ones(self.num_envs, dtype=bool)
-        if options and options.get("reset_mask") is not None:
+        if options.get("reset_mask") is not None:
             mask = self._check_mask(options["reset_mask"])
         self._begin(mask)
         self._autoreset[mask] = False
@@ -177,13 +189,7 @@ class HierarchicalPoseVectorEnv(VectorEnv):
         if not self._started:
             raise RuntimeError("step() called before reset()")
         n = self.num_envs
-        actions = np.asarray(actions, dtype=np.float64)
-        if actions.shape != (n, WIDTH):
-            raise ValueError(
-                f"actions must have shape ({n}, {WIDTH}) (one row per copy), got {actions.shape}"
-            )
-        if not np.isfinite(actions).all():
-            raise ValueError("actions contain NaN or inf")
+        actions = as_actions(actions, (n, WIDTH), "actions")
         restart = self._autoreset
         active = ~restart
         silver = np.zeros(n)
@@ -209,7 +215,7 @@ class HierarchicalPoseVectorEnv(VectorEnv):
         if self.max_episode_steps is not None:
             truncated = active & (self._steps >= self.max_episode_steps)
         golden = np.zeros(n)
-        with serial_numba():
+        with single_thread():
             for row in np.flatnonzero(terminated):
                 record = self._cache[self._index[row]]
                 golden[row] = record.golden(self._xyz[row][None])[0]

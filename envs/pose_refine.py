@@ -2,26 +2,35 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator, Sequence
-from contextlib import contextmanager
+import os
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
 import gymnasium as gym
-import numba
 import numpy as np
 from gymnasium import spaces
+from handsearch.envs._checks import (
+    as_actions,
+    check_choice,
+    check_data,
+    check_frame,
+    check_int,
+    check_real,
+    check_reset_options,
+    resolve_regressor,
+)
 from scipy.spatial.transform import Rotation
 
+from handsearch._resources import check_fits, single_thread
 from handsearch.camera import Camera, Crop
 from handsearch.data.frame import Frame
 from handsearch.energy import GoldenEnergy
 from handsearch.hand.kinematics import NUM_PARAMS, forward_kinematics, joint_limits
 from handsearch.hand.shape import HandShape
 from handsearch.hand.skeleton import LAYERS, NUM_JOINTS
-from handsearch.regressors.base import Context
+from handsearch.regressors.base import Context, Regressor
 from handsearch.regressors.inputs import CropBatch
-from handsearch.regressors.zoo import load_regressor
 from handsearch.render import render_poses
 
 __all__ = ["ACTION_SPACES", "PoseRefineEnv", "RefineSetup", "RefineSource"]
@@ -33,21 +42,8 @@ HALF_CUBE = CUBE_MM / 2
 
 
 # --- pieces the single and the vector environment share ---------------------------------
-@contextmanager
-def single_thread() -> Iterator[None]:
-    """Run Numba kernels on one thread inside the block.
-
-    The environments score one hypothesis per frame and call: a parallel launch cannot
-    use a second worker then, and on a busy 2-core machine it waits for one (measured:
-    4-8 ms per golden-energy call instead of 0.02 ms). RL runs one environment per
-    process anyway.
-    """
-    before = numba.get_num_threads()
-    numba.set_num_threads(1)
-    try:
-        yield
-    finally:
-        numba.set_num_threads(before)
+#: About the bytes each frame costs the per-frame cache (crops, energy, renderings).
+FRAME_BYTES = 2**16
 
 
 @dataclass
@@ -82,14 +78,17 @@ class RefineSource:
     default hand with a fitted uniform scale.
     """
 
-    def __init__(self, data: str, frames: int, regressor: str) -> None:
-        if frames < 1:
-            raise ValueError(f"frames must be >= 1, got {frames}")
+    def __init__(
+        self, data: str, frames: int, regressor: str | os.PathLike[str] | Regressor
+    ) -> None:
+        check_data(data)
+        frames = check_int("frames", frames)
+        check_fits("frames", frames, frames * FRAME_BYTES)
         from handsearch.search.run import load_frames
 
+        self.regressor = resolve_regressor(regressor)
         self.frames = load_frames(data, frames)
         self.count = min(frames, len(self.frames))
-        self.regressor = load_regressor(regressor)
         self._cache: dict[int, RefineSetup] = {}
 
     def setups(self, indices: Sequence[int]) -> list[RefineSetup]:
@@ -205,30 +204,28 @@ def rendered_image(joints: np.ndarray, setup: RefineSetup) -> np.ndarray:
     return setup.crop.normalize_depth(depth[0])
 
 
-def check_options(action_space: str, max_steps: int, reward_scale: float, **steps: float) -> None:
-    """Raise a ValueError naming the option that is wrong."""
-    if action_space not in ACTION_SPACES:
-        raise ValueError(
-            f"unknown action_space {action_space!r}; known: {', '.join(ACTION_SPACES)}"
-        )
-    if int(max_steps) != max_steps or max_steps < 1:
-        raise ValueError(f"max_steps must be an integer >= 1, got {max_steps}")
-    if not np.isfinite(reward_scale):
-        raise ValueError(f"reward_scale must be finite, got {reward_scale}")
-    for name, value in steps.items():
-        if not (np.isfinite(value) and value > 0):
-            raise ValueError(f"{name} must be positive, got {value}")
+def check_options(
+    action_space: Any, max_steps: Any, reward_scale: Any, render_mode: Any, **steps: Any
+) -> tuple[int, float, dict[str, float]]:
+    """Refuse bad constructor options, naming the option; ``(max_steps, reward_scale, steps)``."""
+    check_choice("action_space", action_space, ACTION_SPACES)
+    max_steps = check_int("max_steps", max_steps)
+    reward_scale = check_real("reward_scale", reward_scale)
+    check_choice("render_mode", render_mode, (None, "rgb_array"))
+    return max_steps, reward_scale, {k: check_real(k, v, positive=True) for k, v in steps.items()}
 
 
 def draw(image: np.ndarray, rendered: np.ndarray, joints_crop: np.ndarray) -> np.ndarray:
-    """An RGB picture: the observed crop with the pose, beside the rendered hypothesis."""
-    import matplotlib
+    """An RGB picture: the observed crop with the pose, beside the rendered hypothesis.
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    Drawn on a :class:`matplotlib.figure.Figure` of its own, not through pyplot: no
+    backend is chosen and no pyplot figure is left open.
+    """
+    from handsearch.report.canvas import figure_rgb, new_figure
 
     size = image.shape[0]
-    fig, axes = plt.subplots(1, 2, figsize=(6, 3), dpi=80)
+    fig = new_figure(figsize=(6, 3), dpi=80)
+    axes = fig.subplots(1, 2)
     px = (joints_crop + 1) * size / 2 - 0.5
     for ax, picture, title in zip(axes, (image, rendered), ("observed", "hypothesis")):
         ax.imshow(picture, cmap="gray", vmin=-1, vmax=1)
@@ -237,10 +234,7 @@ def draw(image: np.ndarray, rendered: np.ndarray, joints_crop: np.ndarray) -> np
         ax.set_ylim(size - 0.5, -0.5)
         ax.set_title(title, fontsize=9)
         ax.axis("off")
-    fig.canvas.draw()
-    picture = np.asarray(fig.canvas.buffer_rgba())[..., :3].copy()
-    plt.close(fig)
-    return picture
+    return figure_rgb(fig)
 
 
 # --- the environment ----------------------------------------------------------------------
@@ -323,21 +317,24 @@ class PoseRefineEnv(gym.Env):
     ## Episode End
 
     1. Termination: none (refinement has no goal state).
-    2. Truncation: after ``max_steps`` steps (10). ``gym.make`` wraps the registered
-       id in a ``TimeLimit`` of 10 steps, so pass ``max_episode_steps`` with a larger
-       ``max_steps``.
+    2. Truncation: after ``max_steps`` steps (10), by the environment itself. The id
+       is registered without ``max_episode_steps``, so ``gym.make`` adds no
+       ``TimeLimit`` that could end an episode for another reason.
 
     ## Arguments
 
     ``data`` (a ``--data`` spec, default ``synthetic:third``), ``frames`` (how many
-    frames of it, 200), ``regressor`` (name of a shipped regressor, ``forest``),
+    frames of it, 200), ``regressor`` (the name of a shipped regressor, default
+    ``forest``; a model file, ``.npz`` or ``.pt``; or a ``Regressor`` instance),
     ``action_space`` (``params`` or ``joints``), ``max_steps`` (10), ``reward_scale``
-    (0.01), ``rotation_step`` (rad, 0.05), ``translation_step`` (mm, 5.0),
-    ``angle_step`` (rad, 0.1), ``joint_step`` (mm, 5.0), ``render_mode``
-    (``rgb_array`` or None: the observed crop with the pose beside the rendered
-    hypothesis). ``info`` holds ``frame`` (its index), ``golden`` (the golden energy
-    of the hypothesis, mm) and, for analysis only, ``joint_error_mm`` ``(21,)``, the
-    distance of each joint from the ground truth (when the frame has labels).
+    (finite, 0.01), ``rotation_step`` (rad, 0.05), ``translation_step`` (mm, 5.0),
+    ``angle_step`` (rad, 0.1), ``joint_step`` (mm, 5.0; the steps finite and > 0),
+    ``render_mode`` (``rgb_array`` or None: the observed crop with the pose beside the
+    rendered hypothesis); a wrong one is refused with an error naming it. ``reset``
+    takes one option, ``frame``; other keys are refused. ``info`` holds ``frame``
+    (its index), ``golden`` (the golden energy of the hypothesis, mm) and, for
+    analysis only, ``joint_error_mm`` ``(21,)``, the distance of each joint from the
+    ground truth (when the frame has labels).
 
     ## Examples
 
@@ -354,7 +351,7 @@ class PoseRefineEnv(gym.Env):
         self,
         data: str = "synthetic:third",
         frames: int = 200,
-        regressor: str = "forest",
+        regressor: str | os.PathLike[str] | Regressor = "forest",
         action_space: str = "params",
         max_steps: int = 10,
         reward_scale: float = 0.01,
@@ -364,16 +361,16 @@ class PoseRefineEnv(gym.Env):
         joint_step: float = 5.0,
         render_mode: str | None = None,
     ) -> None:
-        check_options(action_space, max_steps, reward_scale, rotation_step=rotation_step,
-                      translation_step=translation_step, angle_step=angle_step,
-                      joint_step=joint_step)  # fmt: skip
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"unknown render_mode {render_mode!r}; known: rgb_array")
+        max_steps, reward_scale, steps = check_options(
+            action_space, max_steps, reward_scale, render_mode, rotation_step=rotation_step,
+            translation_step=translation_step, angle_step=angle_step, joint_step=joint_step,
+        )  # fmt: skip
         self.source = RefineSource(data, frames, regressor)
-        self.mode, self.max_steps = action_space, int(max_steps)
-        self.reward_scale = float(reward_scale)
-        self.steps = param_steps(rotation_step, translation_step, angle_step)
-        self.joint_step = float(joint_step)
+        self.mode, self.max_steps = action_space, max_steps
+        self.reward_scale = reward_scale
+        self.steps = param_steps(steps["rotation_step"], steps["translation_step"],
+                                 steps["angle_step"])  # fmt: skip
+        self.joint_step = steps["joint_step"]
         self.render_mode = render_mode
         width = NUM_PARAMS if action_space == "params" else NUM_JOINTS * 3
         self.action_space = spaces.Box(-1.0, 1.0, (width,), np.float32)
@@ -383,12 +380,9 @@ class PoseRefineEnv(gym.Env):
     # --- gymnasium API ----------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        index = int(self.np_random.integers(self.source.count))
-        if options and "frame" in options:
-            index = int(options["frame"])
-            if not 0 <= index < self.source.count:
-                raise ValueError(f"options['frame'] must be in 0..{self.source.count - 1}")
-        self._index = index
+        index = check_frame(check_reset_options(options, ("frame",)), self.source.count)
+        drawn = int(self.np_random.integers(self.source.count))  # drawn anyway, as it was
+        self._index = index = drawn if index is None else index
         self._setup = setup = self.source.setups([index])[0]
         self._params = setup.params.copy()
         self._joints = (
@@ -407,13 +401,7 @@ class PoseRefineEnv(gym.Env):
             raise RuntimeError("step() called before reset()")
         if self._step >= self.max_steps:
             raise RuntimeError("step() called after the episode was truncated; call reset()")
-        action = np.asarray(action, dtype=np.float64).reshape(-1)
-        if action.shape != self.action_space.shape:
-            raise ValueError(
-                f"action must have shape {self.action_space.shape}, got {action.shape}"
-            )
-        if not np.all(np.isfinite(action)):
-            raise ValueError("action contains NaN or inf")
+        action = as_actions(action, self.action_space.shape)
         setup = self._setup
         if self.mode == "params":
             center = setup.crop.center[None]

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import os
 from typing import Any, ClassVar
 
 import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
+from handsearch.envs._checks import as_actions, check_int, check_reset_options
 from handsearch.envs.pose_refine import (
     CROP_SIZE,
     RefineSetup,
@@ -20,14 +22,18 @@ from handsearch.envs.pose_refine import (
     param_steps,
     pose_joints,
     rendered_image,
-    single_thread,
     step_params,
 )
 
+from handsearch._resources import check_fits, single_thread
 from handsearch.hand.kinematics import NUM_PARAMS
 from handsearch.hand.skeleton import NUM_JOINTS
+from handsearch.regressors.base import Regressor
 
 __all__ = ["PoseRefineVectorEnv"]
+
+#: About the bytes of one copy's state and observation (two crops, joints, parameters).
+COPY_BYTES = 2**16
 
 
 class PoseRefineVectorEnv(VectorEnv):
@@ -38,10 +44,13 @@ class PoseRefineVectorEnv(VectorEnv):
     vectorization_mode="vector_entry_point")``. The kinematics of all copies run in
     one batched call per step; the golden energy and the rendering run per copy, as
     each copy has its own frame. The episode length is ``max_steps`` when given, else
-    ``max_episode_steps`` (what ``gym.make_vec`` passes from the registration), else
-    10. Copies reset themselves on the step after they end (``AutoresetMode.NEXT_STEP``,
-    as Gymnasium's ``CartPoleVectorEnv``): that step ignores their action and returns
-    the first observation of the new episode with reward 0. ``info`` holds
+    ``max_episode_steps`` (``gym.make_vec`` passes it when asked to; the id registers
+    none), else 10; the environment truncates there itself, an episode's one end.
+    Arguments are checked as the single environment's, and ``num_envs`` too; ``reset``
+    takes no options (a key is refused by name). Copies reset themselves on the step
+    after they end (``AutoresetMode.NEXT_STEP``, as Gymnasium's ``CartPoleVectorEnv``):
+    that step ignores their action and returns the first observation of the new
+    episode with reward 0. ``info`` holds
     ``frame`` ``(N,)``, ``golden`` ``(N,)`` and ``joint_error_mm`` ``(N, 21)`` (when
     every frame has labels), each with its ``_key`` mask.
     """
@@ -57,7 +66,7 @@ class PoseRefineVectorEnv(VectorEnv):
         num_envs: int = 1,
         data: str = "synthetic:third",
         frames: int = 200,
-        regressor: str = "forest",
+        regressor: str | os.PathLike[str] | Regressor = "forest",
         action_space: str = "params",
         max_steps: int | None = None,
         max_episode_steps: int | None = None,
@@ -68,21 +77,25 @@ class PoseRefineVectorEnv(VectorEnv):
         joint_step: float = 5.0,
         render_mode: str | None = None,
     ) -> None:
-        if int(num_envs) != num_envs or num_envs < 1:
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs}")
+        n = check_int("num_envs", num_envs)
+        check_fits("num_envs", n, n * COPY_BYTES)
+        name = "max_steps"
         if max_steps is None:
-            max_steps = 10 if max_episode_steps is None else max_episode_steps
-        check_options(action_space, max_steps, reward_scale, rotation_step=rotation_step,
-                      translation_step=translation_step, angle_step=angle_step,
-                      joint_step=joint_step)  # fmt: skip
-        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"unknown render_mode {render_mode!r}; known: rgb_array")
-        self.num_envs = int(num_envs)
+            name, max_steps = "max_episode_steps", max_episode_steps
+            if max_steps is None:
+                name, max_steps = "max_steps", 10
+        check_int(name, max_steps)
+        max_steps, reward_scale, steps = check_options(
+            action_space, max_steps, reward_scale, render_mode, rotation_step=rotation_step,
+            translation_step=translation_step, angle_step=angle_step, joint_step=joint_step,
+        )  # fmt: skip
+        self.num_envs = n
         self.source = RefineSource(data, frames, regressor)
-        self.mode, self.max_steps = action_space, int(max_steps)
-        self.reward_scale = float(reward_scale)
-        self.steps = param_steps(rotation_step, translation_step, angle_step)
-        self.joint_step = float(joint_step)
+        self.mode, self.max_steps = action_space, max_steps
+        self.reward_scale = reward_scale
+        self.steps = param_steps(steps["rotation_step"], steps["translation_step"],
+                                 steps["angle_step"])  # fmt: skip
+        self.joint_step = steps["joint_step"]
         self.render_mode = render_mode
         width = NUM_PARAMS if action_space == "params" else NUM_JOINTS * 3
         self.single_action_space = spaces.Box(-1.0, 1.0, (width,), np.float32)
@@ -106,6 +119,7 @@ class PoseRefineVectorEnv(VectorEnv):
     # --- gymnasium API ----------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
+        check_reset_options(options, ())
         self._start(np.arange(self.num_envs))
         self._prev_done[:] = False
         self._started = True
@@ -115,14 +129,7 @@ class PoseRefineVectorEnv(VectorEnv):
         if not self._started:
             raise RuntimeError("step() called before reset()")
         n = self.num_envs
-        actions = np.asarray(actions, dtype=np.float64)
-        if actions.size != n * self.single_action_space.shape[0]:
-            raise ValueError(
-                f"actions must have shape {self.action_space.shape}, got {actions.shape}"
-            )
-        actions = actions.reshape(n, -1)
-        if not np.all(np.isfinite(actions)):
-            raise ValueError("actions contain NaN or inf")
+        actions = as_actions(actions, self.action_space.shape, "actions")
         restart = self._prev_done.copy()
         moving = ~restart
         if moving.any():

@@ -101,3 +101,42 @@ def test_made_by_id_without_an_explicit_import():
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr[-500:]
     assert done.stdout.strip().endswith("ok")
+
+
+def rollout(env, seed=4):
+    obs, _ = env.reset(seed=seed)
+    out = [obs["proposals"]]
+    for _ in range(4):
+        obs, reward, *_ = env.step(obs["proposals"][1])
+        out += [obs["proposals"], obs["pose"], np.array([reward])]
+    return out
+
+
+@pytest.mark.parametrize("name", ["forest", "cnn"])
+def test_the_regressor_may_be_a_model_file_or_an_instance(name, tmp_path):
+    """A copy of the shipped model (as str and Path) and an instance give the name's episodes."""
+    import shutil
+
+    from handsearch.envs import HierarchicalPoseVectorEnv
+
+    from handsearch.regressors.zoo import REGRESSORS
+
+    shipped = default_model_path(name)
+    if not shipped.is_file():
+        pytest.skip(f"no shipped {name} model")
+    copy = tmp_path / f"mine{shipped.suffix}"
+    shutil.copyfile(shipped, copy)
+    instance = REGRESSORS[name].load(copy)
+    expected = rollout(make(regressor=name))
+    for regressor in (str(copy), copy, instance):
+        env = make(regressor=regressor)
+        assert type(env.unwrapped.regressor) is REGRESSORS[name]
+        for x, y in zip(expected, rollout(env)):
+            np.testing.assert_array_equal(x, y)
+    assert make(regressor=instance).unwrapped.regressor is instance
+    envs = gym.make_vec("handsearch/HierarchicalPose-v0", num_envs=2, frames=12, regressor=copy)
+    assert isinstance(envs, HierarchicalPoseVectorEnv)
+    assert type(envs.regressor) is REGRESSORS[name]
+    vector = gym.make_vec("handsearch/HierarchicalPose-v0", num_envs=2, frames=12,
+                          regressor=instance)  # fmt: skip
+    assert vector.regressor is instance

@@ -130,7 +130,7 @@ def test_bad_options_and_actions():
         make(action_space="bones")
     with pytest.raises(ValueError, match="max_steps must be an integer >= 1, got -1"):
         make(max_steps=-1)
-    with pytest.raises(ValueError, match="translation_step must be positive"):
+    with pytest.raises(ValueError, match="translation_step must be finite and > 0"):
         make(translation_step=0)
     with pytest.raises(ValueError, match="unknown regressor 'tree'"):
         make(regressor="tree")
@@ -140,7 +140,7 @@ def test_bad_options_and_actions():
         env.step(np.zeros(63))
     with pytest.raises(ValueError, match="NaN"):
         env.step(np.full(26, np.nan))
-    with pytest.raises(ValueError, match=r"options\['frame'\] must be in 0..11"):
+    with pytest.raises(ValueError, match=r"options\['frame'\] must be an integer in 0..11"):
         env.reset(options={"frame": 12})
     joints = make(action_space="joints")
     joints.reset(seed=0)
@@ -209,6 +209,23 @@ def test_max_steps_sets_the_episode_length_of_both_envs():
     ]
 
 
+@pytest.mark.parametrize("max_steps", [3, 20])
+def test_an_episode_ends_once_after_max_steps_single_and_vector(max_steps):
+    """No registered TimeLimit: max_steps (above the old limit of 10 too) is the one end."""
+    env = make(max_steps=max_steps)
+    assert gym.spec(ENV_ID).max_episode_steps is None
+    env.reset(seed=0)
+    ends = [env.step(env.action_space.sample())[2:4] for _ in range(max_steps)]
+    assert ends == [(False, False)] * (max_steps - 1) + [(False, True)]
+    with pytest.raises(RuntimeError, match="after the episode was truncated"):
+        env.step(env.action_space.sample())
+    vec = make_vec(2, max_steps=max_steps)
+    vec.reset(seed=0)
+    for t in range(max_steps):
+        _, _, terminated, truncated, _ = vec.step(vec.action_space.sample())
+        assert not terminated.any() and truncated.tolist() == [t == max_steps - 1] * 2
+
+
 def test_sync_vector_env_works():
     env = make_vec(2, mode="sync")
     obs, _ = env.reset(seed=0)
@@ -228,3 +245,21 @@ def test_made_by_id_without_an_explicit_import():
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr[-500:]
     assert done.stdout.strip().endswith("ok")
+
+
+def test_the_regressor_may_be_a_model_file_or_an_instance(tmp_path):
+    """A copy of the shipped forest and an instance start from the name's estimate."""
+    import shutil
+
+    from handsearch.regressors.forest import HierForest
+
+    copy = tmp_path / "my-forest.npz"
+    shutil.copyfile(default_model_path("forest"), copy)
+    instance = HierForest.load(copy)
+    expected, _ = make().reset(seed=0, options={"frame": 4})
+    for regressor in (str(copy), copy, instance):
+        obs, _ = make(regressor=regressor).reset(seed=0, options={"frame": 4})
+        np.testing.assert_array_equal(obs["params"], expected["params"])
+    assert make(regressor=instance).unwrapped.source.regressor is instance
+    vec = make_vec(2, regressor=str(copy)).unwrapped
+    assert isinstance(vec.source.regressor, HierForest)

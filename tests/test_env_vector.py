@@ -130,7 +130,7 @@ def test_autoreset_next_step_starts_new_episodes_and_ignores_their_action():
     obs, _ = envs.reset(seed=3)
     for _ in range(4):
         obs, rewards, terminated, truncated, info = envs.step(obs["proposals"][:, 0])
-    assert terminated.all() and truncated.all()  # max_episode_steps=4, as TimeLimit flags it
+    assert terminated.all() and not truncated.any()  # one end: the pose is complete
     assert info["_golden"].all() and np.all(info["golden"] > 0)
     twin = make_vec(num_envs=2)
     t_obs, _ = twin.reset(seed=3)
@@ -145,6 +145,25 @@ def test_autoreset_next_step_starts_new_episodes_and_ignores_their_action():
         np.testing.assert_array_equal(obs[key], t_obs[key])
     obs, rewards, terminated, _, info = envs.step(obs["proposals"][:, 0])
     assert info["_silver"].all() and np.all(rewards < 0) and obs["layer"].tolist() == [1, 1]
+
+
+def test_episodes_end_once_terminated_after_four_layers_single_and_vector():
+    """No registered TimeLimit: the fourth step is terminated and not also truncated."""
+    assert gym.spec(ENV_ID).max_episode_steps is None
+    env = make_single()
+    assert not isinstance(env, gym.wrappers.TimeLimit)
+    obs, _ = env.reset(seed=0)
+    ends = []
+    for _ in range(4):
+        obs, _, terminated, truncated, _ = env.step(obs["proposals"][0])
+        ends.append((terminated, truncated))
+    assert ends == [(False, False)] * 3 + [(True, False)]
+    envs = make_vec(num_envs=2)
+    assert envs.max_episode_steps is None
+    obs, _ = envs.reset(seed=0)
+    for step in range(4):
+        obs, _, terminated, truncated, _ = envs.step(obs["proposals"][:, 0])
+        assert terminated.tolist() == [step == 3] * 2 and not truncated.any()
 
 
 def test_truncation_and_reset_mask():
@@ -240,3 +259,58 @@ def test_the_fast_forest_path_draws_from_the_regressors_proposal():
                 np.testing.assert_allclose(mine.mean(0), np.clip(points, -1, 1).T @ weights,
                                            atol=0.03)  # fmt: skip
             assert not drawn[:, 3 * len(ids) :].any()  # padding
+
+
+def reference_samples(forests, refs, rots, images, index, uniforms, local):
+    """What sample_parts_serial must draw, from Forest.apply (the parallel kernel) and numpy."""
+    n, _, m = uniforms.shape
+    dim = forests[0].targets.shape[1]
+    out = np.zeros((n, m, 18), dtype=np.float32)
+    for k, forest in enumerate(forests):
+        leaves = forest.apply(images, index, refs[:, k, :2], rots)  # (n, T)
+        trees = leaves.shape[1]
+        x = uniforms[:, k] * trees
+        t = np.minimum(x.astype(np.int64), trees - 1)
+        leaf = np.take_along_axis(leaves, t, axis=1)
+        count = forest.leaf_count[leaf]
+        pick = np.minimum(((x - t) * count).astype(np.int64), count - 1)
+        rows = forest.sample_ids[forest.leaf_start[leaf] + pick]
+        target = forest.targets[rows].astype(np.float64)  # (n, m, dim)
+        if local:  # u, v rotated about the reference, d offset
+            p, r = refs[:, k, None], rots[:, None]
+            lu, lv, ld = target[..., 0], target[..., 1], target[..., 2]
+            target = np.stack([p[..., 0] + r[..., 0, 0] * lu + r[..., 0, 1] * lv,
+                               p[..., 1] + r[..., 1, 0] * lu + r[..., 1, 1] * lv,
+                               p[..., 2] + ld], axis=-1)  # fmt: skip
+        out[:, :, k * dim : (k + 1) * dim] = np.clip(target, -1.0, 1.0)
+    return out
+
+
+@pytest.mark.parametrize("layer", [0, 1, 2, 3])
+def test_the_forests_serial_kernel_draws_exactly_what_its_parallel_kernel_reaches(layer):
+    """sample_parts_serial (forest.py, used by the env) against Forest.apply, sample for sample."""
+    from handsearch.envs.hierarchical_pose import ForestProposer
+
+    from handsearch.hand.skeleton import FINGERS
+    from handsearch.regressors.inputs import in_plane_angle, rotation_2d
+
+    env = make_single(samples=64).unwrapped
+    proposer = env._proposer
+    assert isinstance(proposer, ForestProposer)
+    rng = np.random.default_rng(layer)
+    index = np.array([0, 5, 5, 11])  # a frame twice: copies on one frame
+    proposer.cache.build(index)
+    pose = np.stack([proposer.cache[i].batch.joints[0] for i in index]).astype(np.float64)
+    pose += rng.normal(0, 0.05, pose.shape)  # parents off the truth, as a policy's would be
+    drawn = proposer.sample(index, layer, pose, np.random.default_rng(7))
+    forests = env.regressor.forests_
+    if layer == 0:
+        parts, local = [forests["palm"]], False
+        refs, rots = np.zeros((4, 1, 3)), np.broadcast_to(np.eye(2), (4, 2, 2))
+    else:
+        parts, local = [forests[f"L{layer}F{f}"] for f in range(5)], True
+        refs = pose[:, [chain[layer - 1] for chain in FINGERS]]
+        rots = rotation_2d(in_plane_angle(pose))
+    uniforms = np.random.default_rng(7).random((4, len(parts), 64))
+    expected = reference_samples(parts, refs, rots, proposer.cache.images, index, uniforms, local)
+    np.testing.assert_array_equal(drawn, expected)

@@ -1,0 +1,145 @@
+"""Argument checks shared by the environments: each error names the argument it is about.
+
+Types are refused with a ``TypeError`` (``samples="16"``), values with a ``ValueError``
+(``samples=0``, ``reward_scale=nan``, an unknown option key); sizes that cannot fit in
+memory are refused before anything is allocated. Integers are Python or numpy
+integers (not ``bool``, not floats), real numbers any ``numbers.Real`` but ``bool``.
+"""
+
+from __future__ import annotations
+
+import numbers
+from collections.abc import Collection, Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from handsearch.regressors.base import Regressor
+
+__all__ = [
+    "MAX_INT",
+    "as_actions",
+    "check_choice",
+    "check_data",
+    "check_frame",
+    "check_int",
+    "check_real",
+    "check_reset_options",
+    "resolve_regressor",
+]
+
+#: The largest count an environment takes (Gymnasium's spaces hold counts as int64).
+MAX_INT = 2**62
+
+
+def _type(value: Any) -> str:
+    return type(value).__name__
+
+
+def check_int(name: str, value: Any, *, low: int = 1, high: int = MAX_INT) -> int:
+    """``value`` as an int in ``low..high``; a ``TypeError``/``ValueError`` naming ``name``."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Integral):
+        raise TypeError(f"{name} must be an integer, got {value!r} ({_type(value)})")
+    if not low <= value <= high:
+        if high != MAX_INT:
+            bound = f"in {low}..{high}"
+        else:
+            bound = f">= {low}" if value < low else f"<= {high} (2**62)"
+        raise ValueError(f"{name} must be an integer {bound}, got {value!r}")
+    return int(value)
+
+
+def check_real(name: str, value: Any, *, positive: bool = False) -> float:
+    """``value`` as a finite float (and > 0 if ``positive``), naming ``name`` when it is not."""
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, numbers.Real):
+        raise TypeError(f"{name} must be a real number, got {value!r} ({_type(value)})")
+    x = float(value)
+    if not np.isfinite(x) or (positive and not x > 0):
+        need = "finite and > 0" if positive else "finite"
+        raise ValueError(f"{name} must be {need}, got {value!r}")
+    return x
+
+
+def check_choice(name: str, value: Any, choices: Sequence[str | None], known: str = "known") -> Any:
+    """``value`` if it is one of ``choices`` (strings, or None); ``known`` heads the list."""
+    if not (value is None or isinstance(value, str)) or value not in choices:
+        names = ", ".join("None" if c is None else c for c in choices)
+        raise ValueError(f"unknown {name} {value!r}; {known}: {names}")
+    return value
+
+
+def check_data(data: Any) -> str:
+    """``data`` if it is a data spec string (its meaning is checked where it is opened)."""
+    if not isinstance(data, str):
+        raise TypeError(f"data must be a data spec string, got {data!r} ({_type(data)})")
+    return data
+
+
+def check_reset_options(options: Any, accepted: Collection[str]) -> Mapping[str, Any]:
+    """The ``reset`` options as a mapping ({} for None); unknown keys are refused by name."""
+    if options is None:
+        return {}
+    if not isinstance(options, Mapping):
+        raise TypeError(f"options must be a dict or None, got {options!r} ({_type(options)})")
+    unknown = [key for key in options if key not in accepted]
+    if unknown:
+        known = ", ".join(sorted(accepted)) if accepted else "none"
+        raise ValueError(
+            f"unknown reset option{'s' if len(unknown) > 1 else ''} "
+            f"{', '.join(repr(k) for k in unknown)}; accepted: {known}"
+        )
+    return options
+
+
+def check_frame(options: Mapping[str, Any], count: int) -> int | None:
+    """The frame index ``options["frame"]`` asks for (None: draw one), checked."""
+    index = options.get("frame")
+    if index is None:
+        return None
+    return check_int("options['frame']", index, low=0, high=count - 1)
+
+
+def as_actions(actions: Any, shape: tuple[int, ...], name: str = "action") -> np.ndarray:
+    """``actions`` as a float64 array of exactly ``shape``, finite; errors name ``name``.
+
+    The shape is checked before anything is reshaped, so a ``(3, 6)`` array is not
+    taken for an ``(18,)`` one.
+    """
+    array = np.asarray(actions)
+    if array.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {array.shape}")
+    if not (np.issubdtype(array.dtype, np.integer) or np.issubdtype(array.dtype, np.floating)
+            or array.dtype == np.bool_):  # fmt: skip
+        raise TypeError(f"{name} must hold real numbers, got dtype {array.dtype}")
+    array = array.astype(np.float64, copy=False)
+    if not np.isfinite(array).all():
+        raise ValueError(f"{name} contains NaN or inf")
+    return array
+
+
+def resolve_regressor(regressor: Any) -> Regressor:
+    """The regressor an environment's ``regressor`` argument names.
+
+    A shipped regressor's name (``"forest"``), a model file written by a regressor's
+    ``save`` (``.npz`` or ``.pt``; its kind is read from the file's header), or a
+    :class:`~handsearch.regressors.base.Regressor` instance, used as it is.
+    """
+    from handsearch.regressors.zoo import REGRESSORS, load_model_file, load_regressor
+
+    if isinstance(regressor, Regressor):
+        return regressor
+    if isinstance(regressor, str) and regressor in REGRESSORS:
+        return load_regressor(regressor)
+    if isinstance(regressor, (str, Path)):
+        path = Path(regressor)
+        if path.suffix in (".npz", ".pt") or isinstance(regressor, Path) or path.is_file():
+            return load_model_file(path)
+        raise ValueError(
+            f"unknown regressor {regressor!r}; known regressors: {', '.join(sorted(REGRESSORS))}"
+            " (or a model file .npz/.pt, or a Regressor instance)"
+        )
+    raise TypeError(
+        "regressor must be a shipped regressor's name, a model file path or a Regressor "
+        f"instance, got {regressor!r} ({_type(regressor)})"
+    )
