@@ -4,12 +4,11 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
+from matplotlib.figure import Figure
 
 from handsearch.metrics import SuccessCurves
+from handsearch.report.canvas import new_figure
+from handsearch.report.styles import line_style
 
 __all__ = ["plot_success_curves"]
 
@@ -22,14 +21,20 @@ _PANELS = (
 
 def plot_success_curves(
     curves: Sequence[tuple[str, SuccessCurves]], *, title: str | None = None
-) -> plt.Figure:
-    """Three panels (joints, frames by mean error, frames by max error) with a curve per method."""
+) -> Figure:
+    """Three panels (joints, frames by mean error, frames by max error) with a curve per method.
+
+    Every method has its own colour, line style and marker (:func:`line_style`), also
+    beyond ten methods.
+    """
     if not curves:
         raise ValueError("no success curves to plot")
-    fig, axes = plt.subplots(1, 3, figsize=(15, 4.6), sharey=True)
+    fig = new_figure(figsize=(15, 4.6))
+    axes = fig.subplots(1, 3, sharey=True)
     for ax, (attr, label) in zip(axes, _PANELS):
-        for name, c in curves:
-            ax.plot(c.thresholds, 100 * getattr(c, attr), lw=2, label=name)
+        for i, (name, c) in enumerate(curves):
+            ax.plot(c.thresholds, 100 * getattr(c, attr), lw=2, ms=4, label=name,
+                    **line_style(i, len(c.thresholds)))  # fmt: skip
         ax.set_xlabel("error threshold D (mm)")
         ax.set_title(label, fontsize=10)
         ax.set_xlim(float(curves[0][1].thresholds[0]), float(curves[0][1].thresholds[-1]))

@@ -23,16 +23,16 @@ from pathlib import Path
 from typing import Any
 
 import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.axes import Axes
+from matplotlib.figure import Figure
 
 from handsearch.data.frame import Frame
 from handsearch.data.shards import atomic_write_bytes
 from handsearch.dist_metrics import DistributionErrors, evaluate_distributions
 from handsearch.hand.skeleton import BONES, LAYERS
 from handsearch.regressors.base import Regressor
+from handsearch.report.canvas import new_figure
 from handsearch.report.frames import _FINGER_COLOURS, _view_box, save_figure
 
 __all__ = [
@@ -59,14 +59,15 @@ def figure_frames(frames: Sequence[Frame], count: int = 3) -> list[int]:
 
 def plot_dist_success(
     success: dict[str, Any], *, title: str | None = None
-) -> plt.Figure:  # fmt: skip
+) -> Figure:  # fmt: skip
     """Fig. 6.9a: proportion of joints within D, visible and occluded, per sample count."""
     t = np.asarray(success["thresholds_mm"])
-    fig, axes = plt.subplots(1, 2, figsize=(11, 4.4), sharey=True)
+    fig = new_figure(figsize=(11, 4.4))
+    axes = fig.subplots(1, 2, sharey=True)
     for ax, group in zip(axes, ("visible", "occluded")):
         curves = success[group]
         names = list(curves)
-        colours = plt.cm.viridis(np.linspace(0, 0.85, max(1, len(names) - 1)))
+        colours = matplotlib.colormaps["viridis"](np.linspace(0, 0.85, max(1, len(names) - 1)))
         for i, name in enumerate(names):
             values = curves[name]
             if values is None:
@@ -92,7 +93,7 @@ def plot_dist_success(
     return fig
 
 
-def _draw_depth(ax: plt.Axes, frame: Frame) -> None:
+def _draw_depth(ax: Axes, frame: Frame) -> None:
     depth = frame.depth
     fg = depth > 0
     ax.set_facecolor("black")
@@ -116,7 +117,7 @@ def plot_tip_samples(
     samples: Sequence[tuple[str, np.ndarray]],
     *,
     per_tip: int = TIP_SAMPLES,
-) -> plt.Figure:
+) -> Figure:
     """Fig. 6.6: samples of the five finger tips on the depth image, a row per method.
 
     ``samples`` pairs a method's name with its samples ``(F, K, 21, 3)`` mm of the
@@ -130,7 +131,8 @@ def plot_tip_samples(
         if s.shape[0] != len(frames) or s.shape[2:] != (21, 3):
             raise ValueError(f"{name}: samples {s.shape} do not fit {len(frames)} frames")
     rows, cols = len(samples), len(frames)
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.4 * rows), squeeze=False)
+    fig = new_figure(figsize=(4.2 * cols, 4.4 * rows))
+    axes = fig.subplots(rows, cols, squeeze=False)
     for r, (name, s) in enumerate(samples):
         for c, frame in enumerate(frames):
             ax = axes[r, c]

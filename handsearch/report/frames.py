@@ -4,17 +4,16 @@ from __future__ import annotations
 
 import io
 import os
+import sys
 from pathlib import Path
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
 
 from handsearch.data.frame import Frame
 from handsearch.data.shards import atomic_write_bytes
 from handsearch.hand.skeleton import BONES, FINGERS
+from handsearch.report.canvas import new_figure
 
 __all__ = ["plot_frame", "save_figure"]
 
@@ -23,11 +22,17 @@ VISIBLE_COLOUR = "#ffe119"
 OCCLUDED_COLOUR = "#00e5ff"
 
 
-def save_figure(fig: plt.Figure, path: str | os.PathLike[str], dpi: int = 120) -> None:
-    """Save a figure as PNG atomically and close it."""
+def save_figure(fig: Figure, path: str | os.PathLike[str], dpi: int = 120) -> None:
+    """Save a figure as PNG atomically and close it.
+
+    The figures of :mod:`handsearch.report` belong to no pyplot window and need no
+    closing; one made with pyplot is closed (pyplot is not imported for this).
+    """
     buffer = io.BytesIO()
     fig.savefig(buffer, format="png", dpi=dpi, bbox_inches="tight")
-    plt.close(fig)
+    pyplot = sys.modules.get("matplotlib.pyplot")
+    if pyplot is not None:
+        pyplot.close(fig)
     atomic_write_bytes(Path(path), buffer.getvalue())
 
 
@@ -45,7 +50,7 @@ def _view_box(frame: Frame, margin: int = 12) -> tuple[float, float, float, floa
     return cu - side, cu + side, cv - side, cv + side
 
 
-def plot_frame(frame: Frame, *, title: str | None = None, full: bool = False) -> plt.Figure:
+def plot_frame(frame: Frame, *, title: str | None = None, full: bool = False) -> Figure:
     """The depth image (near = light) with bones coloured by finger and joints marked.
 
     Visible joints are yellow dots, occluded joints cyan crosses (when the frame has
@@ -54,7 +59,8 @@ def plot_frame(frame: Frame, *, title: str | None = None, full: bool = False) ->
     """
     depth = frame.depth
     fg = depth > 0
-    fig, ax = plt.subplots(figsize=(6, 6.3))
+    fig = new_figure(figsize=(6, 6.3))
+    ax = fig.subplots()
     ax.set_facecolor("black")
     if fg.any():
         lo, hi = np.percentile(depth[fg], [1, 99])

@@ -18,17 +18,16 @@ import io
 from collections.abc import Sequence
 from pathlib import Path
 
-import matplotlib
 import matplotlib.ticker
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
+from matplotlib.figure import Figure
 
 from handsearch.data.shards import atomic_write_bytes
 from handsearch.metrics import LAYER_NAMES, SuccessCurves
+from handsearch.report.canvas import new_figure
 from handsearch.report.curves import plot_success_curves
 from handsearch.report.frames import save_figure
+from handsearch.report.styles import bar_style, line_style
 from handsearch.search.grid import GridResult
 from handsearch.search.variants import VARIANTS
 
@@ -114,14 +113,14 @@ def _csv(rows: list[dict[str, object]]) -> bytes:
     return buffer.getvalue().encode()
 
 
-def _fig_layers(results: Sequence[GridResult]) -> plt.Figure:
-    fig, ax = plt.subplots(figsize=(9, 4.2))
+def _fig_layers(results: Sequence[GridResult]) -> Figure:
+    fig = new_figure(figsize=(9, 4.2))
+    ax = fig.subplots()
     width = 0.8 / max(1, len(results))
     x = np.arange(len(LAYER_NAMES))
-    colours = plt.get_cmap("tab20").colors
-    for i, r in enumerate(results):
+    for i, r in enumerate(results):  # the colour of the method's line in Fig. 5.1
         ax.bar(x + (i - (len(results) - 1) / 2) * width, _layers(r), width, label=r.cell.key,
-               color=colours[i % len(colours)])  # fmt: skip
+               **bar_style(i))  # fmt: skip
     ax.set_xticks(x, LAYER_NAMES)
     ax.set_ylabel("mean joint error (mm)")
     ax.set_title("Error per layer (Fig. 5.2)")
@@ -142,13 +141,13 @@ def _label(variant: str) -> str:
     return "CNN" if VARIANTS[variant].regressor.startswith("cnn") else "forest"
 
 
-def _fig_time(sweep: Sequence[GridResult]) -> plt.Figure:
-    fig, ax = plt.subplots(figsize=(6.5, 4.5))
-    for (variant, m), rs in _sweep_series(sweep).items():
+def _fig_time(sweep: Sequence[GridResult]) -> Figure:
+    fig = new_figure(figsize=(6.5, 4.5))
+    ax = fig.subplots()
+    for i, ((variant, m), rs) in enumerate(_sweep_series(sweep).items()):
         ms = [r.metrics["ms_per_frame"] for r in rs]
         err = [_mean(r) for r in rs]
-        style = "-" if m > 1 else "--"
-        ax.plot(ms, err, style, marker="o", label=f"{_label(variant)}, M={m}")
+        ax.plot(ms, err, label=f"{_label(variant)}, M={m}", **line_style(i))
         for r, t, e in zip(rs, ms, err):
             ax.annotate(f"N={r.cell.chains}", (t, e), fontsize=6, xytext=(3, 3),
                         textcoords="offset points")  # fmt: skip
@@ -165,16 +164,16 @@ def _fig_time(sweep: Sequence[GridResult]) -> plt.Figure:
     return fig
 
 
-def _fig_mn(sweep: Sequence[GridResult]) -> plt.Figure:
+def _fig_mn(sweep: Sequence[GridResult]) -> Figure:
     variants = sorted({r.cell.variant for r in sweep}, key=_label, reverse=True)
-    fig, axes = plt.subplots(1, len(variants), figsize=(5.5 * len(variants), 4.2), sharey=True,
-                             squeeze=False)  # fmt: skip
+    fig = new_figure(figsize=(5.5 * len(variants), 4.2))
+    axes = fig.subplots(1, len(variants), sharey=True, squeeze=False)
     series = _sweep_series(sweep)
     for ax, variant in zip(axes[0], variants):
-        for (v, m), rs in series.items():
-            if v == variant:
-                ax.plot([r.cell.chains for r in rs], [_mean(r) for r in rs],
-                        marker="o", label=f"M={m}")  # fmt: skip
+        ours = [(m, rs) for (v, m), rs in series.items() if v == variant]
+        for i, (m, rs) in enumerate(ours):
+            ax.plot([r.cell.chains for r in rs], [_mean(r) for r in rs], label=f"M={m}",
+                    **line_style(i))  # fmt: skip
         ax.set_xscale("log")
         ax.set_xlabel("chains N")
         ax.set_title(f"{_label(variant)} proposals ({variant})")

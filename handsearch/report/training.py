@@ -4,12 +4,9 @@ from __future__ import annotations
 
 import os
 
-import matplotlib
-
-matplotlib.use("Agg")
-import matplotlib.pyplot as plt
 import numpy as np
 
+from handsearch.report.canvas import new_figure
 from handsearch.report.frames import save_figure
 
 __all__ = ["plot_validation"]
@@ -18,7 +15,8 @@ __all__ = ["plot_validation"]
 def plot_validation(val_mm: list[list[float]], path: str | os.PathLike[str], title: str) -> None:
     """Validation mean joint error (mm) of each layer and overall against the epoch, as a PNG."""
     err = np.asarray(val_mm, dtype=float)
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig = new_figure(figsize=(6, 4))
+    ax = fig.subplots()
     epochs = np.arange(1, len(err) + 1)
     for layer in range(err.shape[1]):
         ax.plot(epochs, err[:, layer], marker="o", ms=3, label=f"layer {layer}")

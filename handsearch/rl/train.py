@@ -129,14 +129,11 @@ def train_ppo(
 
 
 def _plot_curve(curve: TrainedPolicy, path: Path, meta: dict[str, Any]) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
+    from handsearch.report.canvas import new_figure
     from handsearch.report.frames import save_figure
 
-    fig, ax = plt.subplots(figsize=(6.5, 4))
+    fig = new_figure(figsize=(6.5, 4))
+    ax = fig.subplots()
     if curve.returns:
         ret = np.asarray(curve.returns)
         window = max(1, min(50, len(ret) // 5))
