@@ -140,3 +140,15 @@ def test_the_regressor_may_be_a_model_file_or_an_instance(name, tmp_path):
     vector = gym.make_vec("handsearch/HierarchicalPose-v0", num_envs=2, frames=12,
                           regressor=instance)  # fmt: skip
     assert vector.regressor is instance
+
+
+def test_the_single_thread_context_restores_the_thread_count_even_on_error():
+    import numba
+
+    from handsearch._resources import single_thread
+
+    before = numba.get_num_threads()
+    with pytest.raises(KeyError), single_thread():
+        assert numba.get_num_threads() == 1
+        raise KeyError("inside")
+    assert numba.get_num_threads() == before
