@@ -16,6 +16,7 @@ from typing import Any
 import numpy as np
 
 from handsearch.regressors.base import Regressor
+from handsearch.regressors.zoo import REGRESSORS, load_model_file, load_regressor
 
 __all__ = [
     "DEFAULT_FRAMES",
@@ -129,8 +130,6 @@ def resolve_regressor(regressor: Any) -> Regressor:
     ``save`` (``.npz`` or ``.pt``; its kind is read from the file's header), or a
     :class:`~handsearch.regressors.base.Regressor` instance, used as it is.
     """
-    from handsearch.regressors.zoo import REGRESSORS, load_model_file, load_regressor
-
     if isinstance(regressor, Regressor):
         return regressor
     if isinstance(regressor, str) and regressor in REGRESSORS:

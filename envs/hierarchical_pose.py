@@ -32,6 +32,7 @@ from handsearch.regressors.base import Context, Regressor
 from handsearch.regressors.forest import Forest, HierForest, sample_parts_serial
 from handsearch.regressors.inputs import CropBatch, in_plane_angle, rotation_2d
 from handsearch.regressors.proposals import Proposal
+from handsearch.report.canvas import figure_rgb, new_figure
 
 __all__ = ["HierarchicalPoseEnv"]
 
@@ -277,8 +278,6 @@ def render_rgb(image: np.ndarray, pose: np.ndarray, fixed: np.ndarray, proposals
     Drawn on a :class:`matplotlib.figure.Figure` of its own (Agg canvas), not through
     pyplot: no backend is chosen and no pyplot figure is left open.
     """
-    from handsearch.report.canvas import figure_rgb, new_figure
-
     size = image.shape[0]
     fig = new_figure(figsize=(3, 3), dpi=80)
     ax = fig.subplots()

@@ -25,15 +25,18 @@ from scipy.spatial.transform import Rotation
 
 from handsearch._resources import check_fits, single_thread
 from handsearch.camera import Camera, Crop
+from handsearch.data.datasets.bighand import BIGHAND_JOINTS  # our 21 joints, identity
 from handsearch.data.frame import Frame
 from handsearch.data.sources import load_frames
 from handsearch.energy import GoldenEnergy
+from handsearch.hand.fitting import fit_labels
 from handsearch.hand.kinematics import NUM_PARAMS, forward_kinematics, joint_limits
 from handsearch.hand.shape import HandShape
 from handsearch.hand.skeleton import NUM_JOINTS
 from handsearch.regressors.base import Regressor, chained_mean
 from handsearch.regressors.inputs import CropBatch
 from handsearch.render import render_poses
+from handsearch.report.canvas import figure_rgb, new_figure
 
 __all__ = ["ACTION_SPACES", "PoseRefineEnv", "RefineSetup", "RefineSource"]
 
@@ -103,9 +106,6 @@ class RefineSource:
         return [self._cache[int(i)] for i in indices]
 
     def _prepare(self, frames: list[Frame]) -> list[RefineSetup]:
-        from handsearch.data.datasets.bighand import BIGHAND_JOINTS  # our 21 joints, identity
-        from handsearch.hand.fitting import fit_labels
-
         batch = CropBatch.from_frames(frames, cube_mm=CUBE_MM, size=CROP_SIZE)
         estimates = batch.to_xyz(chained_mean(self.regressor, batch))  # (n, 21, 3) mm
         out = []
@@ -217,8 +217,6 @@ def draw(image: np.ndarray, rendered: np.ndarray, joints_crop: np.ndarray) -> np
     Drawn on a :class:`matplotlib.figure.Figure` of its own, not through pyplot: no
     backend is chosen and no pyplot figure is left open.
     """
-    from handsearch.report.canvas import figure_rgb, new_figure
-
     size = image.shape[0]
     fig = new_figure(figsize=(6, 3), dpi=80)
     axes = fig.subplots(1, 2)

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 from numpy.lib import format as npy_format
 
-__all__ = ["ArrayHeader", "load_npz", "load_torch", "npz_headers"]
+__all__ = ["ArrayHeader", "check_model_header", "load_npz", "load_torch", "npz_headers"]
 
 #: Deflate expands at most about 1032:1; a member claiming more is not a real archive.
 _MAX_DEFLATE_RATIO = 1100
@@ -198,3 +198,17 @@ def load_torch(path: str | os.PathLike[str], what: str) -> Any:
         raise ValueError(
             f"{path}: not a readable {what} (truncated or corrupt: {reason})"
         ) from None
+
+
+def check_model_header(meta: object, where: str, fmt: str, version: int, kind: str) -> dict:
+    """Refuse model metadata of another format, version or regressor kind, saying which."""
+    label = fmt.removeprefix("handsearch-")
+    if not isinstance(meta, dict) or meta.get("format") != fmt:
+        raise ValueError(f"{where}: not a handsearch {label} file")
+    if meta.get("version") != version:
+        raise ValueError(
+            f"{where}: {label} format version {meta.get('version')}, expected {version}"
+        )
+    if meta.get("kind") != kind:
+        raise ValueError(f"{where}: holds a {meta.get('kind')!r} model, not {kind!r}")
+    return meta

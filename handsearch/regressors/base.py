@@ -29,21 +29,7 @@ from handsearch.hand.skeleton import LAYERS, NUM_JOINTS
 from handsearch.regressors.inputs import CropBatch
 from handsearch.regressors.proposals import Proposal
 
-__all__ = ["Context", "Regressor", "chained_mean", "check_model_header"]
-
-
-def check_model_header(meta: object, where: str, fmt: str, version: int, kind: str) -> dict:
-    """Refuse model metadata of another format, version or regressor kind, saying which."""
-    label = fmt.removeprefix("handsearch-")
-    if not isinstance(meta, dict) or meta.get("format") != fmt:
-        raise ValueError(f"{where}: not a handsearch {label} file")
-    if meta.get("version") != version:
-        raise ValueError(
-            f"{where}: {label} format version {meta.get('version')}, expected {version}"
-        )
-    if meta.get("kind") != kind:
-        raise ValueError(f"{where}: holds a {meta.get('kind')!r} model, not {kind!r}")
-    return meta
+__all__ = ["Context", "Regressor", "chained_mean"]
 
 
 @dataclass(frozen=True)

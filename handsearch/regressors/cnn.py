@@ -38,13 +38,13 @@ from torch import nn
 
 from handsearch.data.shards import atomic_write_bytes
 from handsearch.hand.skeleton import FINGERS, LAYERS, NUM_JOINTS
-from handsearch.regressors.base import Context, Regressor, check_model_header
+from handsearch.regressors.base import Context, Regressor
 from handsearch.regressors.inputs import CropBatch, in_plane_angle
 from handsearch.regressors.patch_sampler import sample_rotated_patches
 from handsearch.regressors.proposals import Gaussian, Proposal
 from handsearch.regressors.transforms import from_patch, sample_multiscale, sample_patches
 from handsearch.regressors.weights import loaded_state, stored_state
-from handsearch.safe_load import load_torch
+from handsearch.safe_load import check_model_header, load_torch
 
 __all__ = ["HierCNN", "HolisticCNN", "MultiResTrunk"]
 

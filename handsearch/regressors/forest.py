@@ -25,10 +25,10 @@ from sklearn.ensemble import RandomForestRegressor
 
 from handsearch.data.shards import atomic_write_bytes
 from handsearch.hand.skeleton import FINGERS, LAYERS, NUM_JOINTS
-from handsearch.regressors.base import Context, Regressor, check_model_header
+from handsearch.regressors.base import Context, Regressor
 from handsearch.regressors.inputs import CropBatch, in_plane_angle, rotation_2d
 from handsearch.regressors.proposals import Empirical, Independent, Proposal
-from handsearch.safe_load import load_npz
+from handsearch.safe_load import check_model_header, load_npz
 
 __all__ = ["Forest", "HierForest", "HolisticForest", "depth_features"]
 

@@ -48,13 +48,13 @@ from torch import nn
 
 from handsearch.data.shards import atomic_write_bytes
 from handsearch.hand.skeleton import LAYERS, NUM_JOINTS
-from handsearch.regressors.base import Context, Regressor, check_model_header
+from handsearch.regressors.base import Context, Regressor
 from handsearch.regressors.inputs import CropBatch
 from handsearch.regressors.mdn_losses import HMDN_LOSSES, hmdn_nll, mixture_nll, sgn_nll
 from handsearch.regressors.occlusion_proposal import OcclusionProposal
 from handsearch.regressors.proposals import Gaussian, GaussianMixture, Independent, Proposal
 from handsearch.regressors.weights import loaded_state, stored_state
-from handsearch.safe_load import load_torch
+from handsearch.safe_load import check_model_header, load_torch
 
 __all__ = ["HMDN", "MDN", "SGN", "DensityNet", "HMDNParams", "MixtureParams", "SGNParams"]
 

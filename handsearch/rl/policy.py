@@ -23,7 +23,7 @@ from gymnasium import spaces
 
 from handsearch.data.shards import atomic_write_bytes
 from handsearch.rl.observations import MAX_JOINTS, _check_form, observation_space
-from handsearch.safe_load import load_torch
+from handsearch.safe_load import check_model_header, load_torch
 
 __all__ = ["FORMAT", "PolicyFile", "build_policy", "load_policy", "policy_class", "policy_kwargs"]
 
@@ -113,8 +113,6 @@ class PolicyFile:
 
 def load_policy(path: str | Path) -> PolicyFile:
     """Load a policy file written by :meth:`PolicyFile.save`; refuses other files clearly."""
-    from handsearch.regressors.base import check_model_header
-
     path = Path(path)
     blob = load_torch(path, "handsearch policy file")  # weights_only; refusals name the file
     meta = blob.get("meta") if isinstance(blob, dict) else None

@@ -1,10 +1,12 @@
 """Train a PPO policy (Stable-Baselines3) on HierarchicalPose-v0 and save it as a policy file.
 
-``train_ppo`` builds ``n_envs`` copies of the environment (optionally with the
-pick-a-proposal wrapper), wraps their observations for SB3, trains PPO with a progress
-bar and writes the policy file (loadable without pickle, see
-:mod:`handsearch.rl.policy`) and ``<out>.curve.png``, the learning curve (episode return
-against timesteps, and its running mean).
+This is an application on top of the environments (like the command line), so it
+imports :mod:`handsearch.envs`; nothing below it does. ``train_ppo`` builds
+``n_envs`` copies of the environment (optionally with the pick-a-proposal wrapper),
+wraps their observations for SB3, trains PPO with a progress bar and writes the
+policy file (loadable without pickle, see :mod:`handsearch.rl.policy`) and
+``<out>.curve.png``, the learning curve (episode return against timesteps, and its
+running mean).
 """
 
 from __future__ import annotations
@@ -14,8 +16,13 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import gymnasium as gym
 import numpy as np
 
+import handsearch.envs  # noqa: F401  (registers the environments)
+from handsearch.envs.wrappers import DiscreteProposals, SB3Observation
+from handsearch.report.canvas import new_figure
+from handsearch.report.frames import save_figure
 from handsearch.rl.policy import PolicyFile, policy_class, policy_kwargs
 
 __all__ = ["TrainedPolicy", "train_ppo"]
@@ -45,11 +52,7 @@ def _require_sb3():
 def _make_env(env: str, regressor: str, samples: int, frames: int, discrete: bool, form: str,
               data: str) -> Callable[[], Any]:  # fmt: skip
     def make():
-        import gymnasium as gym
         from stable_baselines3.common.monitor import Monitor
-
-        import handsearch.envs  # noqa: F401  (registers the environments)
-        from handsearch.envs.wrappers import DiscreteProposals, SB3Observation
 
         e = gym.make(f"handsearch/{env}", data=data, regressor=regressor, samples=samples,
                      frames=frames)  # fmt: skip
@@ -129,9 +132,6 @@ def train_ppo(
 
 
 def _plot_curve(curve: TrainedPolicy, path: Path, meta: dict[str, Any]) -> None:
-    from handsearch.report.canvas import new_figure
-    from handsearch.report.frames import save_figure
-
     fig = new_figure(figsize=(6.5, 4))
     ax = fig.subplots()
     if curve.returns:

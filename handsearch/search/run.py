@@ -24,6 +24,8 @@ from handsearch.data.predictions import write_predictions, write_uvd
 from handsearch.data.shards import atomic_write_bytes
 from handsearch.hand.skeleton import JOINT_NAMES, LAYERS, NUM_JOINTS
 from handsearch.metrics import success_curves
+from handsearch.report.curves import plot_success_curves
+from handsearch.report.frames import save_figure
 from handsearch.search.hso import HSO, Estimate
 from handsearch.search.variants import Variant
 
@@ -100,9 +102,6 @@ def write_outputs(
     dataset: str | None,
 ) -> None:  # fmt: skip
     """``metrics.json``, ``predictions_uvd.txt`` and ``success.png`` into ``out``."""
-    from handsearch.report.curves import plot_success_curves
-    from handsearch.report.frames import save_figure
-
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(out / "metrics.json", (json.dumps(metrics, indent=2) + "\n").encode())
     poses = np.stack([e.pose for e in estimates])
