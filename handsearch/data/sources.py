@@ -45,6 +45,7 @@ from handsearch.data.datasets import (
     read_nyu_labels,
 )
 from handsearch.data.frame import Frame
+from handsearch.names import SPEC_HELP, VIEWS
 
 __all__ = [
     "SPEC_HELP",
@@ -58,10 +59,6 @@ __all__ = [
 ]
 
 SPEC_KINDS = ("synthetic", "shards", "icvl", "nyu", "msra", "bighand")
-SPEC_HELP = (
-    "synthetic[:third|ego|full], shards:DIR (or a shard DIR), icvl:DIR[:test|train], "
-    "nyu:DIR[:test|train], msra:DIR[:subject], bighand:DIR"
-)
 _SUBJECT = re.compile(r"^[Pp]?\d+$")
 
 
@@ -84,8 +81,6 @@ class DataSpec:
 
 def parse_spec(text: str | DataSpec) -> DataSpec:
     """Parse ``kind[:path][:option]``; a bare existing directory is ``shards:DIR``."""
-    from handsearch.data.synthetic import VIEWS
-
     if isinstance(text, DataSpec):
         return text
     text = str(text)

@@ -40,6 +40,7 @@ from handsearch.data.shards import ShardDataset, write_resumable
 from handsearch.hand.kinematics import forward_kinematics, sample_articulations
 from handsearch.hand.shape import HandShape
 from handsearch.hand.spheres import build_spheres
+from handsearch.names import VIEWS
 from handsearch.render.rasterize import render_spheres
 from handsearch.render.visibility import visibility_from_parts
 
@@ -56,7 +57,6 @@ __all__ = [
     "view_rotation",
 ]
 
-VIEWS: tuple[str, ...] = ("third", "ego", "full")
 _CUBE_MM = 250.0
 _RECIPE_FILE = "synth.json"
 

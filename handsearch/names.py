@@ -1,0 +1,41 @@
+"""The names the command line offers as choices, in a module that imports nothing.
+
+``handsearch --help`` must answer without importing torch, Numba or SciPy, so the
+names its parser lists live here rather than in the modules that give them meaning.
+``VIEWS`` and ``SPEC_HELP`` are defined here only (:mod:`handsearch.data.synthetic` and
+:mod:`handsearch.data.sources` import them); the other tuples name the keys of heavier
+registries — :data:`handsearch.data.predictions.FORMATS`,
+:data:`handsearch.regressors.zoo.REGRESSORS`, :data:`handsearch.search.variants.VARIANTS`
+and :data:`handsearch.rl.train.ENVS` — and a test holds each equal to its registry.
+"""
+
+from __future__ import annotations
+
+__all__ = ["EVAL_DATASETS", "REGRESSOR_NAMES", "RL_ENVS", "SPEC_HELP", "VARIANT_NAMES", "VIEWS"]
+
+#: Viewpoints of the synthetic data (third person, egocentric, any rotation).
+VIEWS: tuple[str, ...] = ("third", "ego", "full")
+
+#: What a ``--data`` spec may be, as the help and the errors say it.
+SPEC_HELP = (
+    "synthetic[:third|ego|full], shards:DIR (or a shard DIR), icvl:DIR[:test|train], "
+    "nyu:DIR[:test|train], msra:DIR[:subject], bighand:DIR"
+)
+
+#: Data sets whose published uvd prediction format ``handsearch eval`` reads.
+EVAL_DATASETS: tuple[str, ...] = ("icvl", "nyu", "msra", "bighand")
+
+#: Registered regressor names, in registry order.
+REGRESSOR_NAMES: tuple[str, ...] = (
+    "cnn", "cnn-holistic", "forest", "forest-holistic", "sgn", "mdn", "hmdn",
+)  # fmt: skip
+
+#: The named variants of Table 5.1 and the extensions, in table order.
+VARIANT_NAMES: tuple[str, ...] = (
+    "HolisticForest", "HierForest", "HolisticCNN", "HierCNN", "HS_FO_N", "HS_FO_P",
+    "HS_CO_N", "HS_CO_P", "HS_FO_C", "HS_CO_C", "HS_FO_R", "HS_CO_R", "HS_MO_N", "HS_MO_P",
+    "Hybr_Hier_SA", "HS_CO_PK",
+)  # fmt: skip
+
+#: Environments ``handsearch train rl`` trains on.
+RL_ENVS: tuple[str, ...] = ("HierarchicalPose-v0",)
