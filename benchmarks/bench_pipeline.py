@@ -43,7 +43,7 @@ def main() -> None:
                 continue
             pipeline, _ = build(name, chains=args.N, samples=args.M)
             run_pipeline(pipeline, [frames[args.frames]], 1, batch=1)  # warm-up
-            _, seconds = run_pipeline(pipeline, frames, args.frames, batch=args.batch)
+            seconds = run_pipeline(pipeline, frames, args.frames, batch=args.batch).seconds
             result[name] = {
                 "fps": args.frames / seconds,
                 "ms_per_frame": 1000 * seconds / args.frames,

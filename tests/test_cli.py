@@ -100,3 +100,39 @@ def test_console_script_version_and_help():
         text=True,
     ).stdout
     assert "(default: third)" in synth_help and "--seed" in synth_help
+
+
+HEAVY = ("torch", "numba", "sklearn", "scipy", "matplotlib")
+
+
+@pytest.mark.parametrize(
+    "argv",
+    [["--help"], ["run", "--help"], ["grid", "--help"], ["train", "--help"],
+     ["eval-dist", "--help"], ["data", "synth", "--help"], ["show", "--help"]],
+)  # fmt: skip
+def test_help_imports_none_of_the_numerical_stack(argv):
+    code = (
+        "import sys\n"
+        "from handsearch.cli import main\n"
+        "try:\n"
+        f"    main({argv!r})\n"
+        "except SystemExit as exc:\n"
+        "    assert exc.code == 0, exc.code\n"
+        f"print(sorted(m for m in {HEAVY!r} if m in sys.modules))\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.strip().splitlines()[-1] == "[]"
+
+
+def test_the_parsers_choices_are_the_registries_names():
+    from handsearch.data.predictions import FORMATS
+    from handsearch.names import EVAL_DATASETS, REGRESSOR_NAMES, RL_ENVS, VARIANT_NAMES
+    from handsearch.regressors.zoo import REGRESSORS
+    from handsearch.rl.train import ENVS
+    from handsearch.search.variants import VARIANTS
+
+    assert tuple(FORMATS) == EVAL_DATASETS
+    assert tuple(REGRESSORS) == REGRESSOR_NAMES
+    assert tuple(VARIANTS) == VARIANT_NAMES
+    assert tuple(ENVS) == RL_ENVS

@@ -288,5 +288,5 @@ def test_cli_prints_one_line_and_exits_1(tmp_path, capsys):
     err = capsys.readouterr().err
     assert err.startswith("handsearch: error:") and "joint_data.mat" in err
     assert len(err.strip().splitlines()) == 1 and "Traceback" not in err
-    assert main(["data", "info", "kinect:/nowhere"]) == 1
+    assert main(["data", "info", "kinect:/nowhere"]) == 2  # a usage error
     assert "unknown data spec" in capsys.readouterr().err

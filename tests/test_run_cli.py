@@ -67,7 +67,7 @@ def test_bad_run_arguments(tmp_path, capsys):
     assert "KEY=VALUE" in capsys.readouterr().err
     shipped("forest")
     assert main(["run", "--regressor", "forest", "--optimizer", "bogus", "--frames", "1",
-                 "--out", str(tmp_path / "x"), "--quiet"]) == 1  # fmt: skip
+                 "--out", str(tmp_path / "x"), "--quiet"]) == 2  # fmt: skip
     err = capsys.readouterr().err
     assert "bogus" in err and len(err.strip().splitlines()) == 1
     assert main(["run", "--data", f"shards:{tmp_path / 'missing'}", "--frames", "1"]) == 1

@@ -17,9 +17,46 @@ from scipy import ndimage
 from handsearch.camera import Camera, Crop
 from handsearch.data.frame import Frame
 
-__all__ = ["SPACES", "Observation"]
+__all__ = ["MAX_HAND_FILL", "MIN_HAND_PIXELS", "SPACES", "Observation", "hand_problem"]
 
 SPACES: tuple[str, ...] = ("crop", "sensor")
+
+#: Fewest valid depth pixels of the 64×64 crop inside the cube for a hand (synthetic
+#: hands of every view cover 95 to 1150 of the 4096).
+MIN_HAND_PIXELS = 20
+#: Largest fraction of the crop a hand's depth fills (synthetic hands: at most 0.28);
+#: more is a surface — a wall, a table — facing the camera, not a hand.
+MAX_HAND_FILL = 0.6
+
+
+def hand_problem(frame: Frame, *, cube_mm: float = 250.0, size: int = 64) -> str | None:
+    """Why no hand can be found in a frame's depth, or None when one can.
+
+    The check is the pipeline's own crop: the cube of side ``cube_mm`` around the
+    nearest surface (:meth:`Crop.from_depth`), resampled to ``size``×``size``. No hand
+    is there when no pixel is measured, when fewer than :data:`MIN_HAND_PIXELS` valid
+    pixels (scaled to ``size``) lie inside the cube, or when they fill more than
+    :data:`MAX_HAND_FILL` of the crop (a flat surface facing the camera). A surface
+    seen at a grazing angle can pass; the test is meant to catch empty and wall frames.
+    """
+    if not frame.has_hand:
+        return "depth image has no valid pixel (all zero)"
+    crop = Crop.from_depth(frame.depth, frame.camera, cube_mm=cube_mm, size=size)
+    depth = crop.crop_depth_mm(frame.depth)
+    inside = int(((depth > 0) & (np.abs(depth - crop.center[2]) <= cube_mm / 2)).sum())
+    least = int(np.ceil(MIN_HAND_PIXELS * size * size / 64**2))
+    if inside < least:
+        return (
+            f"only {inside} valid depth pixels inside the {cube_mm:.0f} mm cube around the "
+            f"nearest surface (a hand has at least {least}): no hand"
+        )
+    fill = inside / depth.size
+    if fill > MAX_HAND_FILL:
+        return (
+            f"depth fills {100 * fill:.0f}% of the {cube_mm:.0f} mm crop around the nearest "
+            f"surface (a hand at most {100 * MAX_HAND_FILL:.0f}%): a wall or surface, not a hand"
+        )
+    return None
 
 
 @dataclass(frozen=True)
@@ -69,9 +106,10 @@ class Observation:
         depth = np.where((depth > 0) & inside, depth, 0.0).astype(np.float32)
         foreground = depth > 0
         if not foreground.any():
+            where = frame.meta.get("source", "frame")
             raise ValueError(
-                f"no measured pixel inside the {crop.cube_mm:.0f} mm cube around the hand centre "
-                f"{np.round(crop.center, 1).tolist()} mm"
+                f"{where}: no measured pixel inside the {crop.cube_mm:.0f} mm cube around the "
+                f"hand centre {np.round(crop.center, 1).tolist()} mm"
             )
         closed = ndimage.binary_closing(foreground, structure=np.ones((3, 3)), border_value=0)
         silhouette = ndimage.binary_fill_holes(closed | foreground)

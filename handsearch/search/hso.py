@@ -117,7 +117,16 @@ class HSO:
         self.draw = self._samples_to_draw()
 
     def estimate(self, frames: list[Frame], rng: np.random.Generator | int) -> list[Estimate]:
-        """Estimate the pose of each frame (one batch: one regressor call per layer)."""
+        """Estimate the pose of each frame (one batch: one regressor call per layer).
+
+        A frame without a measured pixel is refused, naming it (its ``meta["source"]``,
+        else its place in the batch); :func:`handsearch.search.run.run_pipeline` skips
+        such frames, and frames without a hand, before they get here.
+        """
+        for b, frame in enumerate(frames):
+            if not frame.has_hand:
+                where = frame.meta.get("source", f"frame {b} of the batch")
+                raise ValueError(f"{where}: depth image has no valid pixel (all zero): no hand")
         rng = np.random.default_rng(rng)
         times: dict[str, float] = {"crop": 0.0, "propose": 0.0, "search": 0.0, "golden": 0.0}
         t0 = time.perf_counter()

@@ -2,10 +2,12 @@
 
 Writes ``OUT/metrics.json`` (a contract scripts read: ``mean_error_mm``,
 ``per_layer_mm`` (4), ``per_joint_mm`` (21), ``within_mm`` (threshold mm → fraction
-of joints), ``fps``, ``frames``, ``variant``, ``config``, plus the success curves),
-``OUT/predictions_uvd.txt`` (one frame per line, 21 joints as ``u v d`` in the
-frames' camera; for a real data set, its own published joints and format) and
-``OUT/success.png``. The built-in default data is a synthetic third-person test set
+of joints), ``fps`` (the steady state, after the first batch), ``warmup_s`` (the
+first batch, with Numba's compilation), ``frames`` (estimated), ``skipped_frames``
+(indices of frames without a hand), ``variant``, ``config``, plus the success
+curves), ``OUT/predictions_uvd.txt`` (one frame per line, 21 joints as ``u v d`` in
+the frames' camera — for a real data set, its own published joints and format; a
+skipped frame's line is all ``nan``) and ``OUT/success.png``. The built-in default data is a synthetic third-person test set
 (seed 7; the shipped models were trained on seed 1), generated once and cached.
 """
 
@@ -15,15 +17,17 @@ import json
 import os
 import time
 from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from handsearch.data.frame import Frame
-from handsearch.data.predictions import write_predictions, write_uvd
+from handsearch.data.predictions import predictions_to_uvd
 from handsearch.data.shards import ShardDataset, ShardError, atomic_write_bytes
 from handsearch.data.sources import open_source, parse_spec
+from handsearch.energy.observation import hand_problem
 from handsearch.hand.skeleton import JOINT_NAMES, LAYERS, NUM_JOINTS
 from handsearch.metrics import success_curves
 from handsearch.search.hso import HSO, Estimate
@@ -32,6 +36,7 @@ from handsearch.search.variants import Variant
 __all__ = [
     "DEFAULT_DATA",
     "TEST_SEED",
+    "PipelineRun",
     "load_frames",
     "run_pipeline",
     "summarize_run",
@@ -64,6 +69,41 @@ def load_frames(spec: str, frames: int, seed: int = TEST_SEED) -> Sequence[Frame
     return open_source(parsed)
 
 
+@dataclass
+class PipelineRun:
+    """What :func:`run_pipeline` did: one estimate per frame, skips, and its timing.
+
+    ``estimates[i]`` is None where frame ``i`` was skipped (``skipped[i]`` says why);
+    ``seconds`` is the wall time of the whole run, ``first_batch_seconds`` that of the
+    first pipeline call (``first_batch_frames`` frames), which includes Numba's
+    compilation and torch's warm-up in a fresh process.
+    """
+
+    estimates: list[Estimate | None]
+    skipped: dict[int, str]
+    seconds: float
+    first_batch_seconds: float
+    first_batch_frames: int
+
+    @property
+    def estimated(self) -> list[Estimate]:
+        """The estimates of the frames that were not skipped."""
+        return [e for e in self.estimates if e is not None]
+
+    @property
+    def steady(self) -> bool:
+        """Whether more than one batch ran, so that the steady-state speed is known."""
+        return len(self.estimated) > self.first_batch_frames
+
+    @property
+    def fps(self) -> float:
+        """Frames per second after the first batch (of the whole run if only one ran)."""
+        if self.steady:
+            rest = self.seconds - self.first_batch_seconds
+            return (len(self.estimated) - self.first_batch_frames) / max(rest, 1e-9)
+        return len(self.estimated) / max(self.seconds, 1e-9)
+
+
 def run_pipeline(
     pipeline: HSO,
     frames: Sequence[Frame],
@@ -72,75 +112,140 @@ def run_pipeline(
     seed: int = 0,
     batch: int = 4,
     progress: Callable[[int], None] | None = None,
-) -> tuple[list[Estimate], float]:
-    """Estimates for the first ``count`` frames and the wall time they took (s)."""
+    on_skip: Callable[[int, str], None] | None = None,
+) -> PipelineRun:
+    """Estimates for the first ``count`` frames, skipping those without a hand.
+
+    A frame in which :func:`~handsearch.energy.observation.hand_problem` finds no hand
+    is not estimated: ``on_skip(index, reason)`` is told at once and its estimate is
+    None. The others go through the pipeline ``batch`` at a time, in order, drawing
+    from one generator seeded with ``seed``.
+    """
     rng = np.random.default_rng(seed)
-    estimates: list[Estimate] = []
+    estimates: list[Estimate | None] = [None] * count
+    skipped: dict[int, str] = {}
+    first: tuple[float, int] | None = None
     started = time.perf_counter()
-    for start in range(0, count, batch):
-        chunk = [frames[i] for i in range(start, min(count, start + batch))]
-        estimates.extend(pipeline.estimate(chunk, rng))
+    pending: list[int] = []
+
+    def flush() -> None:
+        nonlocal first
+        chunk = [frames[i] for i in pending]
+        for i, estimate in zip(pending, pipeline.estimate(chunk, rng)):
+            estimates[i] = estimate
+        if first is None:
+            first = (time.perf_counter() - started, len(chunk))
         if progress:
             progress(len(chunk))
-    return estimates, time.perf_counter() - started
+        pending.clear()
+
+    for index in range(count):
+        reason = hand_problem(frames[index])
+        if reason is not None:
+            skipped[index] = reason
+            if on_skip:
+                on_skip(index, reason)
+            if progress:
+                progress(1)
+            continue
+        pending.append(index)
+        if len(pending) == batch:
+            flush()
+    if pending:
+        flush()
+    seconds = time.perf_counter() - started
+    first_seconds, first_frames = first or (seconds, 0)
+    return PipelineRun(estimates, skipped, seconds, first_seconds, first_frames)
 
 
-def _errors(frames: Sequence[Frame], estimates: list[Estimate]) -> tuple[np.ndarray, np.ndarray]:
-    """Per-joint errors ``(N, 21)`` mm and which joints are labelled in every frame ``(21,)``."""
-    truth = np.stack([frames[i].joints for i in range(len(estimates))]).astype(np.float64)
-    errors = np.linalg.norm(np.stack([e.pose for e in estimates]) - truth, axis=-1)
+def _errors(
+    frames: Sequence[Frame], estimates: Sequence[Estimate | None]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-joint errors ``(n, 21)`` mm of the estimated frames, and which joints are
+    labelled in every one of them ``(21,)``; None estimates (skipped frames) are left out."""
+    index = [i for i, e in enumerate(estimates) if e is not None]
+    truth = np.stack([frames[i].joints for i in index]).astype(np.float64)
+    errors = np.linalg.norm(np.stack([estimates[i].pose for i in index]) - truth, axis=-1)
     labelled = np.ones(NUM_JOINTS, dtype=bool)
-    for i in range(len(estimates)):
+    for i in index:
         labelled &= np.asarray(frames[i].meta.get("labelled", labelled), dtype=bool)
     return errors, labelled
 
 
 def summarize_run(
-    frames: Sequence[Frame], estimates: list[Estimate], seconds: float, variant: Variant,
-    config: dict[str, Any],
+    frames: Sequence[Frame], estimates: Sequence[Estimate | None], seconds: float,
+    variant: Variant, config: dict[str, Any], *, fps: float | None = None,
+    warmup_s: float | None = None,
 ) -> dict[str, Any]:  # fmt: skip
-    """The ``metrics.json`` contract of a run (errors over the joints labelled in every frame)."""
+    """The ``metrics.json`` contract of a run (errors over the joints labelled in every frame).
+
+    ``estimates[i]`` belongs to frame ``i``; None marks a skipped frame, listed in
+    ``skipped_frames`` and left out of every error. ``fps`` defaults to the estimated
+    frames over ``seconds``; ``warmup_s`` (the first batch's time) is recorded if given.
+    """
+    done = [e for e in estimates if e is not None]
+    if not done:
+        raise ValueError("no frame was estimated: every frame was skipped")
     errors, labelled = _errors(frames, estimates)
     scored = errors[:, labelled]
     per_joint = [float(e) if ok else None for e, ok in zip(errors.mean(axis=0), labelled)]
     layers = [float(errors[:, [j for j in ids if labelled[j]]].mean())
               if any(labelled[j] for j in ids) else None for ids in LAYERS]  # fmt: skip
-    timing = {k: 1000 * float(np.mean([e.seconds[k] for e in estimates]))
-              for k in estimates[0].seconds}  # fmt: skip
-    return {
+    timing = {k: 1000 * float(np.mean([e.seconds[k] for e in done])) for k in done[0].seconds}
+    fps = len(done) / seconds if fps is None else fps
+    metrics = {
         "mean_error_mm": float(scored.mean()),
         "per_layer_mm": layers,
         "per_joint_mm": per_joint,
         "joint_names": list(JOINT_NAMES),
         "within_mm": {str(t): float((scored <= t).mean()) for t in WITHIN_MM},
-        "fps": len(estimates) / seconds,
-        "ms_per_frame": 1000 * seconds / len(estimates),
+        "fps": fps,
+        "ms_per_frame": 1000 / fps,
         "ms_per_frame_by_stage": timing,
-        "frames": len(estimates),
+        "frames": len(done),
+        "skipped_frames": [i for i, e in enumerate(estimates) if e is None],
         "variant": variant.name,
         "config": config,
         "success": success_curves(scored).as_dict(),
     }
+    if warmup_s is not None:
+        metrics["warmup_s"] = warmup_s
+    return metrics
 
 
 def write_outputs(
-    out: Path, metrics: dict[str, Any], frames: Sequence[Frame], estimates: list[Estimate],
-    dataset: str | None,
+    out: Path, metrics: dict[str, Any], frames: Sequence[Frame],
+    estimates: Sequence[Estimate | None], dataset: str | None,
 ) -> None:  # fmt: skip
-    """``metrics.json``, ``predictions_uvd.txt`` and ``success.png`` into ``out``."""
+    """``metrics.json``, ``predictions_uvd.txt`` and ``success.png`` into ``out``.
+
+    ``predictions_uvd.txt`` has one line per frame; a skipped frame's (None estimate)
+    is all ``nan``.
+    """
     from handsearch.report.curves import plot_success_curves
     from handsearch.report.frames import save_figure
 
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_bytes(out / "metrics.json", (json.dumps(metrics, indent=2) + "\n").encode())
-    poses = np.stack([e.pose for e in estimates])
+    index = [i for i, e in enumerate(estimates) if e is not None]
+    poses = np.stack([estimates[i].pose for i in index])
     if dataset in ("icvl", "nyu", "msra", "bighand"):
-        write_predictions(out / "predictions_uvd.txt", poses, dataset)
+        uvd = predictions_to_uvd(poses, dataset)
     else:
-        uvd = np.stack([frames[i].camera.xyz_to_uvd(p) for i, p in enumerate(poses)])
-        write_uvd(out / "predictions_uvd.txt", uvd)
+        uvd = np.stack([frames[i].camera.xyz_to_uvd(p) for i, p in zip(index, poses)])
+    lines = np.full((len(estimates), *uvd.shape[1:]), np.nan)
+    lines[index] = uvd
+    _write_uvd_lines(out / "predictions_uvd.txt", lines)
     errors, labelled = _errors(frames, estimates)
     curves = success_curves(errors[:, labelled])
     title = f"{metrics['variant']}: {metrics['frames']} frames"
     fig = plot_success_curves([(metrics["variant"], curves)], title=title)
     save_figure(fig, out / "success.png")
+
+
+def _write_uvd_lines(path: Path, uvd: np.ndarray, decimals: int = 3) -> None:
+    """Like :func:`~handsearch.data.predictions.write_uvd`, but a frame without an
+    estimate (a NaN row) is written as ``nan`` values rather than refused."""
+    rows = uvd.reshape(len(uvd), -1)
+    lines = [" ".join(f"{v:.{decimals}f}" for v in row) for row in rows]
+    atomic_write_bytes(path, ("\n".join(lines) + "\n" if lines else "").encode())

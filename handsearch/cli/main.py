@@ -1,0 +1,76 @@
+"""The ``handsearch`` command: the top-level parser, the dispatcher and the error mapping.
+
+Usage errors exit with code 2, failures (``ValueError``, ``OSError``, ``RuntimeError``,
+``IndexError``, ``KeyError``, and the ``ImportError`` of a missing extra) with code 1,
+each with one line on stderr; ``--debug`` shows the traceback instead. The parser is
+built from light modules (:mod:`handsearch.cli.parsers`); each command names its
+handler as ``"module:function"``, and that module, with the numerical stack it needs,
+is imported only when the command runs — so ``handsearch --help`` answers at once.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+from collections.abc import Sequence
+
+from handsearch import __version__
+from handsearch.cli.common import CliParser, UsageError
+from handsearch.cli.parsers import data, evaluate, optimizers, run, train
+
+__all__ = ["build_parser", "main"]
+
+_GROUPS = (data, evaluate, optimizers, train, run)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The full argument parser of the ``handsearch`` command."""
+    fmt = argparse.ArgumentDefaultsHelpFormatter
+    parser = CliParser(
+        prog="handsearch",
+        description="3D hand pose estimation from depth images, framed as search.",
+        formatter_class=fmt,
+    )
+    parser.add_argument("--version", action="version", version=f"handsearch {__version__}")
+    parser.add_argument("--debug", action="store_true", help="show tracebacks on errors")
+    jobs = parser.add_subparsers(dest="command", metavar="COMMAND", parser_class=CliParser)
+    jobs.required = True
+    for group in _GROUPS:
+        group.add_parsers(jobs, fmt)
+    return parser
+
+
+def _handler(name: str):
+    """The function ``"package.module:function"`` names, imported now."""
+    module, _, function = name.partition(":")
+    return getattr(importlib.import_module(module), function)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Run the command line; returns the exit code (2 usage error, 1 failure)."""
+    argv = list(sys.argv[1:] if argv is None else argv)
+    debug = "--debug" in argv
+    try:
+        args = build_parser().parse_args(argv)
+        return int(_handler(args.handler)(args) or 0)
+    except UsageError as exc:
+        if debug:
+            raise
+        print(exc, file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("handsearch: interrupted", file=sys.stderr)
+        return 130
+    except (ValueError, OSError, RuntimeError, IndexError, KeyError, ImportError) as exc:
+        if debug:
+            raise
+        print(f"handsearch: error: {_one_line(exc)}", file=sys.stderr)
+        return 1
+
+
+def _one_line(exc: BaseException) -> str:
+    text = str(exc) or type(exc).__name__
+    if isinstance(exc, OSError) and exc.filename and str(exc.filename) not in text:
+        text = f"{exc.filename}: {text}"
+    return " ".join(text.split())

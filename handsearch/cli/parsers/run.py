@@ -1,0 +1,135 @@
+"""Parsers of ``handsearch run`` and ``handsearch grid``."""
+
+from __future__ import annotations
+
+import argparse
+
+from handsearch.cli.common import MAX_FRAMES, MAX_SEED, add_int, int_list, name_list
+from handsearch.names import REGRESSOR_NAMES, VARIANT_NAMES
+
+__all__ = ["MAX_BATCH", "MAX_CHAINS", "MAX_SAMPLES", "RUN_FRAMES", "add_parsers"]
+
+#: Frames run and grid estimate without --frames: all of the data, up to this many.
+RUN_FRAMES = 100
+#: N and M at most on their own (their product is bounded by the memory limit).
+MAX_CHAINS = MAX_SAMPLES = 1_000_000
+#: Frames per pipeline call at most.
+MAX_BATCH = 1024
+
+_HANDLERS = "handsearch.cli.run"
+_SKIPS = (
+    "Frames in which no hand can be found (no valid depth pixel, too few valid pixels "
+    "inside the crop cube around the nearest surface, or a surface such as a wall that "
+    "fills the whole crop) are skipped with a warning naming the frame: they get a NaN "
+    "line in OUT/predictions_uvd.txt and are left out of the metrics (metrics.json: "
+    "skipped_frames); if every frame is skipped the run fails."
+)
+
+
+def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter]) -> None:
+    """Add ``run`` and ``grid``."""
+    _add_run(jobs, fmt)
+    _add_grid(jobs, fmt)
+
+
+def _add_run(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter]) -> None:
+    run = jobs.add_parser(
+        "run", help="estimate hand poses by HSO and measure them", formatter_class=fmt,
+        description="Estimate hand poses with Hierarchical Sampling Optimization: a named "
+                    "variant of Table 5.1, or any regressor with any registered optimizer "
+                    "(--optimizer none: the regressor's deterministic chained estimate). "
+                    "Prints a summary and writes OUT/metrics.json, OUT/predictions_uvd.txt "
+                    "and OUT/success.png; an OUT holding an earlier run is refused without "
+                    "--force. The speed is the steady state, after the first batch (whose "
+                    f"time, with Numba's compilation, is reported apart). {_SKIPS}",
+    )  # fmt: skip
+    run.add_argument(
+        "--variant",
+        choices=list(VARIANT_NAMES),
+        default=None,
+        help="a named variant (instead of --regressor/--optimizer)",
+    )
+    run.add_argument(
+        "--regressor",
+        choices=sorted(REGRESSOR_NAMES),
+        default=None,
+        help="regressor (default cnn when no variant is given)",
+    )
+    run.add_argument(
+        "--optimizer", default=None, help="registered optimizer name, or none (default pso)"
+    )
+    run.add_argument(
+        "--data",
+        default="synthetic:third",
+        help="data spec (synthetic[:view] is the built-in test set, seed 7)",
+    )
+    add_int(run, "--frames", default=None, high=MAX_FRAMES,
+            help=f"frames K to estimate (default: all of --data, up to {RUN_FRAMES})")  # fmt: skip
+    add_int(run, "--N", default=100, high=MAX_CHAINS, help="chains")
+    add_int(run, "--M", default=150, high=MAX_SAMPLES,
+            help="samples per layer and chain (also the silver budget)")  # fmt: skip
+    run.add_argument(
+        "--option",
+        action="append",
+        default=[],
+        metavar="KEY=VALUE",
+        help="optimizer option, repeatable (e.g. swarm_size=30)",
+    )
+    run.add_argument(
+        "--model",
+        metavar="FILE",
+        default=None,
+        help="load the regressor from FILE instead of the shipped model",
+    )
+    run.add_argument(
+        "--space",
+        choices=["joints", "bones"],
+        default="joints",
+        help="search space of a layer: joint positions, or bone rotations with the "
+        "kinematic-constraint energy of Chapter 4.6",
+    )
+    run.add_argument(
+        "--no-silver",
+        action="store_true",
+        help="pass samples straight to golden selection (Chapter 5.5)",
+    )
+    add_int(run, "--batch", default=4, high=MAX_BATCH, help="frames per pipeline call")
+    add_int(run, "--seed", default=0, low=0, high=MAX_SEED, help="random seed")
+    run.add_argument("--out", default="runs/run", metavar="DIR", help="output directory")
+    run.add_argument("--force", action="store_true",
+                     help="replace an earlier run in --out")  # fmt: skip
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(handler=f"{_HANDLERS}:run_command")
+
+
+def _add_grid(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter]) -> None:
+    grid = jobs.add_parser(
+        "grid", help="run the Chapter 5 grid of variants, resumably", formatter_class=fmt,
+        description="Run every variant of Table 5.1 (and the extensions) on the same frames, "
+                    "plus a sweep over M and N for naive HSO with each regressor (Figs. "
+                    "5.9/5.10). Finished cells are kept in OUT/cells and skipped when the "
+                    "grid is run again with the same data, frames and seed: a grid into "
+                    "an earlier grid's OUT resumes it. Writes OUT/grid.csv, OUT/report.md "
+                    "and the figures.",
+    )  # fmt: skip
+    grid.add_argument("--variants", type=name_list(VARIANT_NAMES, "variant"), default="all",
+                      metavar="V1,V2,...",
+                      help="comma-separated variants to run, or all")  # fmt: skip
+    grid.add_argument("--data", default="synthetic:third",
+                      help="data spec (synthetic[:view]: the built-in test set)")  # fmt: skip
+    add_int(grid, "--frames", default=None, high=MAX_FRAMES,
+            help=f"frames K per cell (default: all of --data, up to {RUN_FRAMES})")  # fmt: skip
+    add_int(grid, "--N", default=100, high=MAX_CHAINS, help="chains of the table's cells")
+    add_int(grid, "--M", default=150, high=MAX_SAMPLES,
+            help="samples per layer and chain of the table's cells")  # fmt: skip
+    grid.add_argument("--no-sweep", action="store_true", help="skip the M x N sweep")
+    grid.add_argument("--sweep-M", type=int_list(MAX_SAMPLES), default=[1, 30, 150],
+                      metavar="M1,M2,...", help="M values of the sweep")  # fmt: skip
+    grid.add_argument("--sweep-N", type=int_list(MAX_CHAINS), default=[1, 3, 10, 30, 100],
+                      metavar="N1,N2,...", help="N values of the sweep")  # fmt: skip
+    add_int(grid, "--jobs", default=1, high=256,
+            help="worker processes, frames split between them")  # fmt: skip
+    add_int(grid, "--seed", default=0, low=0, high=MAX_SEED, help="random seed")
+    grid.add_argument("--out", default="runs/grid", metavar="DIR", help="output directory")
+    grid.add_argument("--quiet", action="store_true", help="no progress bars")
+    grid.set_defaults(handler=f"{_HANDLERS}:grid_command")

@@ -1,0 +1,66 @@
+"""Parser of ``handsearch train`` (regressors, and ``rl``: a PPO policy)."""
+
+from __future__ import annotations
+
+import argparse
+
+from handsearch.cli.common import MAX_SEED, add_int
+from handsearch.names import REGRESSOR_NAMES, RL_ENVS
+
+__all__ = ["MAX_TRAIN_FRAMES", "RL_FRAMES", "TRAIN_FRAMES", "add_parsers"]
+
+#: Frames a regressor trains on without --frames (synthetic: generated; --data: all, up to).
+TRAIN_FRAMES = 10_000
+#: Frames of the rl environment without --frames.
+RL_FRAMES = 200
+#: Training frames at most: their 64×64 float32 crops stay in memory (about 3.3 GB).
+MAX_TRAIN_FRAMES = 200_000
+
+
+def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter]) -> None:
+    """Add ``train``."""
+    train = jobs.add_parser(
+        "train", help="train a regressor or an RL policy", formatter_class=fmt,
+        description="Train a regressor on labelled frames (any --data spec, or synthetic "
+                    "third-person frames generated on the fly) and write the model file with "
+                    "FILE.val.png (validation error per epoch) and FILE.card.json (model card). "
+                    "CNNs are checkpointed atomically after every improvement and stop early.",
+    )  # fmt: skip
+    train.add_argument("regressor", choices=[*sorted(REGRESSOR_NAMES), "rl"],
+                       help="a regressor, or rl: a PPO policy for the rl optimizer")  # fmt: skip
+    train.add_argument(
+        "--data",
+        metavar="SPEC",
+        default=None,
+        help="data spec, or a shard directory (default: synthetic third-person frames "
+        "generated on the fly)",
+    )
+    add_int(
+        train,
+        "--frames",
+        default=None,
+        low=0,
+        high=MAX_TRAIN_FRAMES,
+        help=f"frames to use (synthetic: to generate; 0 = all of --data); default "
+        f"{TRAIN_FRAMES} for a regressor, {RL_FRAMES} for rl (with --data: all of it, up to "
+        f"that)",
+    )
+    add_int(train, "--epochs", default=30, high=10_000, help="CNN, SGN, MDN, HMDN epochs at most")
+    add_int(train, "--components", default=20, high=1000,
+            help="mdn, hmdn: C, Gaussians of the occluded mixture")  # fmt: skip
+    train.add_argument("--loss", choices=["soft", "hard"], default="soft",
+                       help="hmdn: soft (eqs. 6.10-6.11) or hard (eqs. 6.8-6.9) loss")  # fmt: skip
+    add_int(train, "--seed", default=0, low=0, high=MAX_SEED, help="random seed")
+    train.add_argument("--out", required=True, metavar="FILE", help="model file to write")
+    train.add_argument("--quiet", action="store_true", help="no progress bars")
+    rl = train.add_argument_group("rl (PPO on an environment; needs the rl extra)")
+    rl.add_argument("--env", default="HierarchicalPose-v0", choices=RL_ENVS,
+                    help="environment to train on")  # fmt: skip
+    add_int(rl, "--timesteps", default=20000, high=10**9, help="environment steps")
+    rl.add_argument("--proposals", choices=sorted(REGRESSOR_NAMES), default="forest",
+                    help="regressor whose proposals the environment observes")  # fmt: skip
+    add_int(rl, "--samples", default=16, high=10_000,
+            help="M, proposal samples per observation")  # fmt: skip
+    rl.add_argument("--discrete", action="store_true",
+                    help="pick-a-proposal actions instead of joint positions")  # fmt: skip
+    train.set_defaults(handler="handsearch.cli.train:train_command")

@@ -1,0 +1,81 @@
+"""``handsearch train``: a regressor, or (``rl``) a PPO policy for the rl optimizer."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from handsearch.cli.checks import data_spec
+from handsearch.cli.common import UsageError, check_out_file, frames_to_use
+from handsearch.cli.parsers.train import RL_FRAMES, TRAIN_FRAMES
+from handsearch.data.sources import open_source
+from handsearch.regressors.train_job import run_training
+from handsearch.rl.train import train_ppo
+
+__all__ = ["train_command"]
+
+
+def _data_frames(args: argparse.Namespace, default: int) -> int:
+    """``--frames`` against ``--data``: all of it up to ``default`` unless given (0: all)."""
+    if args.data is None:
+        return default if args.frames is None else args.frames
+    available = len(open_source(data_spec("train", args.data)))
+    if args.frames == 0:
+        return 0
+    return frames_to_use("train", args.frames, available, default, args.data)
+
+
+def _train_rl(args: argparse.Namespace) -> int:
+    if args.frames == 0:
+        raise UsageError("handsearch train rl: --frames must be >= 1")
+    frames = _data_frames(args, RL_FRAMES)
+    data = args.data or "synthetic:third"
+    result = train_ppo(
+        args.out, env=args.env, timesteps=args.timesteps, regressor=args.proposals,
+        samples=args.samples, discrete=args.discrete, data=data, frames=frames,
+        seed=args.seed, progress=not args.quiet,
+    )  # fmt: skip
+    last = np.mean(result.returns[-50:]) if result.returns else float("nan")
+    curve = Path(args.out).with_suffix(".curve.png")
+    print(f"wrote {args.out} and {curve}; {len(result.returns)} episodes, mean return of the "
+          f"last 50: {last:.3f}")  # fmt: skip
+    return 0
+
+
+def _density_options(args: argparse.Namespace) -> dict:
+    """Constructor options of sgn/mdn/hmdn from the train flags (none for the others)."""
+    if args.regressor in ("mdn", "hmdn"):
+        options = {"components": args.components}
+        return {**options, "loss": args.loss} if args.regressor == "hmdn" else options
+    return {}
+
+
+def train_command(args: argparse.Namespace) -> int:
+    """Train a regressor (or an RL policy) and write the model with its figure and card."""
+    check_out_file(f"train {args.regressor}" if args.regressor == "rl" else "train", args.out)
+    if args.regressor == "rl":
+        return _train_rl(args)
+    frames = _data_frames(args, TRAIN_FRAMES)
+    if args.data is None and frames < 10:
+        raise UsageError("handsearch train: --frames must be >= 10 for synthetic training data")
+    command = "handsearch " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["train"] else ""
+    card = run_training(
+        args.regressor,
+        args.out,
+        data=args.data,
+        frames=frames,
+        epochs=args.epochs,
+        seed=args.seed,
+        command=command,
+        quiet=args.quiet,
+        regressor_options=_density_options(args),
+    )
+    layers = ", ".join(f"{x:.1f}" for x in card["validation_mm_per_layer"])
+    print(
+        f"wrote {args.out} ({card['size_bytes'] / 1e6:.1f} MB); validation error per layer "
+        f"{layers} mm (mean {card['validation_mm_mean']:.1f}); card {args.out}.card.json"
+    )
+    return 0
