@@ -7,8 +7,9 @@ first batch, with Numba's compilation), ``frames`` (estimated), ``skipped_frames
 (indices of frames without a hand), ``variant``, ``config``, plus the success
 curves), ``OUT/predictions_uvd.txt`` (one frame per line, 21 joints as ``u v d`` in
 the frames' camera — for a real data set, its own published joints and format; a
-skipped frame's line is all ``nan``) and ``OUT/success.png``. The built-in default data is a synthetic third-person test set
-(seed 7; the shipped models were trained on seed 1), generated once and cached.
+skipped frame's line is all ``nan``) and ``OUT/success.png``. The built-in default
+data is a synthetic third-person test set (seed 7; the shipped models were trained on
+seed 1), generated once and cached.
 """
 
 from __future__ import annotations
