@@ -17,7 +17,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 run: $(STAMP)
-	$(BIN)/handsearch run --regressor cnn --optimizer pso
+	$(BIN)/handsearch run --regressor cnn --optimizer pso --force
 
 test: $(STAMP)
 	$(BIN)/python -m pytest -n 2 tests
