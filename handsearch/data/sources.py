@@ -54,8 +54,8 @@ from handsearch.data.datasets.msra import _gesture_dirs
 from handsearch.data.datasets.nyu import _find_mat
 from handsearch.data.frame import Frame
 from handsearch.data.shards import ShardDataset
-from handsearch.data.synthetic import VIEWS
 from handsearch.hand.joint_map import JointMap
+from handsearch.names import SPEC_HELP, VIEWS
 
 __all__ = [
     "SPEC_HELP",
@@ -71,10 +71,6 @@ __all__ = [
 ]
 
 SPEC_KINDS = ("synthetic", "shards", "icvl", "nyu", "msra", "bighand")
-SPEC_HELP = (
-    "synthetic:third|ego|full:test|train, shards:DIR (or a shard DIR), icvl:DIR[:test|train], "
-    "nyu:DIR[:test|train], msra:DIR[:subject], bighand:DIR"
-)
 _SUBJECT = re.compile(r"^[Pp]?\d+$")
 
 
