@@ -32,6 +32,8 @@ def _modules() -> dict[str, Path]:
     for package, root in PACKAGES.items():
         for path in root.rglob("*.py"):
             parts = list(path.relative_to(root).with_suffix("").parts)
+            if parts[-1] == "__main__":  # runs the program when imported
+                continue
             if parts[-1] == "__init__":
                 parts = parts[:-1]
             if package == "handsearch" and parts and parts[0] == "models":
