@@ -79,3 +79,15 @@ def test_a_default_adapts_an_explicit_count_does_not():
         frame_count(600, 500, default=100, flag="--limit", data="x")
     with pytest.raises(ValueError, match="whole number"):
         frame_count(2.5, 500)
+
+
+def test_converting_the_training_split_needs_a_limit(tmp_path, capsys):
+    from handsearch.cli import main
+
+    out = tmp_path / "train"
+    assert main(["data", "convert", "synthetic:third:train", "--out", str(out)]) == 2
+    assert "1,000,000 frames; say how many with --limit N" in capsys.readouterr().err
+    assert not out.exists()
+    assert main(["data", "convert", "synthetic:third:train", "--limit", "3", "--out", str(out),
+                 "--quiet"]) == 0  # fmt: skip
+    assert "3 frames" in capsys.readouterr().out

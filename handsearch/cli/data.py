@@ -71,6 +71,9 @@ def convert_command(args: argparse.Namespace) -> int:
     spec = data_spec("data convert", args.spec, "SPEC")
     check_out_dir("data convert", args.out)
     source = open_source(spec)
+    if spec.kind == "synthetic" and spec.split == "train" and args.limit is None:
+        raise UsageError(f"handsearch data convert: {spec} has {len(source):,} frames; "
+                         "say how many with --limit N")  # fmt: skip
     total = len(source) if args.limit is None else min(args.limit, len(source))
     with tqdm(
         total=total, desc="convert", unit="frame", disable=args.quiet, file=sys.stderr
