@@ -78,6 +78,18 @@ def _probe(img, size, pu, pv, r00, r01, r10, r11, ou, ov):
     return np.float32(1.0)
 
 
+@numba.njit(cache=True, inline="always")
+def _descend(node, left, right, feature, threshold, offsets, img, size, pu, pv, r00, r01, r10,
+             r11):  # fmt: skip
+    """The leaf a tree sends a reference point to: from ``node`` down to a leaf."""
+    while left[node] >= 0:
+        o = offsets[feature[node]]
+        a = _probe(img, size, pu, pv, r00, r01, r10, r11, o[0, 0], o[0, 1])
+        b = _probe(img, size, pu, pv, r00, r01, r10, r11, o[1, 0], o[1, 1])
+        node = left[node] if a - b <= threshold[node] else right[node]
+    return node
+
+
 @numba.njit(parallel=True, cache=True)
 def _apply_kernel(left, right, feature, threshold, roots, offsets, images, img_idx, refs, rots,
                   out):  # fmt: skip
@@ -89,14 +101,8 @@ def _apply_kernel(left, right, feature, threshold, roots, offsets, images, img_i
         pv = refs[i, 1]
         r00, r01, r10, r11 = rots[i, 0, 0], rots[i, 0, 1], rots[i, 1, 0], rots[i, 1, 1]
         for t in range(roots.shape[0]):
-            node = roots[t]
-            while left[node] >= 0:
-                o = offsets[feature[node]]
-                a = _probe(img, size, pu, pv, r00, r01, r10, r11, o[0, 0], o[0, 1])
-                b = _probe(img, size, pu, pv, r00, r01, r10, r11, o[1, 0], o[1, 1])
-                value = a - b
-                node = left[node] if value <= threshold[node] else right[node]
-            out[i, t] = node
+            out[i, t] = _descend(roots[t], left, right, feature, threshold, offsets, img, size,
+                                 pu, pv, r00, r01, r10, r11)  # fmt: skip
 
 
 @numba.njit(cache=True)
@@ -117,7 +123,7 @@ def sample_parts_serial(left, right, feature, threshold, roots, offsets, leaf_st
     :meth:`HierForest._to_local`). Writes the samples, clipped to the crop, to
     ``out[i, m, 3k + ...]`` (forest k's ``dim`` columns at ``k * dim``).
 
-    The traversal is the parallel kernel's, line for line (``tests/test_env_vector.py``
+    The traversal is the parallel kernel's (:func:`_descend`; ``tests/test_env_vector.py``
     checks they reach the same leaves). Call it from Python only, never from another
     cached kernel, whose cache would not see a change here.
     """
@@ -132,14 +138,8 @@ def sample_parts_serial(left, right, feature, threshold, roots, offsets, leaf_st
         for k in range(parts):
             pu, pv, pd = refs[i, k, 0], refs[i, k, 1], refs[i, k, 2]
             for t in range(trees):
-                node = roots[k, t]
-                while left[node] >= 0:
-                    o = offsets[feature[node]]
-                    a = _probe(img, size, pu, pv, r00, r01, r10, r11, o[0, 0], o[0, 1])
-                    b = _probe(img, size, pu, pv, r00, r01, r10, r11, o[1, 0], o[1, 1])
-                    value = a - b
-                    node = left[node] if value <= threshold[node] else right[node]
-                leaves[t] = node
+                leaves[t] = _descend(roots[k, t], left, right, feature, threshold, offsets, img,
+                                     size, pu, pv, r00, r01, r10, r11)  # fmt: skip
             base = k * dim
             for j in range(m):
                 x = uniforms[i, k, j] * trees
