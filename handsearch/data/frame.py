@@ -10,6 +10,7 @@ import numpy as np
 from handsearch.camera import Camera
 from handsearch.hand.shape import HandShape
 from handsearch.hand.skeleton import NUM_JOINTS
+from handsearch.hand.spheres import FOREARM_LABEL
 
 __all__ = ["Frame"]
 
@@ -19,7 +20,7 @@ class Frame:
     """A depth image (mm, 0 = no measurement) with its camera and optional labels.
 
     ``joints`` ``(21, 3)`` mm in the camera frame, ``visible`` ``(21,)`` bool,
-    ``parts`` ``(H, W)`` int8 part labels (-1 background), ``shape`` the hand shape,
+    ``parts`` ``(H, W)`` int8 part labels (-1 background, 21 forearm), ``shape`` the hand shape,
     ``params`` the 26 kinematic parameters it was rendered from (synthetic data),
     ``meta`` free metadata (source file, view, ...), and ``alt_joints`` ``(A, 21, 3)``
     mm alternative labels: other poses that render to the same image, which differ
@@ -69,8 +70,11 @@ class Frame:
             parts = np.asarray(self.parts)
             if parts.shape != depth.shape:
                 raise ValueError(f"{where}: parts has shape {parts.shape}, depth has {depth.shape}")
-            if parts.size and (parts.min() < -1 or parts.max() >= NUM_JOINTS):
-                raise ValueError(f"{where}: part labels must be in -1..20")
+            if parts.size and (parts.min() < -1 or parts.max() > FOREARM_LABEL):
+                raise ValueError(
+                    f"{where}: part labels must be in -1..{FOREARM_LABEL} "
+                    f"(-1 background, 0..20 joints, {FOREARM_LABEL} forearm)"
+                )
             self.parts = parts.astype(np.int8)
         if self.params is not None:
             params = np.asarray(self.params, dtype=np.float32).reshape(-1)

@@ -1,7 +1,7 @@
 """Shard files: frames stored as validated ``.npz`` arrays, and directories of shards.
 
 A shard holds ``depth (N,H,W) float32`` mm, ``joints (N,21,3) float32`` mm,
-``visible (N,21) bool``, ``parts (N,H,W) int8`` (-1 background), ``camera (4,)``
+``visible (N,21) bool``, ``parts (N,H,W) int8`` (-1 background, 21 forearm), ``camera (4,)``
 float64 fx fy cx cy, and optionally ``shape (N,55) float32`` hand-shape records,
 ``params (N,26) float32`` kinematic parameters, and alternative labels of occluded
 joints as ``alt_count (N,) int32`` (alternatives per frame, -1 = not computed) with
@@ -30,6 +30,7 @@ from handsearch.camera import Camera
 from handsearch.data.frame import Frame
 from handsearch.hand.shape import SHAPE_VECTOR_SIZE, HandShape
 from handsearch.hand.skeleton import NUM_JOINTS
+from handsearch.hand.spheres import FOREARM_LABEL
 from handsearch.safe_load import ArrayHeader, load_npz
 
 __all__ = [
@@ -205,8 +206,8 @@ def _validate(path: Path, arrays: dict[str, np.ndarray]) -> None:
     if np.any(depth < 0):
         raise ShardError(f"{path}: key 'depth' has negative values")
     parts = arrays["parts"]
-    if parts.size and (parts.min() < -1 or parts.max() >= NUM_JOINTS):
-        raise ShardError(f"{path}: key 'parts' has labels outside -1..{NUM_JOINTS - 1}")
+    if parts.size and (parts.min() < -1 or parts.max() > FOREARM_LABEL):
+        raise ShardError(f"{path}: key 'parts' has labels outside -1..{FOREARM_LABEL}")
     try:
         Camera.from_array(arrays["camera"], w, h)
     except ValueError as exc:

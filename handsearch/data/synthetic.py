@@ -21,6 +21,14 @@ to ``K`` alternative labels per occluded finger (``Frame.alt_joints``): poses wh
 re-rendered image is unchanged (:mod:`handsearch.data.alternatives`). They are drawn
 after the frame from the same generator, so the frame's own arrays are those of
 ``alternatives=0``, which does no extra work.
+
+Realism options (off by default; all on in :meth:`SyntheticConfig.realistic`): a
+forearm and a background plane (:mod:`handsearch.data.scene`), a hand-shape model
+with separate palm, finger and thickness proportions
+(:class:`~handsearch.hand.shape.ShapeModel`) and sensor presets imitating real depth
+cameras (:mod:`handsearch.data.sensor`), each drawn per frame from the frame's own
+generator. With every option off, frames and ``synth.json`` are exactly those of the
+generator before the options existed.
 """
 
 from __future__ import annotations
@@ -30,7 +38,6 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy import ndimage
 from scipy.spatial.transform import Rotation
 
 from handsearch.camera import Camera
@@ -41,17 +48,29 @@ from handsearch.data.alternatives import (
 )
 from handsearch.data.frame import Frame
 from handsearch.data.pose_bank import PoseBank, load_bank
+from handsearch.data.scene import ArmModel, BackgroundModel
+from handsearch.data.sensor import (
+    REAL_SENSORS,
+    RealisticSensor,
+    SensorModel,
+    sensor_name,
+    sensor_preset,
+)
 from handsearch.data.shards import SYNTH_RECIPE, ShardDataset, write_resumable
 from handsearch.hand.kinematics import forward_kinematics, sample_articulations
-from handsearch.hand.shape import HandShape
-from handsearch.hand.spheres import build_spheres
+from handsearch.hand.shape import HandShape, ShapeModel
+from handsearch.hand.spheres import FOREARM_LABEL, build_spheres
 from handsearch.render.poses import hand_inside
 from handsearch.render.rasterize import render_spheres
 from handsearch.render.visibility import visibility_from_parts
 
 __all__ = [
     "VIEWS",
+    "ArmModel",
+    "BackgroundModel",
+    "RealisticSensor",
     "SensorModel",
+    "ShapeModel",
     "SyntheticConfig",
     "generate_frame",
     "generate_frames",
@@ -62,37 +81,6 @@ __all__ = [
 VIEWS: tuple[str, ...] = ("third", "ego", "full")
 _CUBE_MM = 250.0
 _RECIPE_FILE = SYNTH_RECIPE
-
-
-@dataclass(frozen=True)
-class SensorModel:
-    """Depth sensor imperfections applied to a clean rendering.
-
-    Gaussian depth noise of ``noise_mm`` at 400 mm, growing with the square of the
-    depth (as for structured light and time of flight); each pixel missing with
-    probability ``missing``; silhouette pixels missing with probability
-    ``edge_missing`` (flying pixels removed); depth quantised to ``quantize_mm``.
-    """
-
-    noise_mm: float = 1.0
-    missing: float = 0.02
-    edge_missing: float = 0.3
-    quantize_mm: float = 1.0
-
-    def apply(
-        self, depth: np.ndarray, parts: np.ndarray, rng: np.random.Generator
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Noisy depth (float32 mm) and the part labels of the pixels still measured."""
-        fg = depth > 0
-        noisy = depth + rng.normal(0.0, 1.0, depth.shape) * self.noise_mm * (depth / 400.0) ** 2
-        edge = fg & ~ndimage.binary_erosion(fg)
-        drop = rng.random(depth.shape) < self.missing
-        drop |= edge & (rng.random(depth.shape) < self.edge_missing)
-        keep = fg & ~drop
-        if self.quantize_mm > 0:
-            noisy = np.round(noisy / self.quantize_mm) * self.quantize_mm
-        out = np.where(keep & (noisy > 0), noisy, 0.0).astype(np.float32)
-        return out, np.where(out > 0, parts, -1).astype(np.int8)
 
 
 @dataclass(frozen=True)
@@ -110,17 +98,41 @@ class SyntheticConfig:
     a bank articulation and the others the sampler's. ``alternatives`` is the number
     of alternative labels wanted per occluded finger (0: none; each finger tries at
     most 20 candidates per wanted alternative), drawn from the same articulations.
+
+    Realism options (step 1 of issue 13; each off by default, so the default frames are
+    those the shipped models were trained on; :meth:`realistic` turns all of them on):
+
+    - ``arm``: an :class:`~handsearch.data.scene.ArmModel` — a forearm of 0-300 mm
+      drawn per frame, labelled ``FOREARM_LABEL`` (21); only the hand must lie inside
+      the image, the arm may be cut by the border. Not together with ``forearm``
+      (the legacy 3-sphere forearm, label 0, which keeps its meaning).
+    - ``shape``: a :class:`~handsearch.hand.shape.ShapeModel` — palm length, palm
+      width, finger lengths and thickness drawn separately, instead of one global scale
+      from ``scale_range`` (which then must keep its default).
+    - ``sensor``: a :class:`~handsearch.data.sensor.SensorModel` (or
+      :class:`~handsearch.data.sensor.RealisticSensor`), a preset name (``legacy``,
+      ``clean``, ``structured-light``, ``time-of-flight``, ``coded-light``), a tuple of
+      models or names of which one is drawn per frame, or ``"random"``: one of the three
+      real-sensor presets per frame.
+    - ``background``: a :class:`~handsearch.data.scene.BackgroundModel` — a plane (a
+      body or table) behind the hand in a fraction of the frames, part label -1.
+
+    ``alternatives`` needs the plain scene (no ``arm``, no ``background``): the
+    alternative-label check renders the hand alone.
     """
 
     view: str = "third"
     camera: Camera = field(default_factory=lambda: Camera.preset("icvl"))
-    sensor: SensorModel = field(default_factory=SensorModel)
+    sensor: SensorModel | tuple[SensorModel, ...] | str = field(default_factory=SensorModel)
     scale_range: tuple[float, float] = (0.85, 1.15)
     fill: tuple[float, float] = (0.5, 0.85)
     forearm: bool = False
     poses: PoseBank | None = None
     poses_fraction: float = 1.0
     alternatives: int = 0
+    arm: ArmModel | None = None
+    shape: ShapeModel | None = None
+    background: BackgroundModel | None = None
 
     def __post_init__(self) -> None:
         if self.view not in VIEWS:
@@ -137,6 +149,77 @@ class SyntheticConfig:
             if not isinstance(bank, PoseBank) or len(bank) == 0:
                 raise ValueError(f"poses must be a non-empty pose bank, got {self.poses!r}")
             object.__setattr__(self, "poses", bank)
+        object.__setattr__(self, "sensor", _sensors(self.sensor))
+        for name, kind in (
+            ("arm", ArmModel),
+            ("shape", ShapeModel),
+            ("background", BackgroundModel),
+        ):
+            value = getattr(self, name)
+            if value is not None and not isinstance(value, kind):
+                raise TypeError(
+                    f"SyntheticConfig.{name} must be a {kind.__name__} or None, "
+                    f"got {type(value).__name__}"
+                )
+        if self.arm is not None and self.forearm:
+            raise ValueError(
+                "SyntheticConfig: forearm=True (the legacy 3-sphere forearm) and arm=ArmModel "
+                "are two forearm models; choose one"
+            )
+        if self.shape is not None and tuple(self.scale_range) != (0.85, 1.15):
+            raise ValueError(
+                "SyntheticConfig: scale_range is the legacy shape draw's; with shape=ShapeModel "
+                "set the size range in ShapeModel(size=...)"
+            )
+        if self.alternatives > 0 and (self.arm is not None or self.background is not None):
+            raise ValueError(
+                "SyntheticConfig: alternatives need the plain scene (no arm, no background): "
+                "the alternative-label check renders the hand alone"
+            )
+
+    @classmethod
+    def realistic(cls, view: str = "third", **overrides: object) -> SyntheticConfig:
+        """Every realism option on: what the default will become with retrained models.
+
+        A forearm of 0-300 mm (:class:`~handsearch.data.scene.ArmModel` defaults), the
+        per-bone shape model, a real-sensor preset drawn per frame (``"random"``) and a
+        background plane in 30 % of the frames; ``overrides`` replace any field.
+        """
+        settings: dict[str, object] = {
+            "view": view,
+            "arm": ArmModel(),
+            "shape": ShapeModel(),
+            "sensor": "random",
+            "background": BackgroundModel(probability=0.3),
+        }
+        settings.update(overrides)
+        return cls(**settings)  # type: ignore[arg-type]
+
+    @property
+    def sensors(self) -> tuple[SensorModel, ...]:
+        """The sensor models a frame draws from (one: every frame uses it)."""
+        return self.sensor if isinstance(self.sensor, tuple) else (self.sensor,)
+
+
+def _sensors(sensor: object) -> SensorModel | tuple[SensorModel, ...]:
+    """A sensor setting as a model, or a tuple of models to draw from per frame."""
+    if isinstance(sensor, SensorModel):
+        return sensor
+    if isinstance(sensor, str):
+        if sensor == "random":
+            return tuple(sensor_preset(n) for n in REAL_SENSORS)
+        return sensor_preset(sensor)
+    if isinstance(sensor, (tuple, list)) and sensor:
+        models = tuple(
+            s if isinstance(s, SensorModel) else sensor_preset(s) if isinstance(s, str) else None
+            for s in sensor
+        )
+        if all(m is not None for m in models):
+            return models if len(models) > 1 else models[0]  # type: ignore[return-value]
+    raise TypeError(
+        "SyntheticConfig.sensor must be a SensorModel, a preset name, 'random' or a non-empty "
+        f"tuple of models or names, got {sensor!r}"
+    )
 
 
 def _ego_base() -> np.ndarray:
@@ -165,9 +248,18 @@ def view_rotation(view: str, rng: np.random.Generator) -> np.ndarray:
 
 
 def generate_frame(config: SyntheticConfig, rng: np.random.Generator) -> Frame:
-    """One synthetic frame drawn with ``rng``; the hand lies fully inside the image."""
+    """One synthetic frame drawn with ``rng``; the hand lies fully inside the image.
+
+    Draw order: hand shape, articulation, viewpoint, forearm (with ``arm``), distance
+    and position, background plane (with ``background``), sensor (when there are
+    several), sensor noise; the options that are off draw nothing, so the default
+    frames do not depend on them.
+    """
     camera = config.camera
-    shape = HandShape.random(rng, scale_range=config.scale_range)
+    if config.shape is None:
+        shape = HandShape.random(rng, scale_range=config.scale_range)
+    else:
+        shape = config.shape.sample(rng)
     params = np.zeros(26)
     if config.poses is None:
         params[6:] = sample_articulations(1, rng)[0]
@@ -177,6 +269,7 @@ def generate_frame(config: SyntheticConfig, rng: np.random.Generator) -> Frame:
         params[6:] = sample_articulations(1, rng)[0]
     rotation = view_rotation(config.view, rng)
     params[:3] = Rotation.from_matrix(rotation).as_rotvec()
+    arm = config.arm.sample(rng) if config.arm is not None else None
     local_centroid = forward_kinematics(params, shape).mean(axis=0)  # translation still zero
     for attempt in range(100):
         shrink = 1.0 - attempt / 100  # later attempts drift towards the image centre
@@ -196,7 +289,33 @@ def generate_frame(config: SyntheticConfig, rng: np.random.Generator) -> Frame:
             f"lower the fill range {config.fill}"
         )
     clean, parts = render_spheres(spheres.centers, spheres.radii, spheres.labels, camera)
-    depth, parts = config.sensor.apply(clean[0], parts[0], rng)
+    clean, parts = clean[0], parts[0]
+    meta: dict[str, object] = {"view": config.view}
+    if arm is not None:
+        centers, radii = arm.spheres(joints, rotation, shape)
+        direction = arm.geometry(joints, rotation)[0]
+        reach = (centers - joints[0]) @ direction if radii.size else np.zeros(1)
+        meta["arm"] = {
+            **arm.describe(),
+            "visible_length_mm": float(reach.max()),
+            "far_end": [float(c) for c in joints[0] + reach.max() * direction],
+        }
+        if radii.size:
+            arm_depth, _ = render_spheres(
+                centers[None], radii[None], np.zeros(radii.size, dtype=np.int8), camera
+            )
+            clean, parts = _composite(clean, parts, arm_depth[0], FOREARM_LABEL)
+    if config.background is not None:
+        plane = config.background.sample(rng, joints[0], spheres.centers[0], spheres.radii[0])
+        if plane is not None:
+            plane_depth = plane.render(camera, config.background.max_depth_mm)
+            clean, parts = _composite(clean, parts, plane_depth, -1)
+            meta["background"] = plane.describe()
+    sensors = config.sensors
+    sensor = sensors[0] if len(sensors) == 1 else sensors[int(rng.integers(len(sensors)))]
+    if config.sensor != SensorModel():
+        meta["sensor"] = sensor_name(sensor)
+    depth, parts = sensor.apply(clean, parts, rng, camera=camera)
     visible = visibility_from_parts(parts, depth, camera, shape)
     frame = Frame(
         depth=depth,
@@ -206,7 +325,7 @@ def generate_frame(config: SyntheticConfig, rng: np.random.Generator) -> Frame:
         parts=parts,
         shape=shape,
         params=params,
-        meta={"view": config.view},
+        meta=meta,
     )
     if config.alternatives > 0:
         frame.alt_joints = sample_alternatives(
@@ -215,9 +334,17 @@ def generate_frame(config: SyntheticConfig, rng: np.random.Generator) -> Frame:
             rng,
             forearm=config.forearm,
             articulations=_articulation_source(config),
-            depth_tolerance_mm=config.sensor.quantize_mm,
+            depth_tolerance_mm=sensor.quantize_mm,
         ).joints
     return frame
+
+
+def _composite(
+    depth: np.ndarray, parts: np.ndarray, other: np.ndarray, label: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """``other`` depth (0 = nothing) where it is nearer than ``depth``, with part ``label``."""
+    take = (other > 0) & ((depth == 0) | (other < depth))
+    return np.where(take, other, depth), np.where(take, label, parts).astype(np.int8)
 
 
 def _articulation_source(
@@ -274,7 +401,7 @@ def synthesize(
             config.camera.width,
             config.camera.height,
         ],
-        "sensor": vars(config.sensor),
+        "sensor": _sensor_recipe(config.sensor),
         "scale_range": list(config.scale_range),
         "fill": list(config.fill),
         "forearm": config.forearm,
@@ -284,14 +411,31 @@ def synthesize(
         info["poses"] = config.poses.describe()
         info["poses_fraction"] = config.poses_fraction
     if config.alternatives > 0:  # absent at 0, so older data set directories still resume
+        tolerance = [s.quantize_mm for s in config.sensors]
         info["alternatives"] = {
             "per_occluded_finger": int(config.alternatives),
             "attempts_per_finger": ATTEMPTS_PER_ALTERNATIVE * int(config.alternatives),
             "label_tolerance": LABEL_TOLERANCE,
-            "depth_tolerance_mm": config.sensor.quantize_mm,
+            "depth_tolerance_mm": tolerance[0] if len(tolerance) == 1 else tolerance,
         }
+    # The realism options, each absent when off, so older directories still resume.
+    if config.arm is not None:
+        info["arm"] = config.arm.describe()
+    if config.shape is not None:
+        info["shape_model"] = config.shape.describe()
+    if config.background is not None:
+        info["background"] = config.background.describe()
     return write_resumable(
         out_dir, frames, lambda start, count: generate_frames(count, config, seed, start),
         recipe=info, recipe_file=_RECIPE_FILE, camera=config.camera, info=info,
         shard_size=shard_size, progress=progress,
     )  # fmt: skip
+
+
+def _sensor_recipe(sensor: SensorModel | tuple[SensorModel, ...]) -> object:
+    """What the recipe records of the sensor: today's four numbers for a plain SensorModel."""
+    if isinstance(sensor, tuple):
+        return {"drawn_per_frame": [_sensor_recipe(s) for s in sensor]}
+    if type(sensor) is SensorModel:
+        return sensor.describe()
+    return {"model": type(sensor).__name__, "preset": sensor_name(sensor), **sensor.describe()}

@@ -14,7 +14,7 @@ import numpy as np
 
 from handsearch.hand.skeleton import FINGERS, NUM_JOINTS
 
-__all__ = ["HandShape"]
+__all__ = ["HandShape", "ShapeModel"]
 
 # Default adult right hand (mm), palm template rows: wrist, thumb root, index..pinky MCP.
 _PALM = np.array(
@@ -141,3 +141,70 @@ class HandShape:
 
 
 SHAPE_VECTOR_SIZE = 55
+
+
+@dataclass(frozen=True)
+class ShapeModel:
+    """A sampler of hand shapes with independent proportions, not one global scale.
+
+    Per hand: a size ``s`` from ``size`` — the palm's length (wrist to MCPs, the hand
+    frame's y) relative to the default hand; the palm's width (x) is ``s`` times a factor
+    from ``palm_aspect``, so width and length vary separately; each finger's length is
+    ``s·(1 ± finger)`` (its own factor) and each bone of it (metacarpal rows of the palm
+    included) a further ``1 ± bone``; the thickness of every joint is ``s`` times an
+    overall factor from ``thickness`` (slender to stocky hands, also the palm's
+    thickness: the thumb root's depth offset) times ``1 ± joint_thickness`` per joint.
+    All draws are uniform.
+
+    The defaults are chosen (not measured) to reach from adolescent hands, smaller than
+    the default adult hand, to large adult hands, with palm and finger proportions
+    varying on their own around the default's. Marginally they give palm lengths
+    0.85-1.2 and widths 0.75-1.34 (each metacarpal row a further ±6 %), finger bones
+    0.72-1.40 and overall thicknesses 0.72-1.38 of the default hand, the extremes rare.
+    ``HandShape.scale`` records ``s``.
+    """
+
+    size: tuple[float, float] = (0.85, 1.2)
+    palm_aspect: tuple[float, float] = (0.88, 1.12)
+    finger: float = 0.10
+    bone: float = 0.06
+    thickness: tuple[float, float] = (0.85, 1.15)
+    joint_thickness: float = 0.06
+
+    def __post_init__(self) -> None:
+        for name in ("size", "palm_aspect", "thickness"):
+            lo, hi = (float(v) for v in getattr(self, name))
+            if not (np.isfinite(lo) and np.isfinite(hi) and 0 < lo <= hi):
+                raise ValueError(
+                    f"ShapeModel.{name} must be a range 0 < low <= high, got {getattr(self, name)}"
+                )
+            object.__setattr__(self, name, (lo, hi))
+        for name in ("finger", "bone", "joint_thickness"):
+            value = float(getattr(self, name))
+            if not (np.isfinite(value) and 0 <= value < 1):
+                raise ValueError(f"ShapeModel.{name} must be in [0, 1), got {getattr(self, name)}")
+            object.__setattr__(self, name, value)
+
+    def sample(self, rng: np.random.Generator) -> HandShape:
+        """One hand shape drawn with ``rng``."""
+        s = rng.uniform(*self.size)
+        width = s * rng.uniform(*self.palm_aspect)
+        thick = s * rng.uniform(*self.thickness)
+        finger = s * (1 + self.finger * rng.uniform(-1, 1, size=(5, 1)))
+        base = HandShape.default()
+        palm = base.palm * np.array([width, s, thick])
+        palm[1:] *= 1 + self.bone * rng.uniform(-1, 1, size=(5, 1))
+        bones = base.bone_lengths * finger * (1 + self.bone * rng.uniform(-1, 1, size=(5, 3)))
+        joints = 1 + self.joint_thickness * rng.uniform(-1, 1, size=NUM_JOINTS)
+        return HandShape(palm, bones, base.thickness * thick * joints, s)
+
+    def describe(self) -> dict[str, float | list[float]]:
+        """The settings as JSON values (what a data set's recipe records)."""
+        return {
+            "size": list(self.size),
+            "palm_aspect": list(self.palm_aspect),
+            "finger": self.finger,
+            "bone": self.bone,
+            "thickness": list(self.thickness),
+            "joint_thickness": self.joint_thickness,
+        }

@@ -7,6 +7,13 @@ label of its bone: a bone's spheres are labelled with the joint the bone ends in
 (the thesis' "bone corresponding to a joint"), a joint's own sphere with that joint.
 Every centre is a fixed linear blend of the joints, so the model of P poses is one
 matrix product.
+
+The legacy forearm (``forearm=True``: three spheres of the wrist's radius continuing
+the wrist -> middle-MCP line backwards) carries the wrist's label 0. The longer forearm
+of the synthetic generator (:func:`forearm_chain`, drawn by
+:class:`handsearch.data.scene.ArmModel`) is not part of the hand model: its spheres
+carry :data:`FOREARM_LABEL`, which no joint has, so per-joint part counts and
+visibility ignore it.
 """
 
 from __future__ import annotations
@@ -19,7 +26,17 @@ import numpy as np
 from handsearch.hand.shape import HandShape
 from handsearch.hand.skeleton import BONES, NUM_JOINTS
 
-__all__ = ["SphereSet", "build_spheres", "sparse_layout", "sphere_layout"]
+__all__ = [
+    "FOREARM_LABEL",
+    "SphereSet",
+    "build_spheres",
+    "forearm_chain",
+    "sparse_layout",
+    "sphere_layout",
+]
+
+#: Part label of the forearm spheres of :func:`forearm_chain` (the joints have 0..20).
+FOREARM_LABEL = NUM_JOINTS
 
 
 @dataclass(frozen=True)
@@ -117,3 +134,60 @@ def build_spheres(
     centers = np.ascontiguousarray((wc @ flat).reshape(wc.shape[0], n, 3).transpose(1, 0, 2))
     radii = wr @ (shape.thickness / 2)
     return SphereSet(centers, np.broadcast_to(radii, (joints.shape[0], radii.shape[0])), labels)
+
+
+def forearm_chain(
+    wrist: np.ndarray,
+    direction: np.ndarray,
+    width_axis: np.ndarray,
+    length_mm: float,
+    *,
+    radius: tuple[float, float],
+    aspect: tuple[float, float],
+    taper_mm: float = 250.0,
+    spacing: float = 0.4,
+    min_z_mm: float | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Sphere centres ``(S, 3)`` and radii ``(S,)`` of a forearm leaving the wrist.
+
+    The arm's centre line runs from ``wrist`` along the unit vector ``direction`` for
+    ``length_mm``. Its cross-section is a flattened stadium: half-thickness ``r`` and
+    half-width ``r·a`` (along ``width_axis``, perpendicular to ``direction``), made by two
+    rows of spheres of radius ``r`` offset by ``±r·(a - 1)`` (one row where that is
+    under 0.5 mm). ``r`` and ``a`` go linearly from ``radius[0]``, ``aspect[0]`` at the
+    wrist to ``radius[1]``, ``aspect[1]`` at ``taper_mm`` and stay there. The first
+    spheres sit half a wrist radius from the wrist (inside the hand's wrist sphere), the
+    last ones at the far end; consecutive centres are at most ``spacing·radius[0]``
+    apart, so the surface ripples by under 2 % of the radius. No spheres when
+    ``length_mm`` is shorter than that first step. With ``min_z_mm`` (camera frame), the
+    chain ends before the first cross-section whose spheres come nearer than that to
+    the camera's plane: the arm has left the sensor's range there.
+    """
+    wrist = np.asarray(wrist, dtype=np.float64)
+    direction = np.asarray(direction, dtype=np.float64)
+    width_axis = np.asarray(width_axis, dtype=np.float64)
+    r0, r1 = (float(v) for v in radius)
+    a0, a1 = (float(v) for v in aspect)
+    if not (r0 > 0 and r1 > 0 and a0 >= 1 and a1 >= 1 and taper_mm > 0 and spacing > 0):
+        raise ValueError(
+            f"forearm radii must be > 0, aspects >= 1, taper and spacing > 0; got radius "
+            f"{radius}, aspect {aspect}, taper_mm {taper_mm}, spacing {spacing}"
+        )
+    if not np.isfinite(length_mm):
+        raise ValueError(f"forearm length must be finite, got {length_mm}")
+    start = 0.5 * r0
+    if length_mm < start:
+        return np.zeros((0, 3)), np.zeros(0)
+    n = int(np.ceil((length_mm - start) / (spacing * r0))) + 1
+    s = np.linspace(start, length_mm, n) if n > 1 else np.array([length_mm])
+    t = np.clip(s / taper_mm, 0.0, 1.0)
+    r = r0 + (r1 - r0) * t
+    offset = r * (a0 + (a1 - a0) * t - 1.0)
+    line = wrist + s[:, None] * direction
+    side = offset[:, None] * width_axis
+    rows = [line] if np.all(offset < 0.5) else [line + side, line - side]
+    if min_z_mm is not None:
+        near = np.min([c[:, 2] for c in rows], axis=0) - r < min_z_mm
+        end = int(np.argmax(near)) if near.any() else s.size
+        rows, r = [c[:end] for c in rows], r[:end]
+    return np.concatenate(rows), np.concatenate([r] * len(rows))

@@ -7,6 +7,8 @@ and compared with a threshold (0.01). The thesis says "normalised by the mean
 depth"; a part's pixel count falls with the *square* of its distance, so we scale it
 by the squared mean depth of the hand pixels, which makes the ratio independent of
 distance (and, as the reference is rendered with the same camera, of focal length).
+Pixels of other labels — the forearm's (21) and the background's (-1) — count for no
+joint and not in the hand's mean depth.
 """
 
 from __future__ import annotations
@@ -33,7 +35,10 @@ _REFERENCE_DEPTH_MM = 400.0
 
 
 def part_pixel_counts(parts: np.ndarray) -> np.ndarray:
-    """Pixels per part ``(P, 21)`` of part-label images ``(P, H, W)`` (-1 = background)."""
+    """Pixels per part ``(P, 21)`` of part-label images ``(P, H, W)``.
+
+    Labels outside 0..20 (-1 background, 21 forearm) are not counted.
+    """
     parts = np.asarray(parts)
     if parts.ndim == 2:
         parts = parts[None]
@@ -51,7 +56,8 @@ def _normalised_counts(parts: np.ndarray, depth: np.ndarray) -> np.ndarray:
     if depth.ndim == 2:
         depth = depth[None]
     counts = part_pixel_counts(parts).astype(np.float64)
-    hand = np.asarray(parts).reshape(depth.shape) >= 0
+    labels = np.asarray(parts).reshape(depth.shape)
+    hand = (labels >= 0) & (labels < NUM_JOINTS)  # the hand's pixels: not the forearm's 21
     hand &= depth > 0
     total = hand.sum(axis=(1, 2))
     mean_depth = np.where(total > 0, (depth * hand).sum(axis=(1, 2)) / np.maximum(total, 1), 0.0)
