@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -55,14 +56,63 @@ def _nonnegative_int(text: str) -> int:
     return value
 
 
+def _mm_range(text: str) -> tuple[float, float]:
+    """``MIN,MAX`` in mm, 0 <= MIN <= MAX (``--arm-length``)."""
+    parts = text.split(",")
+    try:
+        low, high = (float(p) for p in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected MIN,MAX in mm, got {text!r}") from None
+    if not (math.isfinite(low) and math.isfinite(high) and 0 <= low <= high):
+        raise argparse.ArgumentTypeError(f"expected MIN,MAX with 0 <= MIN <= MAX, got {text!r}")
+    return (low, high)
+
+
+def _probability(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not 0 <= value <= 1:  # NaN fails too
+        raise argparse.ArgumentTypeError(f"expected a probability in [0, 1], got {text!r}")
+    return value
+
+
 # --- data ---------------------------------------------------------------------------
-def _cmd_data_synth(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
+def _synth_config(args: argparse.Namespace):  # -> SyntheticConfig (imported lazily)
+    """The generator settings of ``data synth``: today's defaults, ``--realistic``, overrides."""
     from handsearch.camera import Camera
-    from handsearch.data.synthetic import SyntheticConfig, synthesize
+    from handsearch.data.synthetic import (
+        ArmModel,
+        BackgroundModel,
+        ShapeModel,
+        SyntheticConfig,
+    )
 
-    config = SyntheticConfig(
+    realism: dict[str, object] = {}
+    if args.arm_length is not None:
+        realism["arm"] = ArmModel(length_mm=args.arm_length)
+    if args.sensor is not None:
+        realism["sensor"] = args.sensor
+    if args.background is not None:
+        realism["background"] = (
+            BackgroundModel(probability=args.background) if args.background > 0 else None
+        )
+    if args.shape is not None:
+        realism["shape"] = ShapeModel() if args.shape == "per-bone" else None
+    arm = realism.get("arm", ArmModel() if args.realistic else None)
+    if args.forearm and arm is not None:
+        raise UsageError(
+            "handsearch data synth: --forearm (the legacy 3-sphere forearm) cannot be combined "
+            "with --arm-length or --realistic (the drawn forearm)"
+        )
+    background = realism.get("background", args.realistic or None)
+    if args.alternatives and (arm is not None or background):
+        raise UsageError(
+            "handsearch data synth: --alternatives needs the plain scene: no --arm-length, "
+            "--background or --realistic (the alternative-label check renders the hand alone)"
+        )
+    settings = dict(
         view=args.view,
         camera=Camera.preset(args.camera),
         forearm=args.forearm,
@@ -70,6 +120,17 @@ def _cmd_data_synth(args: argparse.Namespace) -> int:
         poses_fraction=args.poses_fraction,
         alternatives=args.alternatives,
     )
+    if args.realistic:
+        return SyntheticConfig.realistic(**settings, **realism)
+    return SyntheticConfig(**settings, **realism)
+
+
+def _cmd_data_synth(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from handsearch.data.synthetic import synthesize
+
+    config = _synth_config(args)
     with tqdm(
         total=args.frames,
         desc=f"synth {args.view}",
@@ -88,6 +149,15 @@ def _cmd_data_synth(args: argparse.Namespace) -> int:
     poses = f", real articulations from {args.poses}" if args.poses else ""
     if args.alternatives:
         poses += f", up to {args.alternatives} alternative labels per occluded finger"
+    if config.arm is not None:
+        low, high = config.arm.length_mm
+        poses += f", forearm {low:g}-{high:g} mm"
+    if config.shape is not None:
+        poses += ", per-bone hand shapes"
+    if args.sensor is not None or args.realistic:
+        poses += f", sensor {args.sensor or 'random'}"
+    if config.background is not None:
+        poses += f", background in {config.background.probability:.0%} of frames"
     print(
         f"wrote {len(dataset)} {args.view}-view frames ({args.camera} camera, seed {args.seed}"
         f"{poses}) to {args.out}"
@@ -613,6 +683,44 @@ def build_parser() -> argparse.ArgumentParser:
         help="for each occluded finger, up to K alternative labels: re-sampled finger poses "
         "whose rendering is unchanged (stored as alt_joints; at most 20K tries per finger; "
         "0 = none)",
+    )
+    from handsearch.data.sensor import SENSOR_PRESETS
+
+    synth.add_argument(
+        "--arm-length",
+        type=_mm_range,
+        default=None,
+        metavar="MIN,MAX",
+        help="draw a forearm per frame with a visible length in MIN..MAX mm (e.g. 0,300), "
+        "flexion ±70°, deviation -20..+35°; default: no forearm",
+    )
+    synth.add_argument(
+        "--sensor",
+        choices=(*SENSOR_PRESETS, "random"),
+        default=None,
+        help="sensor model preset (random: one of structured-light, time-of-flight, "
+        "coded-light per frame); default: legacy",
+    )
+    synth.add_argument(
+        "--background",
+        type=_probability,
+        default=None,
+        metavar="P",
+        help="a background plane 50-400 mm behind the hand in a fraction P of the frames; "
+        "default: 0 (none)",
+    )
+    synth.add_argument(
+        "--shape",
+        choices=("per-bone", "legacy"),
+        default=None,
+        help="hand shapes: per-bone (palm length, width, fingers, thickness drawn separately) "
+        "or legacy (one global scale); default: legacy",
+    )
+    synth.add_argument(
+        "--realistic",
+        action="store_true",
+        help="all of the above on (SyntheticConfig.realistic): --arm-length 0,300 --shape "
+        "per-bone --sensor random --background 0.3; the other options override",
     )
     synth.add_argument("--shard-size", type=_positive_int, default=250, help="frames per shard")
     synth.add_argument("--out", required=True, metavar="DIR", help="output directory")
