@@ -2,7 +2,8 @@
 
 ``handsearch --help`` must answer without importing torch, Numba or SciPy, so the
 names its parser lists live here rather than in the modules that give them meaning.
-``VIEWS`` and ``SPEC_HELP`` are defined here only (:mod:`handsearch.data.synthetic` and
+``VIEWS``, ``SENSOR_PRESETS`` and ``SPEC_HELP`` are defined here only
+(:mod:`handsearch.data.synthetic`, :mod:`handsearch.data.sensor` and
 :mod:`handsearch.data.sources` import them); the other tuples name the keys of heavier
 registries — :data:`handsearch.data.predictions.FORMATS`,
 :data:`handsearch.regressors.zoo.REGRESSORS`, :data:`handsearch.search.variants.VARIANTS`
@@ -11,10 +12,27 @@ and :data:`handsearch.rl.train.ENVS` — and a test holds each equal to its regi
 
 from __future__ import annotations
 
-__all__ = ["EVAL_DATASETS", "REGRESSOR_NAMES", "RL_ENVS", "SPEC_HELP", "VARIANT_NAMES", "VIEWS"]
+__all__ = [
+    "EVAL_DATASETS",
+    "REGRESSOR_NAMES",
+    "RL_ENVS",
+    "SENSOR_PRESETS",
+    "SPEC_HELP",
+    "VARIANT_NAMES",
+    "VIEWS",
+]
 
 #: Viewpoints of the synthetic data (third person, egocentric, any rotation).
 VIEWS: tuple[str, ...] = ("third", "ego", "full")
+
+#: Sensor models of the synthetic generator (:mod:`handsearch.data.sensor` defines them).
+SENSOR_PRESETS: tuple[str, ...] = (
+    "legacy",
+    "clean",
+    "structured-light",
+    "time-of-flight",
+    "coded-light",
+)
 
 #: What a ``--data`` spec may be, as the help and the errors say it.
 SPEC_HELP = (

@@ -31,6 +31,7 @@ __all__ = [
     "float64_bytes",
     "fraction",
     "int_list",
+    "mm_range",
     "name_list",
 ]
 
@@ -97,6 +98,17 @@ def fraction(text: str) -> float:
     if not 0.0 <= value <= 1.0:  # NaN fails too
         raise argparse.ArgumentTypeError(f"expected a number in [0, 1], got {text}")
     return value
+
+
+def mm_range(text: str) -> tuple[float, float]:
+    """``MIN,MAX`` in mm with 0 <= MIN <= MAX (``--arm-length``)."""
+    try:
+        low, high = (float(p) for p in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected MIN,MAX in mm, got {text!r}") from None
+    if not (math.isfinite(low) and math.isfinite(high) and 0 <= low <= high):
+        raise argparse.ArgumentTypeError(f"expected MIN,MAX with 0 <= MIN <= MAX, got {text!r}")
+    return (low, high)
 
 
 def int_list(high: int) -> Callable[[str], list[int]]:

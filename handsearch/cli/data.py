@@ -16,7 +16,13 @@ from handsearch.cli.common import UsageError, check_out_dir, check_out_file
 from handsearch.data.bank_fitting import fit_bank, optimizer_refiner
 from handsearch.data.convert import convert
 from handsearch.data.sources import open_source
-from handsearch.data.synthetic import SyntheticConfig, synthesize
+from handsearch.data.synthetic import (
+    ArmModel,
+    BackgroundModel,
+    ShapeModel,
+    SyntheticConfig,
+    synthesize,
+)
 from handsearch.hand.skeleton import LAYERS
 from handsearch.report.frames import plot_frame, save_figure
 
@@ -30,10 +36,32 @@ __all__ = [
 ]
 
 
-def synth_command(args: argparse.Namespace) -> int:
-    """Render a synthetic data set to shards (resumable)."""
-    check_out_dir("data synth", args.out)
-    config = SyntheticConfig(
+def _synth_config(args: argparse.Namespace) -> SyntheticConfig:
+    """The generator settings of ``data synth``: today's defaults, ``--realistic``, overrides."""
+    realism: dict[str, object] = {}
+    if args.arm_length is not None:
+        realism["arm"] = ArmModel(length_mm=args.arm_length)
+    if args.sensor is not None:
+        realism["sensor"] = args.sensor
+    if args.background is not None:
+        realism["background"] = (
+            BackgroundModel(probability=args.background) if args.background > 0 else None
+        )
+    if args.shape is not None:
+        realism["shape"] = ShapeModel() if args.shape == "per-bone" else None
+    arm = realism.get("arm", ArmModel() if args.realistic else None)
+    if args.forearm and arm is not None:
+        raise UsageError(
+            "handsearch data synth: --forearm (the legacy 3-sphere forearm) cannot be combined "
+            "with --arm-length or --realistic (the drawn forearm)"
+        )
+    background = realism.get("background", args.realistic or None)
+    if args.alternatives and (arm is not None or background):
+        raise UsageError(
+            "handsearch data synth: --alternatives needs the plain scene: no --arm-length, "
+            "--background or --realistic (the alternative-label check renders the hand alone)"
+        )
+    settings = dict(
         view=args.view,
         camera=Camera.preset(args.camera),
         forearm=args.forearm,
@@ -41,6 +69,15 @@ def synth_command(args: argparse.Namespace) -> int:
         poses_fraction=args.poses_fraction,
         alternatives=args.alternatives,
     )
+    if args.realistic:
+        return SyntheticConfig.realistic(**settings, **realism)
+    return SyntheticConfig(**settings, **realism)
+
+
+def synth_command(args: argparse.Namespace) -> int:
+    """Render a synthetic data set to shards (resumable)."""
+    check_out_dir("data synth", args.out)
+    config = _synth_config(args)
     with tqdm(
         total=args.frames,
         desc=f"synth {args.view}",
@@ -59,6 +96,15 @@ def synth_command(args: argparse.Namespace) -> int:
     poses = f", real articulations from {args.poses}" if args.poses else ""
     if args.alternatives:
         poses += f", up to {args.alternatives} alternative labels per occluded finger"
+    if config.arm is not None:
+        low, high = config.arm.length_mm
+        poses += f", forearm {low:g}-{high:g} mm"
+    if config.shape is not None:
+        poses += ", per-bone hand shapes"
+    if args.sensor is not None or args.realistic:
+        poses += f", sensor {args.sensor or 'random'}"
+    if config.background is not None:
+        poses += f", background in {config.background.probability:.0%} of frames"
     print(
         f"wrote {len(dataset)} {args.view}-view frames ({args.camera} camera, seed {args.seed}"
         f"{poses}) to {args.out}"

@@ -5,8 +5,8 @@ from __future__ import annotations
 import argparse
 
 from handsearch.camera import CAMERA_PRESETS
-from handsearch.cli.common import MAX_FRAMES, MAX_SEED, CliParser, add_int, fraction
-from handsearch.names import SPEC_HELP, VIEWS
+from handsearch.cli.common import MAX_FRAMES, MAX_SEED, CliParser, add_int, fraction, mm_range
+from handsearch.names import SENSOR_PRESETS, SPEC_HELP, VIEWS
 
 __all__ = ["MAX_ALTERNATIVES", "MAX_SHARD_SIZE", "add_parsers"]
 
@@ -90,6 +90,31 @@ def _add_synth(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatte
         "whose rendering is unchanged (stored as alt_joints; at most 20K tries per finger; "
         "0 = none)",
     )
+    synth.add_argument(
+        "--arm-length", type=mm_range, default=None, metavar="MIN,MAX",
+        help="draw a forearm per frame with a visible length in MIN..MAX mm (e.g. 0,300), "
+        "flexion ±70°, deviation -20..+35°; default: no forearm",
+    )  # fmt: skip
+    synth.add_argument(
+        "--sensor", choices=(*SENSOR_PRESETS, "random"), default=None,
+        help="sensor model preset (random: one of structured-light, time-of-flight, "
+        "coded-light per frame); default: legacy",
+    )  # fmt: skip
+    synth.add_argument(
+        "--background", type=fraction, default=None, metavar="P",
+        help="a background plane 50-400 mm behind the hand in a fraction P of the frames; "
+        "default: 0 (none)",
+    )  # fmt: skip
+    synth.add_argument(
+        "--shape", choices=("per-bone", "legacy"), default=None,
+        help="hand shapes: per-bone (palm length, width, fingers, thickness drawn separately) "
+        "or legacy (one global scale); default: legacy",
+    )  # fmt: skip
+    synth.add_argument(
+        "--realistic", action="store_true",
+        help="all of the above on (SyntheticConfig.realistic): --arm-length 0,300 --shape "
+        "per-bone --sensor random --background 0.3; the other options override",
+    )  # fmt: skip
     add_int(synth, "--shard-size", default=250, high=MAX_SHARD_SIZE, help="frames per shard")
     synth.add_argument("--out", required=True, metavar="DIR", help="output directory")
     synth.add_argument("--quiet", action="store_true", help="no progress bar")
