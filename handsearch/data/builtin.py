@@ -33,7 +33,13 @@ from tqdm import tqdm
 from handsearch.camera import Camera
 from handsearch.data.frame import Frame
 from handsearch.data.shards import ShardDataset, ShardError
-from handsearch.data.synthetic import VIEWS, SyntheticConfig, generate_frames, synthesize
+from handsearch.data.synthetic import (
+    VIEWS,
+    SyntheticConfig,
+    generate_frames,
+    synthesis_recipe,
+    synthesize,
+)
 
 __all__ = [
     "CACHE_BLOCK",
@@ -119,19 +125,9 @@ def synthetic_set(view: str, split: str) -> SyntheticSource:
 
 def _cache_key(source: SyntheticSource) -> str:
     """A name for the cache directory that changes whenever the frames would."""
-    config = source.config
-    recipe = {
-        "view": config.view,
-        "seed": source.seed,
-        "camera": [*map(float, config.camera.to_array())],
-        "image": [config.camera.width, config.camera.height],
-        "sensor": vars(config.sensor),
-        "scale_range": list(config.scale_range),
-        "fill": list(config.fill),
-        "forearm": config.forearm,
-    }
+    recipe = synthesis_recipe(source.config, source.seed, CACHE_BLOCK)
     digest = hashlib.sha256(json.dumps(recipe, sort_keys=True).encode()).hexdigest()[:10]
-    return f"{config.view}-test-seed{source.seed}-{digest}"
+    return f"{source.config.view}-test-seed{source.seed}-{digest}"
 
 
 def cached_test_frames(view: str, count: int) -> Sequence[Frame]:

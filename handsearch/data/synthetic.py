@@ -75,6 +75,7 @@ __all__ = [
     "SyntheticConfig",
     "generate_frame",
     "generate_frames",
+    "synthesis_recipe",
     "synthesize",
     "view_rotation",
 ]
@@ -374,25 +375,12 @@ def generate_frames(n: int, config: SyntheticConfig, seed: int, start: int = 0) 
         yield frame
 
 
-def synthesize(
-    out_dir: str | os.PathLike[str],
-    frames: int,
-    config: SyntheticConfig,
-    seed: int = 0,
-    *,
-    shard_size: int = 250,
-    progress: Callable[[int], None] | None = None,
-) -> ShardDataset:
-    """Write a synthetic data set of ``frames`` frames as shards in ``out_dir``.
+def synthesis_recipe(config: SyntheticConfig, seed: int, shard_size: int = 250) -> dict:
+    """What ``synth.json`` records of a synthesis: every setting that changes its frames.
 
-    Resumable: shards already present with the right frame count are kept (the
-    settings are recorded in ``synth.json`` and must match). The index
-    ``dataset.json`` is written last. ``progress(k)`` is called after each
-    ``k`` frames made or found.
+    A setting that is off is absent, so directories written before it existed resume.
     """
-    if frames < 1:
-        raise ValueError(f"--frames must be >= 1, got {frames}")
-    info = {
+    info: dict = {
         "generator": "handsearch synthetic",
         "view": config.view,
         "seed": int(seed),
@@ -425,6 +413,28 @@ def synthesize(
         info["shape_model"] = config.shape.describe()
     if config.background is not None:
         info["background"] = config.background.describe()
+    return info
+
+
+def synthesize(
+    out_dir: str | os.PathLike[str],
+    frames: int,
+    config: SyntheticConfig,
+    seed: int = 0,
+    *,
+    shard_size: int = 250,
+    progress: Callable[[int], None] | None = None,
+) -> ShardDataset:
+    """Write a synthetic data set of ``frames`` frames as shards in ``out_dir``.
+
+    Resumable: shards already present with the right frame count are kept (the
+    settings are recorded in ``synth.json`` and must match). The index
+    ``dataset.json`` is written last. ``progress(k)`` is called after each
+    ``k`` frames made or found.
+    """
+    if frames < 1:
+        raise ValueError(f"--frames must be >= 1, got {frames}")
+    info = synthesis_recipe(config, seed, shard_size)
     return write_resumable(
         out_dir, frames, lambda start, count: generate_frames(count, config, seed, start),
         recipe=info, recipe_file=_RECIPE_FILE, camera=config.camera, info=info,
