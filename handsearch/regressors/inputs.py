@@ -1,7 +1,8 @@
 """What a regressor looks at: the normalised cube crop of each frame, and its targets.
 
 Every regressor, at training and at test time, sees the same thing: the 64×64 crop
-around the hand centre estimated from depth alone (:class:`handsearch.camera.Crop`),
+around the hand centre (:class:`handsearch.camera.Crop`) — by default the one estimated
+from depth alone, or the centres a caller gives (:mod:`handsearch.localize`) —
 depth normalised to [-1, 1] with background 1, and joints in normalised crop uvd.
 Proposals are distributions in those coordinates; :meth:`CropBatch.to_xyz` maps them
 back to millimetres for the energies.
@@ -31,13 +32,35 @@ class CropBatch:
 
     @classmethod
     def from_frames(
-        cls, frames: Iterable[Frame], *, cube_mm: float = 250.0, size: int = 64
+        cls,
+        frames: Iterable[Frame],
+        *,
+        cube_mm: float = 250.0,
+        size: int = 64,
+        centers: np.ndarray | None = None,
     ) -> CropBatch:
-        """Crop every frame around its depth-estimated hand centre."""
+        """Crop every frame around its hand centre.
+
+        ``centers`` ``(B, 3)`` mm gives the centre of each frame (see
+        :mod:`handsearch.localize.centers` for where they come from); without it, each
+        frame's depth-only estimate (:meth:`Crop.from_depth`), as every shipped model
+        was trained.
+        """
+        given = None if centers is None else np.asarray(centers, dtype=np.float64)
+        if given is not None and (given.ndim != 2 or given.shape[1] != 3):
+            raise ValueError(f"centers must have shape (frames, 3) mm, got {given.shape}")
         images, crops, joints = [], [], []
         labelled = True
-        for frame in frames:
-            crop = Crop.from_depth(frame.depth, frame.camera, cube_mm=cube_mm, size=size)
+        for i, frame in enumerate(frames):
+            if given is None:
+                crop = Crop.from_depth(frame.depth, frame.camera, cube_mm=cube_mm, size=size)
+            else:
+                if i >= len(given):
+                    raise ValueError(f"{len(given)} centres for more frames than that")
+                try:
+                    crop = Crop(frame.camera, given[i], cube_mm, size)
+                except ValueError as exc:
+                    raise ValueError(f"frame {i} of the batch: {exc}") from None
             crops.append(crop)
             images.append(crop.image(frame.depth))
             if frame.joints is None:
@@ -46,8 +69,21 @@ class CropBatch:
                 joints.append(crop.xyz_to_crop(frame.joints))
         if not crops:
             raise ValueError("no frames to crop")
+        if given is not None and len(given) != len(crops):
+            raise ValueError(f"{len(given)} centres for {len(crops)} frames")
         stacked = np.stack(joints).astype(np.float32) if labelled else None
         return cls(np.stack(images), crops, stacked)
+
+    @classmethod
+    def concat(cls, batches: Sequence[CropBatch]) -> CropBatch:
+        """One batch of the frames of several, in order (joints only if every one has them)."""
+        if not batches:
+            raise ValueError("no batches to join")
+        joints = None
+        if all(b.joints is not None for b in batches):
+            joints = np.concatenate([b.joints for b in batches])
+        crops = [c for b in batches for c in b.crops]
+        return cls(np.concatenate([b.images for b in batches]), crops, joints)
 
     def __len__(self) -> int:
         return len(self.crops)

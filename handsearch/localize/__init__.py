@@ -1,0 +1,71 @@
+"""Hand localisation: the reference point of the hand, the learned centre refiner, centre choice.
+
+Every regressor sees the cube crop around a hand centre. This package is the one home
+of where that centre comes from: :func:`reference_point` (the point of the hand a
+centre should hit), :class:`CenterRefiner` (a small CNN that moves the depth-only
+estimate there, iterated), :func:`train_localizer`, the ``center=`` protocol
+(:func:`resolve_center`: ``depth``, ``refined``, ``gt`` or a centre file) and the check
+that a centre has a hand at it (:func:`check_hand_near`).
+"""
+
+from handsearch.localize.blob import (
+    MIN_HAND_AREA_MM2,
+    NoHandError,
+    check_hand_near,
+    hand_area_near,
+    has_hand_near,
+)
+from handsearch.localize.centers import (
+    CENTER_CHOICES,
+    CENTER_HELP,
+    CenterFileError,
+    CenterSource,
+    DepthCenters,
+    FileCenters,
+    RefinedCenters,
+    TruthCenters,
+    center_name,
+    read_center_file,
+    resolve_center,
+    write_center_file,
+)
+from handsearch.localize.reference import REFERENCE_JOINTS, frame_label, reference_point
+from handsearch.localize.refiner import DEFAULT_LOCALIZER, CenterRefiner, load_localizer
+from handsearch.localize.training import (
+    ForearmFrames,
+    LocalizerConfig,
+    center_errors,
+    run_localizer_training,
+    train_localizer,
+)
+
+__all__ = [
+    "CENTER_CHOICES",
+    "CENTER_HELP",
+    "DEFAULT_LOCALIZER",
+    "MIN_HAND_AREA_MM2",
+    "REFERENCE_JOINTS",
+    "CenterFileError",
+    "CenterRefiner",
+    "CenterSource",
+    "DepthCenters",
+    "FileCenters",
+    "ForearmFrames",
+    "LocalizerConfig",
+    "NoHandError",
+    "RefinedCenters",
+    "TruthCenters",
+    "center_errors",
+    "center_name",
+    "check_hand_near",
+    "frame_label",
+    "hand_area_near",
+    "has_hand_near",
+    "load_localizer",
+    "read_center_file",
+    "reference_point",
+    "resolve_center",
+    "run_localizer_training",
+    "train_localizer",
+    "write_center_file",
+]

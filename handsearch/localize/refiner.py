@@ -1,0 +1,252 @@
+"""The learned centre refiner: crop at the current centre, predict the way to the hand, repeat.
+
+In the manner of DeepPrior++'s centre refinement: the depth-only centre
+(:func:`handsearch.camera.estimate_hand_center`) is the start; at each of
+``iterations`` steps the cube crop at the current centre (:class:`handsearch.camera.Crop`,
+the crop every regressor sees) goes through a small CNN that predicts where the
+reference point of the hand (:func:`~handsearch.localize.reference.reference_point`)
+lies, in the crop's normalised uvd (units of the cube half-size: u, v of the crop box,
+d of the cube's depth range), and the centre moves there. Each step is one batched
+network call for all frames.
+
+Model files hold the weights as float16 (:mod:`handsearch.regressors.weights`) and a
+JSON-able header (``meta``: format ``handsearch-localizer``, version, kind, the
+network's options, the crop it reads); they are read with ``weights_only=True``
+(:func:`handsearch.safe_load.load_torch`) and refused, naming the file, when the header
+is not a localizer's. Training lives in :mod:`handsearch.localize.training`.
+"""
+
+from __future__ import annotations
+
+import io
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import torch
+from torch import nn
+
+from handsearch.camera import Camera, Crop, estimate_hand_center
+from handsearch.data.frame import Frame
+from handsearch.data.shards import atomic_write_bytes
+from handsearch.regressors.weights import loaded_state, stored_state
+from handsearch.safe_load import check_model_header, load_torch
+
+__all__ = ["DEFAULT_LOCALIZER", "FORMAT", "CenterNet", "CenterRefiner", "load_localizer"]
+
+FORMAT = "handsearch-localizer"
+VERSION = 1
+KIND = "localizer"
+#: The shipped refiner.
+DEFAULT_LOCALIZER = Path(__file__).resolve().parents[1] / "models" / "localizer.pt"
+#: The largest move of one step, in units of the cube half-size: the reference point can
+#: only be seen inside the crop, so one step never jumps further than its edge.
+MAX_STEP = 1.0
+
+
+class CenterNet(nn.Module):
+    """Four strided convolutions (64 -> 4 pixels) and a two-layer head: crop -> 3 offsets."""
+
+    def __init__(self, width: int = 8, hidden: int = 128, size: int = 64) -> None:
+        super().__init__()
+        w = width
+        self.conv = nn.Sequential(
+            nn.Conv2d(1, w, 5, stride=2, padding=2),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(w, 2 * w, 3, stride=2, padding=1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(2 * w, 4 * w, 3, stride=2, padding=1),
+            nn.ReLU(inplace=True),
+            nn.Conv2d(4 * w, 4 * w, 3, stride=2, padding=1),
+            nn.ReLU(inplace=True),
+        )
+        cells = (size // 16) ** 2
+        self.head = nn.Sequential(
+            nn.Linear(4 * w * cells, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, 3)
+        )
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        """Crops ``(B, 1, S, S)`` -> offsets ``(B, 3)`` in normalised crop uvd."""
+        return self.head(self.conv(x).flatten(1))
+
+
+def _depths_and_cameras(
+    frames: Sequence[Frame] | np.ndarray, camera: Camera | Sequence[Camera] | None
+) -> tuple[list[np.ndarray], list[Camera]]:
+    """The depth images and cameras of frames, or of depth ``(B, H, W)`` with their camera(s)."""
+    if camera is None:
+        frames = list(frames)
+        if not all(isinstance(f, Frame) for f in frames):
+            raise TypeError("refine takes frames, or depth images with their camera")
+        return [f.depth for f in frames], [f.camera for f in frames]
+    depth = np.asarray(frames)
+    if depth.ndim == 2:
+        depth = depth[None]
+    if depth.ndim != 3:
+        raise ValueError(f"depth must have shape (H, W) or (B, H, W), got {depth.shape}")
+    cameras = [camera] * len(depth) if isinstance(camera, Camera) else list(camera)
+    if len(cameras) != len(depth):
+        raise ValueError(f"{len(depth)} depth images but {len(cameras)} cameras")
+    return list(depth), cameras
+
+
+class CenterRefiner:
+    """A small CNN that moves a hand centre to the reference point, iterated.
+
+    ``width`` and ``hidden`` size the network (:class:`CenterNet`); ``cube_mm`` and
+    ``size`` are the crop it reads (the regressors' crop by default); ``iterations`` is
+    how many refinement steps :meth:`refine` takes unless told otherwise.
+    """
+
+    def __init__(
+        self,
+        *,
+        width: int = 8,
+        hidden: int = 128,
+        cube_mm: float = 250.0,
+        size: int = 64,
+        iterations: int = 3,
+        seed: int = 0,
+    ) -> None:
+        if size % 16:
+            raise ValueError(f"the refiner's crop size must be a multiple of 16, got {size}")
+        if iterations < 0:
+            raise ValueError(f"iterations must be >= 0, got {iterations}")
+        self.width, self.hidden = int(width), int(hidden)
+        self.cube_mm, self.size = float(cube_mm), int(size)
+        self.iterations, self.seed = int(iterations), int(seed)
+        self.net_: CenterNet | None = None
+
+    # --- the network ----------------------------------------------------------------
+    def build(self) -> CenterNet:
+        """A fresh (untrained) network of this refiner's options."""
+        return CenterNet(self.width, self.hidden, self.size)
+
+    def _check_fitted(self) -> CenterNet:
+        if self.net_ is None:
+            raise ValueError("CenterRefiner is not trained; train it or load a model")
+        return self.net_
+
+    @torch.no_grad()
+    def predict_offsets(self, images: np.ndarray) -> np.ndarray:
+        """The reference point ``(B, 3)`` in normalised crop uvd of crops ``(B, S, S)``."""
+        net = self._check_fitted().eval()
+        x = torch.from_numpy(np.ascontiguousarray(images, dtype=np.float32))[:, None]
+        return net(x).numpy().astype(np.float64)
+
+    def crops(self, cameras: Sequence[Camera], centers: np.ndarray) -> list[Crop]:
+        """The refiner's crop at each centre."""
+        return [Crop(cam, c, self.cube_mm, self.size) for cam, c in zip(cameras, centers)]
+
+    def step(
+        self, depths: Sequence[np.ndarray], cameras: Sequence[Camera], centers: np.ndarray
+    ) -> np.ndarray:
+        """One refinement step for every frame: the centres ``(B, 3)`` mm it moves to."""
+        crops = self.crops(cameras, centers)
+        images = np.stack([crop.image(d) for crop, d in zip(crops, depths)])
+        offsets = np.clip(self.predict_offsets(images), -MAX_STEP, MAX_STEP)
+        return np.stack([crop.crop_to_xyz(o) for crop, o in zip(crops, offsets)])
+
+    def refine(
+        self,
+        frames: Sequence[Frame] | np.ndarray,
+        camera: Camera | Sequence[Camera] | None = None,
+        *,
+        start: np.ndarray | None = None,
+        iterations: int | None = None,
+    ) -> np.ndarray:
+        """Refined hand centres ``(B, 3)`` mm of frames (or of depth images and their camera).
+
+        ``start`` ``(B, 3)`` mm is where the refinement begins (default: the depth-only
+        estimate of each frame); ``iterations`` defaults to the model's. A single
+        depth image ``(H, W)`` gives one centre ``(3,)``.
+        """
+        single = camera is not None and np.ndim(frames) == 2
+        depths, cameras = _depths_and_cameras(frames, camera)
+        if not depths:
+            raise ValueError("no frames to refine")
+        if start is None:
+            centers = np.stack([estimate_hand_center(d, c) for d, c in zip(depths, cameras)])
+        else:
+            centers = np.asarray(start, dtype=np.float64).reshape(len(depths), 3)
+        for _ in range(self.iterations if iterations is None else int(iterations)):
+            centers = self.step(depths, cameras, centers)
+        return centers[0] if single else centers
+
+    # --- files ----------------------------------------------------------------------
+    def meta(self) -> dict:
+        """The header a model file carries: format, version, kind and the options."""
+        return {
+            "format": FORMAT,
+            "version": VERSION,
+            "kind": KIND,
+            "width": self.width,
+            "hidden": self.hidden,
+            "cube_mm": self.cube_mm,
+            "size": self.size,
+            "iterations": self.iterations,
+            "seed": self.seed,
+            "reference": "centroid of joints 0-5 (wrist and MCPs)",
+        }
+
+    def save(self, path: str | Path) -> None:
+        """Weights (float16) and header via ``torch.save``, written atomically.
+
+        Only the written copy is rounded; the network in hand keeps its float32 weights.
+        """
+        net = self._check_fitted()
+        buffer = io.BytesIO()
+        torch.save({"meta": self.meta(), "state": stored_state(net)}, buffer)
+        atomic_write_bytes(path, buffer.getvalue())
+
+    @classmethod
+    def load(cls, path: str | Path) -> CenterRefiner:
+        """A refiner written by :meth:`save`; refuses other formats, versions and shapes."""
+        path = Path(path)
+        blob = load_torch(path, "handsearch localizer file")
+        meta = blob.get("meta") if isinstance(blob, dict) else None
+        check_model_header(meta, str(path), FORMAT, VERSION, KIND)
+        try:
+            model = cls(
+                width=int(meta["width"]),
+                hidden=int(meta["hidden"]),
+                cube_mm=float(meta["cube_mm"]),
+                size=int(meta["size"]),
+                iterations=int(meta["iterations"]),
+                seed=int(meta.get("seed", 0)),
+            )
+        except (KeyError, TypeError, ValueError) as exc:
+            raise ValueError(f"{path}: localizer header is incomplete or wrong ({exc})") from None
+        net = model.build()
+        try:
+            net.load_state_dict(loaded_state(blob["state"]))
+        except (RuntimeError, KeyError, AttributeError, TypeError) as exc:
+            reason = " ".join(str(exc).split())[:200]
+            raise ValueError(
+                f"{path}: weights do not fit the localizer network ({reason})"
+            ) from None
+        model.net_ = net.eval()
+        return model
+
+
+_LOADED: dict[tuple[Path, int, int], CenterRefiner] = {}
+
+
+def load_localizer(path: str | Path | None = None) -> CenterRefiner:
+    """The shipped refiner (``handsearch/models/localizer.pt``), or the one in ``path``.
+
+    Each file is read once per process (again if it is rewritten).
+    """
+    file = Path(path) if path is not None else DEFAULT_LOCALIZER
+    if not file.is_file():
+        hint = (
+            f"train it with 'handsearch train localizer --out {file}'"
+            if path is None
+            else "check the path"
+        )
+        raise FileNotFoundError(f"no localizer model at {file}; {hint}")
+    stat = file.stat()
+    key = (file.resolve(), stat.st_mtime_ns, stat.st_size)  # a rewritten file is read again
+    if key not in _LOADED:
+        _LOADED[key] = CenterRefiner.load(file)
+    return _LOADED[key]
