@@ -30,7 +30,8 @@ from typing import Any
 import numpy as np
 
 from handsearch.data.shards import atomic_write_bytes
-from handsearch.data.sources import load_frames
+from handsearch.data.sources import load_frames, open_source
+from handsearch.localize.centers import resolve_center
 from handsearch.metrics import joint_errors
 from handsearch.safe_load import load_npz
 from handsearch.search.hso import Estimate
@@ -115,31 +116,44 @@ def _init_worker(threads: int) -> None:
 
 
 def _estimate_batches(
-    cell: Cell, data: str, count: int, seed: int, starts: Sequence[int]
+    cell: Cell, data: str, count: int, seed: int, starts: Sequence[int], center: str = "depth"
 ) -> list[tuple[int, np.ndarray, float]]:
-    """Poses of the frames of each batch starting at ``starts``: (start, poses, seconds)."""
+    """Poses of the frames of each batch starting at ``starts``: (start, poses, seconds).
+
+    ``center`` is a ``center=`` name (a string, so that it reaches worker processes).
+    """
     if _WORKER.get("data") != (data, count):  # the frames are the same for every cell
         _WORKER.update(data=(data, count), frames=load_frames(data, count))
-    if _WORKER.get("cell") != cell:
-        pipeline, _ = build(cell.variant, chains=cell.chains, samples=cell.samples)
-        _WORKER.update(cell=cell, pipeline=pipeline)
+    if _WORKER.get("cell") != (cell, center):
+        pipeline, _ = build(cell.variant, chains=cell.chains, samples=cell.samples,
+                            center=center)  # fmt: skip
+        _WORKER.update(cell=(cell, center), pipeline=pipeline)
     pipeline, frames = _WORKER["pipeline"], _WORKER["frames"]
     out = []
     for start in starts:
-        chunk = [frames[i] for i in range(start, min(count, start + BATCH))]
+        indices = range(start, min(count, start + BATCH))
+        chunk = [frames[i] for i in indices]
         rng = np.random.default_rng([seed, start])
         t0 = time.perf_counter()
-        estimates = pipeline.estimate(chunk, rng)
+        estimates = pipeline.estimate(chunk, rng, indices=indices)
         out.append((start, np.stack([e.pose for e in estimates]), time.perf_counter() - t0))
     return out
 
 
 # --- cells ------------------------------------------------------------------------------
-def _config(cell: Cell, data: str, frames: int, seed: int) -> dict[str, Any]:
+def _config(cell: Cell, data: str, frames: int, seed: int, center: str = "depth") -> dict[str, Any]:
+    """What a cell was run with; a finished cell is reused only for the same configuration.
+
+    ``center`` is recorded only when it is not ``depth``, so that the cells of grids
+    run before centres could be chosen are still reused.
+    """
     spec = VARIANTS[cell.variant]
-    return {"data": data, "frames": frames, "seed": seed, "regressor": spec.regressor,
-            "optimizer": spec.optimizer, "N": cell.chains, "M": cell.samples,
-            "cell": asdict(cell)}  # fmt: skip
+    config = {"data": data, "frames": frames, "seed": seed, "regressor": spec.regressor,
+              "optimizer": spec.optimizer, "N": cell.chains, "M": cell.samples,
+              "cell": asdict(cell)}  # fmt: skip
+    if center != "depth":
+        config["center"] = center
+    return config
 
 
 def load_cell(directory: str | Path, cell: Cell, config: dict[str, Any]) -> GridResult | None:
@@ -206,16 +220,21 @@ def run_cell(
     pool: ProcessPoolExecutor | None = None,
     jobs: int = 1,
     progress: Callable[[int], None] | None = None,
+    center: str = "depth",
 ) -> GridResult:
-    """Run one cell on the first ``count`` frames (split over ``pool``'s workers if given)."""
+    """Run one cell on the first ``count`` frames (split over ``pool``'s workers if given).
+
+    ``center`` names where the crops go (:func:`handsearch.localize.resolve_center`).
+    """
     starts = list(range(0, count, BATCH))
     chunks = [starts[i::jobs] for i in range(jobs)] if pool else [[s] for s in starts]
     chunks = [c for c in chunks if c]
     wall = time.perf_counter()
     if pool is None:
-        parts = (_estimate_batches(cell, data, count, seed, c) for c in chunks)
+        parts = (_estimate_batches(cell, data, count, seed, c, center) for c in chunks)
     else:
-        futures = [pool.submit(_estimate_batches, cell, data, count, seed, c) for c in chunks]
+        futures = [pool.submit(_estimate_batches, cell, data, count, seed, c, center)
+                   for c in chunks]  # fmt: skip
         parts = (f.result() for f in futures)
     done = []
     for part in parts:
@@ -229,7 +248,7 @@ def run_cell(
     estimates = [Estimate(p, p[None], np.full((1, 4), np.nan), np.full(1, np.nan), 0,
                           {"total": float(t)}) for p, t in zip(poses, seconds)]  # fmt: skip
     metrics = summarize_run(frames, estimates, wall, VARIANTS[cell.variant],
-                            _config(cell, data, count, seed))  # fmt: skip
+                            _config(cell, data, count, seed, center))  # fmt: skip
     metrics.update(key=cell.key, jobs=jobs, ms_per_frame=1000 * float(seconds.mean()))
     metrics.pop("ms_per_frame_by_stage", None)
     truth = np.stack([frames[i].joints for i in range(count)]).astype(np.float64)
@@ -246,17 +265,25 @@ def run_grid(
     jobs: int = 1,
     on_cell: Callable[[GridResult, bool], None] | None = None,
     progress: Callable[[Cell], Callable[[int], None] | None] | None = None,
+    center: str | os.PathLike[str] = "depth",
 ) -> list[GridResult]:
-    """Run (or reuse) every cell; ``on_cell(result, reused)`` after each."""
+    """Run (or reuse) every cell; ``on_cell(result, reused)`` after each.
+
+    ``center`` (``depth``, ``refined``, ``gt`` or a centre file) is checked against the
+    data before any cell runs, and recorded in each cell's configuration.
+    """
     out = Path(out)
     frames = load_frames(data, count)
     if count > len(frames):
         raise ValueError(f"--frames {count} is larger than the {len(frames)} frames of {data}")
+    center = os.fspath(center)
+    # a bad name, or a centre file of another length than the data, fails here, once
+    resolve_center(center, count=len(open_source(data)))
     results: list[GridResult] = []
     pool = None
     try:
         for cell in cells:
-            config = _config(cell, data, count, seed)
+            config = _config(cell, data, count, seed, center)
             result = load_cell(out, cell, config)
             reused = result is not None
             if result is None:
@@ -265,7 +292,7 @@ def run_grid(
                     pool = ProcessPoolExecutor(jobs, get_context("spawn"), _init_worker, (threads,))
                 bar = progress(cell) if progress else None
                 result = run_cell(cell, data, frames, count, seed=seed, pool=pool, jobs=jobs,
-                                  progress=bar)  # fmt: skip
+                                  progress=bar, center=center)  # fmt: skip
                 _save_cell(out, result)
             results.append(result)
             if on_cell:

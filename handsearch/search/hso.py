@@ -26,6 +26,7 @@ translation, then one bone rotation per finger and layer, bone lengths kept; see
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -34,6 +35,7 @@ import numpy as np
 from handsearch.data.frame import Frame
 from handsearch.energy import GoldenEnergy, SilverEnergy
 from handsearch.hand.skeleton import LAYERS, NUM_JOINTS
+from handsearch.localize.centers import CenterSource, DepthCenters, resolve_center
 from handsearch.optimizers import BatchProblem, Optimizer, make, minimize_batch
 from handsearch.regressors.base import Context, Regressor, chained_mean
 from handsearch.regressors.inputs import CropBatch
@@ -80,7 +82,11 @@ class HSO:
     or ``"bones"`` (the kinematic search space of Chapter 4.6, ``temperature_mm`` its
     silver temperature; ``bone_samples="proposal"`` starts the search from the
     proposal's samples encoded into that space, ``"prior"`` from the hand-set prior
-    N(φ, Σ) around the proposal mean, as the thesis does).
+    N(φ, Σ) around the proposal mean, as the thesis does). ``center`` says where each
+    frame's crop goes (:func:`handsearch.localize.resolve_center`: ``"depth"``, the
+    default the shipped regressors were trained on, ``"refined"``, ``"gt"``, a centre
+    file, or a :class:`~handsearch.localize.CenterSource`); a centre file needs the
+    frames' ``indices`` in the data at :meth:`estimate`.
     """
 
     def __init__(
@@ -96,6 +102,7 @@ class HSO:
         space: str = "joints",
         temperature_mm: float = 10.0,
         bone_samples: str = "proposal",
+        center: str | CenterSource | None = "depth",
     ) -> None:
         if chains < 1 or samples < 1:
             raise ValueError(f"chains and samples must be >= 1, got N={chains}, M={samples}")
@@ -114,14 +121,23 @@ class HSO:
         self.energy_space = energy_space
         self.space, self.temperature_mm = space, float(temperature_mm)
         self.bone_samples = bone_samples
+        self.center = resolve_center(center)
         self.draw = self._samples_to_draw()
 
-    def estimate(self, frames: list[Frame], rng: np.random.Generator | int) -> list[Estimate]:
+    def estimate(
+        self,
+        frames: list[Frame],
+        rng: np.random.Generator | int,
+        *,
+        indices: Sequence[int] | None = None,
+    ) -> list[Estimate]:
         """Estimate the pose of each frame (one batch: one regressor call per layer).
 
         A frame without a measured pixel is refused, naming it (its ``meta["source"]``,
         else its place in the batch); :func:`handsearch.search.run.run_pipeline` skips
-        such frames, and frames without a hand, before they get here.
+        such frames, and frames without a hand, before they get here. ``indices`` are
+        the frames' positions in their data (a centre file picks its lines by them);
+        the time of finding the centres counts as ``crop``.
         """
         for b, frame in enumerate(frames):
             if not frame.has_hand:
@@ -130,7 +146,10 @@ class HSO:
         rng = np.random.default_rng(rng)
         times: dict[str, float] = {"crop": 0.0, "propose": 0.0, "search": 0.0, "golden": 0.0}
         t0 = time.perf_counter()
-        batch = CropBatch.from_frames(frames)
+        # the depth-only estimate stays inside CropBatch: exactly the crops of before
+        centers = (None if type(self.center) is DepthCenters
+                   else self.center.centers(frames, indices))  # fmt: skip
+        batch = CropBatch.from_frames(frames, centers=centers)
         silvers = [SilverEnergy(f, space=self.energy_space, crop=c)
                    for f, c in zip(frames, batch.crops)]  # fmt: skip
         times["crop"] += time.perf_counter() - t0

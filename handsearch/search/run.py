@@ -94,7 +94,8 @@ def run_pipeline(
     A frame in which :func:`~handsearch.energy.observation.hand_problem` finds no hand
     is not estimated: ``on_skip(index, reason)`` is told at once and its estimate is
     None. The others go through the pipeline ``batch`` at a time, in order, drawing
-    from one generator seeded with ``seed``.
+    from one generator seeded with ``seed``; each batch tells the pipeline its frames'
+    indices (for centres read from a file).
     """
     rng = np.random.default_rng(seed)
     estimates: list[Estimate | None] = [None] * count
@@ -106,7 +107,7 @@ def run_pipeline(
     def flush() -> None:
         nonlocal first
         chunk = [frames[i] for i in pending]
-        for i, estimate in zip(pending, pipeline.estimate(chunk, rng)):
+        for i, estimate in zip(pending, pipeline.estimate(chunk, rng, indices=pending)):
             estimates[i] = estimate
         if first is None:
             first = (time.perf_counter() - started, len(chunk))

@@ -17,6 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 from typing import Any
 
+from handsearch.localize.centers import CenterSource
 from handsearch.regressors.base import Regressor
 from handsearch.regressors.zoo import load_regressor
 from handsearch.search.hso import HSO
@@ -84,13 +85,15 @@ def build(
     options: dict[str, Any] | None = None,
     space: str = "joints",
     model_path: str | None = None,
+    center: str | CenterSource | None = "depth",
 ) -> tuple[HSO, Variant]:
     """An HSO pipeline for a named variant, or for any regressor × optimizer pair.
 
     With a variant name, ``regressor`` and ``optimizer`` must not be given; without
     one, the pair is named ``<regressor>+<optimizer>`` (``optimizer=None``: the
     deterministic regressor) and searches in ``space`` (``joints`` or ``bones``).
-    ``model_path`` loads the regressor from that file instead of the shipped model.
+    ``model_path`` loads the regressor from that file instead of the shipped model;
+    ``center`` is where the crops go (:func:`handsearch.localize.resolve_center`).
     """
     if variant is not None:
         if regressor is not None or optimizer is not None:
@@ -109,5 +112,6 @@ def build(
     else:
         model = load_regressor(spec.regressor, model_path)
     pipeline = HSO(model, spec.optimizer, chains=spec.chains or chains, samples=samples,
-                   silver=silver, optimizer_options=options, space=spec.space)  # fmt: skip
+                   silver=silver, optimizer_options=options, space=spec.space,
+                   center=center)  # fmt: skip
     return pipeline, spec
