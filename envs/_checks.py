@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from handsearch.data.sources import open_source
+from handsearch.localize.centers import CenterSource, resolve_center
 from handsearch.regressors.base import Regressor
 from handsearch.regressors.zoo import REGRESSORS, load_model_file, load_regressor
 
@@ -22,6 +24,7 @@ __all__ = [
     "DEFAULT_FRAMES",
     "MAX_INT",
     "as_actions",
+    "check_center",
     "check_choice",
     "check_data",
     "check_frame",
@@ -145,4 +148,26 @@ def resolve_regressor(regressor: Any) -> Regressor:
     raise TypeError(
         "regressor must be a shipped regressor's name, a model file path or a Regressor "
         f"instance, got {regressor!r} ({_type(regressor)})"
+    )
+
+
+def check_center(center: Any, data: str) -> CenterSource:
+    """The :class:`~handsearch.localize.CenterSource` an environment's ``center`` names.
+
+    ``depth``, ``refined`` (``refined:FILE.pt``), ``gt``, a centre file with one line per
+    frame of ``data``, or a ``CenterSource``; anything else is refused naming ``center``.
+    """
+    if isinstance(center, (str, Path)):
+        text = str(center)
+        if text in ("depth", "refined", "gt") or text.startswith("refined:"):
+            return resolve_center(text)
+        if not Path(text).is_file():
+            raise ValueError(f"unknown center {text!r}; known: depth, refined, gt, or a centre "
+                             "file (u v d per line)")  # fmt: skip
+        return resolve_center(text, count=len(open_source(data)))
+    if isinstance(center, CenterSource):
+        return center
+    raise TypeError(
+        f"center must be 'depth', 'refined', 'gt', a centre file path or a CenterSource, got "
+        f"{center!r} ({_type(center)})"
     )

@@ -13,6 +13,7 @@ from gymnasium import spaces
 from handsearch.envs._checks import (
     DEFAULT_FRAMES,
     as_actions,
+    check_center,
     check_choice,
     check_data,
     check_frame,
@@ -28,6 +29,7 @@ from handsearch.data.frame import Frame
 from handsearch.data.sources import load_frames
 from handsearch.energy import GoldenEnergy, SilverEnergy
 from handsearch.hand.skeleton import FINGERS, LAYERS, NUM_JOINTS
+from handsearch.localize.centers import CenterSource, DepthCenters
 from handsearch.regressors.base import Context, Regressor
 from handsearch.regressors.forest import Forest, HierForest, sample_parts_serial
 from handsearch.regressors.inputs import CropBatch, in_plane_angle, rotation_2d
@@ -115,7 +117,10 @@ class HierarchicalPoseEnv(gym.Env):
     ``forest``; a model file written by a regressor's ``save``, ``.npz`` or ``.pt``,
     whose header says its kind; or a :class:`~handsearch.regressors.base.Regressor`
     instance), ``samples`` (M, 16), ``reward`` (``silver``/``golden``/``both``),
-    ``reward_scale`` (finite, 0.01), ``render_mode`` (``rgb_array`` or None). Each is
+    ``reward_scale`` (finite, 0.01), ``render_mode`` (``rgb_array`` or None), ``center``
+    (where each frame's crop goes: ``depth``, the default, the depth-only estimate the
+    shipped regressors were trained on; ``refined``, the shipped centre refiner; ``gt``,
+    the labels' reference point; or a centre file, see :mod:`handsearch.localize`). Each is
     checked, and a wrong one refused with an error that names it. ``info`` holds the
     layer, the energies (``silver`` every step, ``golden`` at the last) and, for
     analysis only, ``joint_error_mm``: the error of the fixed joints against the truth
@@ -142,16 +147,18 @@ class HierarchicalPoseEnv(gym.Env):
         reward: str = "silver",
         reward_scale: float = 0.01,
         render_mode: str | None = None,
+        center: str | os.PathLike[str] | CenterSource = "depth",
     ) -> None:
         options = check_options(data, frames, samples, reward, reward_scale, render_mode,
                                 self.metadata["render_modes"])  # fmt: skip
         frames, samples, reward_scale = options
+        self.center = check_center(center, data)
         self.regressor = resolve_regressor(regressor)
         self.frames = load_frames(data, frames, default=DEFAULT_FRAMES)
         self.count = len(self.frames)
         self.samples, self.reward_mode, self.reward_scale = samples, reward, reward_scale
         self.render_mode = render_mode
-        self._cache = FrameCache(self.frames, self.count)
+        self._cache = FrameCache(self.frames, self.count, self.center)
         self._proposer = make_proposer(self.regressor, self._cache, samples)
         self.action_space = spaces.Box(-BOUND, BOUND, (WIDTH,), np.float32)
         self.observation_space = observation_space(samples)
@@ -311,13 +318,17 @@ class FrameRecord:
 class FrameCache:
     """Per-frame records of the first ``count`` frames, built on first use and kept.
 
+    ``center`` says where each frame's crop goes (None: the depth-only estimate).
     Besides the records it keeps, as arrays over frames, the crop images, the true
     joints and the constants of each crop's ``crop_to_xyz`` (see :meth:`to_xyz`), so that the
     vector environment converts all copies' joints in one go.
     """
 
-    def __init__(self, frames: Sequence[Frame], count: int) -> None:
+    def __init__(
+        self, frames: Sequence[Frame], count: int, center: CenterSource | None = None
+    ) -> None:
         self.frames, self.count = frames, count
+        self.center = center
         self.images = np.ones((count, CROP_SIZE, CROP_SIZE), dtype=np.float32)
         self.truth = np.full((count, NUM_JOINTS, 3), np.nan)  # mm; NaN without labels
         self._xyz = np.zeros((count, 6))  # a_u, a_v, b_u, b_v, s, c of each crop
@@ -331,7 +342,10 @@ class FrameCache:
 
     def _build(self, index: int) -> FrameRecord:
         frame = self.frames[index]
-        one = CropBatch.from_frames([frame], size=CROP_SIZE)
+        centers = None  # the depth-only estimate, inside CropBatch as always
+        if self.center is not None and type(self.center) is not DepthCenters:
+            centers = self.center.centers([frame], [index])
+        one = CropBatch.from_frames([frame], size=CROP_SIZE, centers=centers)
         crop = one.crops[0]
         self.images[index] = one.images[0]
         image = self.images[index]

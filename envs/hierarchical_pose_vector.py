@@ -12,6 +12,7 @@ from gymnasium.vector.utils import batch_space
 from handsearch.envs._checks import (
     DEFAULT_FRAMES,
     as_actions,
+    check_center,
     check_int,
     check_reset_options,
     resolve_regressor,
@@ -31,6 +32,7 @@ from handsearch.envs.hierarchical_pose import (
 from handsearch._resources import check_fits, single_thread
 from handsearch.data.sources import load_frames
 from handsearch.hand.skeleton import NUM_JOINTS
+from handsearch.localize.centers import CenterSource
 from handsearch.regressors.base import Regressor
 
 __all__ = ["HierarchicalPoseVectorEnv"]
@@ -104,7 +106,8 @@ class HierarchicalPoseVectorEnv(VectorEnv):
     ``num_envs`` (>= 1) and ``max_episode_steps`` (None: no limit), then the single
     environment's ``data``, ``frames``, ``regressor`` (a name, a model file or a
     ``Regressor``), ``samples``, ``reward``, ``reward_scale``, ``render_mode``
-    (``rgb_array``: ``render()`` returns one image per copy), checked as there.
+    (``rgb_array``: ``render()`` returns one image per copy) and ``center``, checked as
+    there.
     ``reset`` takes one option, ``reset_mask``; other keys are refused.
 
     ``info`` follows Gymnasium's vector convention, each key with a boolean mask
@@ -140,6 +143,7 @@ class HierarchicalPoseVectorEnv(VectorEnv):
         reward_scale: float = 0.01,
         render_mode: str | None = None,
         max_episode_steps: int | None = None,
+        center: str | os.PathLike[str] | CenterSource = "depth",
     ) -> None:
         n = check_int("num_envs", num_envs)
         if max_episode_steps is not None:
@@ -150,6 +154,7 @@ class HierarchicalPoseVectorEnv(VectorEnv):
         check_fits("num_envs", n, n * (samples * SAMPLE_BYTES + COPY_BYTES))
         self.num_envs = n
         self.max_episode_steps = max_episode_steps
+        self.center = check_center(center, data)
         self.regressor = resolve_regressor(regressor)
         self.frames = load_frames(data, frames, default=DEFAULT_FRAMES)
         self.count = len(self.frames)
@@ -157,7 +162,7 @@ class HierarchicalPoseVectorEnv(VectorEnv):
         self.render_mode = render_mode
         self._silver_reward = reward in ("silver", "both")
         self._golden_reward = reward in ("golden", "both")
-        self._cache = FrameCache(self.frames, self.count)
+        self._cache = FrameCache(self.frames, self.count, self.center)
         self._proposer = make_proposer(self.regressor, self._cache, samples)
         self.single_action_space = spaces.Box(-BOUND, BOUND, (WIDTH,), np.float32)
         self.action_space = batch_space(self.single_action_space, n)

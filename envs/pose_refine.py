@@ -13,6 +13,7 @@ from gymnasium import spaces
 from handsearch.envs._checks import (
     DEFAULT_FRAMES,
     as_actions,
+    check_center,
     check_choice,
     check_data,
     check_frame,
@@ -33,6 +34,7 @@ from handsearch.hand.fitting import fit_labels
 from handsearch.hand.kinematics import NUM_PARAMS, forward_kinematics, joint_limits
 from handsearch.hand.shape import HandShape
 from handsearch.hand.skeleton import NUM_JOINTS
+from handsearch.localize.centers import CenterSource, DepthCenters
 from handsearch.regressors.base import Regressor, chained_mean
 from handsearch.regressors.inputs import CropBatch
 from handsearch.render import render_poses
@@ -84,12 +86,17 @@ class RefineSource:
     """
 
     def __init__(
-        self, data: str, frames: int | None, regressor: str | os.PathLike[str] | Regressor
+        self,
+        data: str,
+        frames: int | None,
+        regressor: str | os.PathLike[str] | Regressor,
+        center: str | os.PathLike[str] | CenterSource = "depth",
     ) -> None:
         check_data(data)
         if frames is not None:
             frames = check_int("frames", frames)
             check_fits("frames", frames, frames * FRAME_BYTES)
+        self.center = check_center(center, data)
         self.regressor = resolve_regressor(regressor)
         self.frames = load_frames(data, frames, default=DEFAULT_FRAMES)
         self.count = len(self.frames)
@@ -101,12 +108,15 @@ class RefineSource:
         if missing:
             frames = [self.frames[i] for i in missing]
             with single_thread():
-                for i, setup in zip(missing, self._prepare(frames)):
+                for i, setup in zip(missing, self._prepare(frames, missing)):
                     self._cache[i] = setup
         return [self._cache[int(i)] for i in indices]
 
-    def _prepare(self, frames: list[Frame]) -> list[RefineSetup]:
-        batch = CropBatch.from_frames(frames, cube_mm=CUBE_MM, size=CROP_SIZE)
+    def _prepare(self, frames: list[Frame], indices: list[int]) -> list[RefineSetup]:
+        centers = None  # the depth-only estimate, inside CropBatch as always
+        if type(self.center) is not DepthCenters:
+            centers = self.center.centers(frames, indices)
+        batch = CropBatch.from_frames(frames, cube_mm=CUBE_MM, size=CROP_SIZE, centers=centers)
         estimates = batch.to_xyz(chained_mean(self.regressor, batch))  # (n, 21, 3) mm
         out = []
         for b, frame in enumerate(frames):
@@ -324,7 +334,9 @@ class PoseRefineEnv(gym.Env):
     (finite, 0.01), ``rotation_step`` (rad, 0.05), ``translation_step`` (mm, 5.0),
     ``angle_step`` (rad, 0.1), ``joint_step`` (mm, 5.0; the steps finite and > 0),
     ``render_mode`` (``rgb_array`` or None: the observed crop with the pose beside the
-    rendered hypothesis); a wrong one is refused with an error naming it. ``reset``
+    rendered hypothesis), ``center`` (where each frame's crop goes: ``depth``, the default,
+    ``refined``, ``gt`` or a centre file, see :mod:`handsearch.localize`); a wrong one is
+    refused with an error naming it. ``reset``
     takes one option, ``frame``; other keys are refused. ``info`` holds ``frame``
     (its index), ``golden`` (the golden energy of the hypothesis, mm) and, for
     analysis only, ``joint_error_mm`` ``(21,)``, the distance of each joint from the
@@ -354,12 +366,13 @@ class PoseRefineEnv(gym.Env):
         angle_step: float = 0.1,
         joint_step: float = 5.0,
         render_mode: str | None = None,
+        center: str | os.PathLike[str] | CenterSource = "depth",
     ) -> None:
         max_steps, reward_scale, steps = check_options(
             action_space, max_steps, reward_scale, render_mode, rotation_step=rotation_step,
             translation_step=translation_step, angle_step=angle_step, joint_step=joint_step,
         )  # fmt: skip
-        self.source = RefineSource(data, frames, regressor)
+        self.source = RefineSource(data, frames, regressor, center)
         self.mode, self.max_steps = action_space, max_steps
         self.reward_scale = reward_scale
         self.steps = param_steps(steps["rotation_step"], steps["translation_step"],

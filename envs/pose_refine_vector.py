@@ -28,6 +28,7 @@ from handsearch.envs.pose_refine import (
 from handsearch._resources import check_fits, single_thread
 from handsearch.hand.kinematics import NUM_PARAMS
 from handsearch.hand.skeleton import NUM_JOINTS
+from handsearch.localize.centers import CenterSource
 from handsearch.regressors.base import Regressor
 
 __all__ = ["PoseRefineVectorEnv"]
@@ -76,6 +77,7 @@ class PoseRefineVectorEnv(VectorEnv):
         angle_step: float = 0.1,
         joint_step: float = 5.0,
         render_mode: str | None = None,
+        center: str | os.PathLike[str] | CenterSource = "depth",
     ) -> None:
         n = check_int("num_envs", num_envs)
         check_fits("num_envs", n, n * COPY_BYTES)
@@ -90,7 +92,7 @@ class PoseRefineVectorEnv(VectorEnv):
             translation_step=translation_step, angle_step=angle_step, joint_step=joint_step,
         )  # fmt: skip
         self.num_envs = n
-        self.source = RefineSource(data, frames, regressor)
+        self.source = RefineSource(data, frames, regressor, center)
         self.mode, self.max_steps = action_space, max_steps
         self.reward_scale = reward_scale
         self.steps = param_steps(steps["rotation_step"], steps["translation_step"],
