@@ -189,8 +189,11 @@ def test_hand_check_passes_every_hand_and_refuses_empty_space(arm_frames):
         assert not has_hand_near(frame.depth, frame.camera, ref + [0, 0, 600])
         assert not has_hand_near(np.zeros_like(frame.depth), frame.camera, ref)
     frame = arm_frames[0]
-    with pytest.raises(NoHandError, match=r"frame 4: no hand near its centre \(.*\) mm: 0 mm²"):
+    with pytest.raises(NoHandError, match=r"frame 4: no hand near its centre \(.*\) mm: 0 valid"):
         check_hand_near(np.zeros_like(frame.depth), frame.camera, reference_point(frame.joints),
                         "frame 4")  # fmt: skip
-    with pytest.raises(NoHandError):  # a centre behind the camera has nothing at it
+    with pytest.raises(NoHandError, match=r"frame 4: the centre .* is not a point in front"):
         check_hand_near(frame.depth, frame.camera, [0.0, 0.0, -10.0], "frame 4")
+    wall = np.full_like(frame.depth, 400.0)  # a flat surface facing the camera
+    with pytest.raises(NoHandError, match=r"fills 100% of the 250 mm crop .*not a hand"):
+        check_hand_near(wall, frame.camera, frame.camera.uvd_to_xyz([160, 120, 400]), "frame 4")

@@ -8,13 +8,7 @@ estimate there, iterated), :func:`train_localizer`, the ``center=`` protocol
 that a centre has a hand at it (:func:`check_hand_near`).
 """
 
-from handsearch.localize.blob import (
-    MIN_HAND_AREA_MM2,
-    NoHandError,
-    check_hand_near,
-    hand_area_near,
-    has_hand_near,
-)
+from handsearch.localize.blob import NoHandError, check_hand_near, hand_problem_at, has_hand_near
 from handsearch.localize.centers import (
     CENTER_CHOICES,
     CENTER_HELP,
@@ -43,7 +37,6 @@ __all__ = [
     "CENTER_CHOICES",
     "CENTER_HELP",
     "DEFAULT_LOCALIZER",
-    "MIN_HAND_AREA_MM2",
     "REFERENCE_JOINTS",
     "CenterFileError",
     "CenterRefiner",
@@ -59,7 +52,7 @@ __all__ = [
     "center_name",
     "check_hand_near",
     "frame_label",
-    "hand_area_near",
+    "hand_problem_at",
     "has_hand_near",
     "load_localizer",
     "read_center_file",

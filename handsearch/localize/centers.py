@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 import os
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Protocol, runtime_checkable
 
@@ -226,12 +226,15 @@ class FileCenters:
 
 
 def resolve_center(
-    center: str | os.PathLike[str] | CenterSource | None, *, count: int | None = None
+    center: str | os.PathLike[str] | CenterSource | None,
+    *,
+    count: int | Callable[[], int] | None = None,
 ) -> CenterSource:
     """The :class:`CenterSource` a ``center=`` argument names (None: ``depth``).
 
-    ``count`` is the number of frames of the data, to refuse a centre file of another
-    length. A name that is neither a choice nor an existing file is refused, saying both.
+    ``count`` is the number of frames of the data (or a function giving it, called only
+    for a centre file), to refuse a centre file of another length. A name that is
+    neither a choice nor an existing file is refused, saying both.
     """
     if center is None:
         return DepthCenters()
@@ -252,7 +255,7 @@ def resolve_center(
     if text.startswith("refined:"):
         return RefinedCenters(text.removeprefix("refined:"))
     if Path(text).is_file():
-        return FileCenters(text, count)
+        return FileCenters(text, count() if callable(count) else count)
     raise ValueError(
         f"unknown center {text!r}: expected depth, refined, refined:FILE.pt, gt "
         f"or a centre file (no file {text!r})"
