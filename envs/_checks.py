@@ -9,6 +9,7 @@ integers (not ``bool``, not floats), real numbers any ``numbers.Real`` but ``boo
 from __future__ import annotations
 
 import numbers
+import os
 from collections.abc import Collection, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -158,13 +159,7 @@ def check_center(center: Any, data: str) -> CenterSource:
     frame of ``data``, or a ``CenterSource``; anything else is refused naming ``center``.
     """
     if isinstance(center, (str, Path)):
-        text = str(center)
-        if text in ("depth", "refined", "gt") or text.startswith("refined:"):
-            return resolve_center(text)
-        if not Path(text).is_file():
-            raise ValueError(f"unknown center {text!r}; known: depth, refined, gt, or a centre "
-                             "file (u v d per line)")  # fmt: skip
-        return resolve_center(text, count=len(open_source(data)))
+        return resolve_center(os.fspath(center), count=lambda: len(open_source(data)))
     if isinstance(center, CenterSource):
         return center
     raise TypeError(

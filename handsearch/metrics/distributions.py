@@ -288,11 +288,14 @@ def evaluate_distributions(
     rng: np.random.Generator | int | None = 0,
     *,
     keep: Sequence[int] = (),
+    centers: np.ndarray | None = None,
 ) -> tuple[DistributionErrors, np.ndarray]:
     """Sample ``max(ks)`` points per joint of every frame and measure them.
 
     Returns the :class:`DistributionErrors` and the samples ``(len(keep), K, 21, 3)``
-    mm of the frames indexed by ``keep`` (for figures).
+    mm of the frames indexed by ``keep`` (for figures). ``centers`` ``(frames, 3)`` mm
+    are the crops' centres (None: the depth-only estimate, see
+    :meth:`~handsearch.regressors.inputs.CropBatch.from_frames`).
     """
     ks = check_sample_counts(ks)
     frames = list(frames)
@@ -303,7 +306,8 @@ def evaluate_distributions(
     keep = [int(i) for i in keep]
     samples = np.empty((len(frames), ks[-1], NUM_JOINTS, 3))
     for lo in range(0, len(frames), CHUNK):
-        batch = CropBatch.from_frames(frames[lo : lo + CHUNK])
+        part = None if centers is None else np.asarray(centers)[lo : lo + CHUNK]
+        batch = CropBatch.from_frames(frames[lo : lo + CHUNK], centers=part)
         samples[lo : lo + len(batch)] = draw_joint_samples(regressor, batch, ks[-1], rng)
     labels, real = label_sets(frames)
     visible = np.stack([np.asarray(f.visible, dtype=bool) for f in frames])

@@ -64,9 +64,16 @@ class MDNTrainLog(TrainLog):
 
 
 def crops_and_visibility(
-    frames: Iterable[Frame], *, cube_mm: float = 250.0, size: int = 64
+    frames: Iterable[Frame],
+    *,
+    cube_mm: float = 250.0,
+    size: int = 64,
+    centers: np.ndarray | None = None,
 ) -> tuple[CropBatch, np.ndarray]:
-    """The crops of labelled frames and their visibility labels ``(B, 21)`` bool, in one pass."""
+    """The crops of labelled frames and their visibility labels ``(B, 21)`` bool, in one pass.
+
+    ``centers`` ``(B, 3)`` mm: the crops' centres (None: the depth-only estimate).
+    """
     visible: list[np.ndarray] = []
 
     def tap() -> Iterable[Frame]:
@@ -77,7 +84,7 @@ def crops_and_visibility(
             visible.append(frame.visible)
             yield frame
 
-    batch = CropBatch.from_frames(tap(), cube_mm=cube_mm, size=size)
+    batch = CropBatch.from_frames(tap(), cube_mm=cube_mm, size=size, centers=centers)
     return batch, np.stack(visible).astype(bool)
 
 

@@ -3,21 +3,27 @@
 The model file is written atomically (CNNs after every improvement on the
 validation frames); next to it go ``FILE.val.png`` (validation error per layer per
 epoch) and ``FILE.card.json`` (training data, options, the command, validation
-error per layer) — the model card the README quotes.
+error per layer) — the model card the README quotes. ``center`` chooses where the
+training crops go (:func:`handsearch.localize.resolve_center`; default ``depth``, as
+every shipped model was trained), and the card records it.
 """
 
 from __future__ import annotations
 
 import json
 import time
+from collections.abc import Iterable, Iterator
 from dataclasses import asdict
+from itertools import islice
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
+from handsearch.data.frame import Frame
 from handsearch.data.shards import atomic_write_bytes
-from handsearch.data.sources import load_frames
+from handsearch.data.sources import load_frames, open_source
+from handsearch.localize.centers import CenterSource, DepthCenters, center_name, resolve_center
 from handsearch.regressors.inputs import CropBatch
 from handsearch.regressors.mdn_training import MDNTrainConfig, crops_and_visibility, train_mdn
 from handsearch.regressors.training import TrainConfig, layer_errors_mm, train_cnn
@@ -28,6 +34,10 @@ __all__ = ["DENSITY", "run_training", "training_data", "training_data_with_visib
 
 #: Regressors trained by maximum likelihood, on frames with visibility labels (Chapter 6).
 DENSITY = ("sgn", "mdn", "hmdn")
+
+
+#: Frames whose centres are found in one call (the refiner runs batched).
+CENTER_CHUNK = 256
 
 
 def _frames(data: str | None, frames: int, view: str):
@@ -41,23 +51,59 @@ def _frames(data: str | None, frames: int, view: str):
     return iter(source), len(source), {"data": str(spec), "frames": len(source)}
 
 
+def _center_source(center, data: str | None, view: str) -> CenterSource:
+    """The centres of the training crops; a centre file must have a line per frame of the data."""
+    return resolve_center(center, count=lambda: len(open_source(data or f"synthetic:{view}:train")))
+
+
+def _chunks(frames: Iterable[Frame]) -> Iterator[tuple[int, list[Frame]]]:
+    """Consecutive chunks of frames with the index of their first frame."""
+    iterator, start = iter(frames), 0
+    while chunk := list(islice(iterator, CENTER_CHUNK)):
+        yield start, chunk
+        start += len(chunk)
+
+
+def _is_depth(center: CenterSource) -> bool:
+    return type(center) is DepthCenters
+
+
 def training_data(
-    data: str | None, frames: int, quiet: bool = False, view: str = "third"
+    data: str | None, frames: int, quiet: bool = False, view: str = "third", center=None
 ) -> tuple[CropBatch, dict]:
-    """Labelled crops from a data spec (a bare path: shards), or training frames of ``view``."""
+    """Labelled crops from a data spec (a bare path: shards), or training frames of ``view``.
+
+    ``center`` (None: ``depth``) is where the crops go; see the module docstring.
+    """
+    source_centers = _center_source(center, data, view)
     iterator, n, source = _frames(data, frames, view)
     frames_iter = tqdm(iterator, total=n, desc="crops", unit="frame", disable=quiet)
-    return CropBatch.from_frames(frames_iter), source
+    if _is_depth(source_centers):
+        return CropBatch.from_frames(frames_iter), source
+    parts = []
+    for start, chunk in _chunks(frames_iter):
+        centers = source_centers.centers(chunk, range(start, start + len(chunk)))
+        parts.append(CropBatch.from_frames(chunk, centers=centers))
+    return CropBatch.concat(parts), source
 
 
 def training_data_with_visibility(
-    data: str | None, frames: int, quiet: bool = False, view: str = "ego"
+    data: str | None, frames: int, quiet: bool = False, view: str = "ego", center=None
 ) -> tuple[CropBatch, np.ndarray, dict]:
     """:func:`training_data` plus the frames' visibility labels ``(B, 21)`` (for HMDN)."""
+    source_centers = _center_source(center, data, view)
     iterator, n, source = _frames(data, frames, view)
     frames_iter = tqdm(iterator, total=n, desc="crops", unit="frame", disable=quiet)
-    batch, visible = crops_and_visibility(frames_iter)
-    return batch, visible, source
+    if _is_depth(source_centers):
+        batch, visible = crops_and_visibility(frames_iter)
+        return batch, visible, source
+    parts, seen = [], []
+    for start, chunk in _chunks(frames_iter):
+        centers = source_centers.centers(chunk, range(start, start + len(chunk)))
+        batch, visible = crops_and_visibility(chunk, centers=centers)
+        parts.append(batch)
+        seen.append(visible)
+    return CropBatch.concat(parts), np.concatenate(seen), source
 
 
 def run_training(
@@ -71,19 +117,23 @@ def run_training(
     command: str = "",
     quiet: bool = False,
     regressor_options: dict | None = None,
+    center: str | None = None,
 ) -> dict:
     """Train regressor ``name`` and write the model, its validation figure and card.
 
-    ``regressor_options`` go to the regressor's constructor (``components``, ``loss``).
+    ``regressor_options`` go to the regressor's constructor (``components``, ``loss``);
+    ``center`` is where the training crops go (None: the depth-only estimate).
     """
     out = Path(out)
     density = name in DENSITY
     view = "ego" if density else "third"  # default synthetic data; Chapter 6 is egocentric
     visible = None
     if name == "hmdn":
-        batch, visible, source = training_data_with_visibility(data, frames, quiet, view)
+        batch, visible, source = training_data_with_visibility(data, frames, quiet, view, center)
     else:
-        batch, source = training_data(data, frames, quiet, view)
+        batch, source = training_data(data, frames, quiet, view, center)
+    if center is not None and center != "depth":
+        source["center"] = center_name(center)  # absent for depth: the cards of before
     rng = np.random.default_rng(seed)
     order = rng.permutation(len(batch))
     n_val = max(1, len(batch) // 10)

@@ -202,13 +202,18 @@ def evaluate_and_write(
     seed: int = 0,
     config: dict[str, Any] | None = None,
     name: str | None = None,
+    centers: np.ndarray | None = None,
 ) -> dict[str, Any]:
-    """Evaluate ``regressor`` on ``frames`` and write metrics.json, success.png, samples.png."""
+    """Evaluate ``regressor`` on ``frames`` and write metrics.json, success.png, samples.png.
+
+    ``centers`` ``(frames, 3)`` mm are the crops' centres (None: the depth-only estimate).
+    """
     frames = list(frames)
     name = name or regressor.name or type(regressor).__name__
     shown = figure_frames(frames)
     errors: DistributionErrors
-    errors, kept = evaluate_distributions(regressor, frames, ks, seed, keep=shown)
+    errors, kept = evaluate_distributions(regressor, frames, ks, seed, keep=shown,
+                                          centers=centers)  # fmt: skip
     metrics: dict[str, Any] = {
         "regressor": name,
         "frames": len(frames),

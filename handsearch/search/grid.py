@@ -278,7 +278,7 @@ def run_grid(
         raise ValueError(f"--frames {count} is larger than the {len(frames)} frames of {data}")
     center = os.fspath(center)
     # a bad name, or a centre file of another length than the data, fails here, once
-    resolve_center(center, count=len(open_source(data)))
+    resolve_center(center, count=lambda: len(open_source(data)))
     results: list[GridResult] = []
     pool = None
     try:
