@@ -23,6 +23,7 @@ __all__ = [
     "MEMORY_LIMIT_BYTES",
     "CliParser",
     "UsageError",
+    "add_center",
     "add_int",
     "bounded_int",
     "check_memory",
@@ -86,6 +87,17 @@ def add_int(
     """Add an integer flag in ``low..high``; its help ends with the range."""
     parser.add_argument(flag, type=bounded_int(low, high), default=default, metavar=metavar,
                         help=f"{help}; {low} to {high}")  # fmt: skip
+
+
+def add_center(parser: argparse.ArgumentParser | Any) -> None:
+    """Add ``--center``: where each frame's crop goes (checked when the command runs)."""
+    parser.add_argument(
+        "--center", default="depth", metavar="depth|refined|gt|FILE",
+        help="hand centre of each crop: depth (the depth-only estimate the shipped regressors "
+             "were trained on), refined (the shipped localizer, from the depth estimate; "
+             "refined:MODEL.pt another), gt (the labels' centroid of wrist and MCPs, for "
+             "ablations) or a centre FILE (one 'u v d' line per frame of --data)",
+    )  # fmt: skip
 
 
 def fraction(text: str) -> float:

@@ -6,6 +6,7 @@ import argparse
 import json
 from pathlib import Path
 
+from handsearch.cli.centers import center_source
 from handsearch.cli.checks import data_spec
 from handsearch.cli.common import (
     UsageError,
@@ -68,6 +69,7 @@ def eval_command(args: argparse.Namespace) -> int:
 def eval_dist_command(args: argparse.Namespace) -> int:
     """Sample-based errors of a density regressor (Chapter 6.6), written to ``--out``."""
     data_spec("eval-dist", args.data)
+    center = center_source("eval-dist", args.center, args.data)
     most = args.frames or EVAL_DIST_FRAMES
     check_memory("eval-dist", float64_bytes(most, max(args.samples), NUM_JOINTS, 3),
                  "frames x max(K) samples x 21 joints x 3 x 8 bytes",
@@ -77,9 +79,11 @@ def eval_dist_command(args: argparse.Namespace) -> int:
     regressor = load_regressor(args.regressor, args.model)
     frames = load_frames(args.data, args.frames, default=EVAL_DIST_FRAMES)
     count = len(frames)
-    config = {"data": args.data, "model": args.model}
-    metrics = evaluate_and_write(regressor, [frames[i] for i in range(count)],
-                                 args.samples, out, seed=args.seed, config=config)  # fmt: skip
+    chosen = [frames[i] for i in range(count)]
+    centers = None if args.center == "depth" else center.centers(chosen, range(count))
+    config = {"data": args.data, "model": args.model, "center": args.center}
+    metrics = evaluate_and_write(regressor, chosen, args.samples, out, seed=args.seed,
+                                 config=config, centers=centers)  # fmt: skip
     print(format_table(metrics))
     print(f"wrote {out / 'metrics.json'}, {out / 'success.png'}, {out / 'samples.png'}")
     return 0

@@ -9,6 +9,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from handsearch.cli.centers import center_source
 from handsearch.cli.checks import check_optimizer, data_spec
 from handsearch.cli.common import (
     UsageError,
@@ -93,6 +94,7 @@ def run_command(args: argparse.Namespace) -> int:
         )
     options = _parse_options(args.option)
     spec = data_spec("run", args.data)
+    center = center_source("run", args.center, args.data)
     optimizer = _resolve_optimizer(args)
     _check_options(args, optimizer, options)
     deterministic = optimizer is None and not args.no_silver
@@ -102,12 +104,12 @@ def run_command(args: argparse.Namespace) -> int:
     if args.variant:
         pipeline, variant = build(args.variant, chains=args.N, samples=args.M,
                                   silver=not args.no_silver, options=options,
-                                  model_path=args.model)  # fmt: skip
+                                  model_path=args.model, center=center)  # fmt: skip
     else:
         pipeline, variant = build(
             regressor=args.regressor or "cnn", optimizer=optimizer,
             chains=args.N, samples=args.M, silver=not args.no_silver, options=options,
-            space=args.space, model_path=args.model,
+            space=args.space, model_path=args.model, center=center,
         )  # fmt: skip
     out = check_out_dir("run", args.out, earlier=RUN_FILES, force=args.force)
     frames = load_frames(args.data, args.frames, default=RUN_FRAMES)
@@ -129,7 +131,8 @@ def run_command(args: argparse.Namespace) -> int:
     config = {"data": args.data, "regressor": variant.regressor, "model": args.model,
               "optimizer": variant.optimizer,
               "N": pipeline.chains, "M": pipeline.samples, "silver": pipeline.silver,
-              "space": pipeline.space, "options": options, "seed": args.seed}  # fmt: skip
+              "space": pipeline.space, "options": options, "seed": args.seed,
+              "center": args.center}  # fmt: skip
     metrics = summarize_run(frames, result.estimates, result.seconds, variant, config,
                             fps=result.fps, warmup_s=result.first_batch_seconds)  # fmt: skip
     write_outputs(out, metrics, frames, result.estimates, spec.kind)
@@ -161,6 +164,7 @@ def _print_summary(data, name, pipeline, metrics, result, out: Path) -> None:
 def grid_command(args: argparse.Namespace) -> int:
     """Every variant and the M × N sweep on the same frames, resumable per cell."""
     data_spec("grid", args.data)
+    center_source("grid", args.center, args.data)  # a bad --center fails before any cell
     cells = grid_cells(args.variants, chains=args.N, samples=args.M, sweep=not args.no_sweep,
                        sweep_m=args.sweep_M, sweep_n=args.sweep_N)  # fmt: skip
     _search_memory("grid", BATCH, max(c.chains for c in cells), max(c.samples for c in cells),
@@ -189,7 +193,7 @@ def grid_command(args: argparse.Namespace) -> int:
 
     bars: list = []
     results = run_grid(cells, args.data, count, out, seed=args.seed, jobs=args.jobs,
-                       on_cell=done, progress=bar)  # fmt: skip
+                       on_cell=done, progress=bar, center=args.center)  # fmt: skip
     files = write_grid_report(results, out, args.data)
     print((out / "report.md").read_text())
     print(f"wrote {', '.join(str(f) for f in files)}")

@@ -7,12 +7,15 @@ import sys
 from pathlib import Path
 
 import numpy as np
+from tqdm import tqdm
 
+from handsearch.cli.centers import center_source
 from handsearch.cli.checks import data_spec
 from handsearch.cli.common import UsageError, check_out_file
-from handsearch.cli.parsers.train import RL_FRAMES, TRAIN_FRAMES
+from handsearch.cli.parsers.train import LOCALIZER_FRAMES, RL_FRAMES, TRAIN_FRAMES
 from handsearch.data.sources import load_frames
-from handsearch.regressors.train_job import run_training
+from handsearch.localize.training import run_localizer_training
+from handsearch.regressors.train_job import DENSITY, run_training
 from handsearch.rl.train import train_ppo
 
 __all__ = ["train_command"]
@@ -45,6 +48,11 @@ def _train_rl(args: argparse.Namespace) -> int:
     return 0
 
 
+def _default_data(regressor: str) -> str:
+    """The training data of a regressor without --data (as :func:`run_training` picks it)."""
+    return f"synthetic:{'ego' if regressor in DENSITY else 'third'}:train"
+
+
 def _density_options(args: argparse.Namespace) -> dict:
     """Constructor options of sgn/mdn/hmdn from the train flags (none for the others)."""
     if args.regressor in ("mdn", "hmdn"):
@@ -53,15 +61,62 @@ def _density_options(args: argparse.Namespace) -> dict:
     return {}
 
 
+def _train_localizer(args: argparse.Namespace) -> int:
+    frames = _data_frames(args, LOCALIZER_FRAMES)
+    if args.data is None and frames < 10:
+        raise UsageError("handsearch train localizer: --frames must be >= 10 for synthetic data")
+    bar = tqdm(total=frames or None, desc="crops", unit="frame", disable=args.quiet,
+               file=sys.stderr)  # fmt: skip
+    epochs = tqdm(total=args.epochs, desc="train localizer", unit="epoch", disable=args.quiet,
+                  file=sys.stderr)  # fmt: skip
+
+    def progress(epoch: int, loss: float, val_mm) -> None:
+        epochs.set_postfix(loss=f"{loss:.4f}", median_mm=f"{val_mm[0]:.1f}",
+                           p90_mm=f"{val_mm[1]:.1f}")  # fmt: skip
+        epochs.update(1)
+
+    try:
+        card = run_localizer_training(
+            args.out, data=args.data, frames=frames, epochs=args.epochs, seed=args.seed,
+            command=_command(), on_frame=lambda: bar.update(1), progress=progress,
+        )  # fmt: skip
+    finally:
+        bar.close()
+        epochs.close()
+    val = card["validation_center_error"]
+    print(
+        f"wrote {args.out} ({card['size_bytes'] / 1e3:.0f} kB); held-out centre error median "
+        f"{val['refined']['median_mm']:.1f} mm, p90 {val['refined']['p90_mm']:.1f} mm (depth "
+        f"only: {val['depth']['median_mm']:.1f}, {val['depth']['p90_mm']:.1f}); card "
+        f"{args.out}.card.json"
+    )
+    return 0
+
+
+def _command() -> str:
+    """The command line as the card records it (empty when not run as ``handsearch train``)."""
+    return "handsearch " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["train"] else ""
+
+
 def train_command(args: argparse.Namespace) -> int:
     """Train a regressor (or an RL policy) and write the model with its figure and card."""
-    check_out_file(f"train {args.regressor}" if args.regressor == "rl" else "train", args.out)
+    named = args.regressor in ("rl", "localizer")
+    check_out_file(f"train {args.regressor}" if named else "train", args.out)
+    if named and args.center != "depth":
+        raise UsageError(f"handsearch train {args.regressor}: --center has no effect here (it "
+                         "chooses the crops a regressor trains on)")  # fmt: skip
     if args.regressor == "rl":
         return _train_rl(args)
+    if args.regressor == "localizer":
+        return _train_localizer(args)
     frames = _data_frames(args, TRAIN_FRAMES)
     if args.data is None and frames < 10:
         raise UsageError("handsearch train: --frames must be >= 10 for synthetic training data")
-    command = "handsearch " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["train"] else ""
+    center = None
+    if args.center != "depth":
+        center_source("train", args.center, args.data or _default_data(args.regressor))
+        center = args.center
+    command = _command()
     card = run_training(
         args.regressor,
         args.out,
@@ -72,6 +127,7 @@ def train_command(args: argparse.Namespace) -> int:
         command=command,
         quiet=args.quiet,
         regressor_options=_density_options(args),
+        center=center,
     )
     layers = ", ".join(f"{x:.1f}" for x in card["validation_mm_per_layer"])
     print(

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from handsearch.cli.common import MAX_FRAMES, MAX_SEED, add_int, int_list
+from handsearch.cli.common import MAX_FRAMES, MAX_SEED, add_center, add_int, int_list
 from handsearch.names import EVAL_DATASETS
 
 __all__ = ["EVAL_DIST_FRAMES", "MAX_DIST_SAMPLES", "add_parsers"]
@@ -66,6 +66,7 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
                            metavar="K1,K2,...",
                            help="sample counts K; max(K) samples are drawn per joint (at most "
                                 f"{MAX_DIST_SAMPLES})")  # fmt: skip
+    add_center(eval_dist)
     add_int(eval_dist, "--seed", default=0, low=0, high=MAX_SEED, help="sampling seed")
     eval_dist.add_argument("--out", default="runs/eval-dist", metavar="DIR",
                            help="output directory")  # fmt: skip

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import argparse
 
-from handsearch.cli.common import MAX_FRAMES, MAX_SEED, add_int, int_list, name_list
+from handsearch.cli.common import MAX_FRAMES, MAX_SEED, add_center, add_int, int_list, name_list
 from handsearch.names import REGRESSOR_NAMES, VARIANT_NAMES
 
 __all__ = ["MAX_BATCH", "MAX_CHAINS", "MAX_SAMPLES", "RUN_FRAMES", "add_parsers"]
@@ -88,6 +88,7 @@ def _add_run(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter]
         help="search space of a layer: joint positions, or bone rotations with the "
         "kinematic-constraint energy of Chapter 4.6",
     )
+    add_center(run)
     run.add_argument(
         "--no-silver",
         action="store_true",
@@ -122,6 +123,7 @@ def _add_grid(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter
     add_int(grid, "--N", default=100, high=MAX_CHAINS, help="chains of the table's cells")
     add_int(grid, "--M", default=150, high=MAX_SAMPLES,
             help="samples per layer and chain of the table's cells")  # fmt: skip
+    add_center(grid)
     grid.add_argument("--no-sweep", action="store_true", help="skip the M x N sweep")
     grid.add_argument("--sweep-M", type=int_list(MAX_SAMPLES), default=[1, 30, 150],
                       metavar="M1,M2,...", help="M values of the sweep")  # fmt: skip

@@ -4,15 +4,17 @@ from __future__ import annotations
 
 import argparse
 
-from handsearch.cli.common import MAX_SEED, add_int
+from handsearch.cli.common import MAX_SEED, add_center, add_int
 from handsearch.names import REGRESSOR_NAMES, RL_ENVS
 
-__all__ = ["MAX_TRAIN_FRAMES", "RL_FRAMES", "TRAIN_FRAMES", "add_parsers"]
+__all__ = ["LOCALIZER_FRAMES", "MAX_TRAIN_FRAMES", "RL_FRAMES", "TRAIN_FRAMES", "add_parsers"]
 
 #: Frames a regressor trains on without --frames (synthetic: generated; --data: all, up to).
 TRAIN_FRAMES = 10_000
 #: Frames of the rl environment without --frames.
 RL_FRAMES = 200
+#: Frames the localizer trains on without --frames (synthetic, with a forearm).
+LOCALIZER_FRAMES = 8000
 #: Training frames at most: their 64×64 float32 crops stay in memory (about 3.3 GB).
 MAX_TRAIN_FRAMES = 200_000
 
@@ -20,15 +22,20 @@ MAX_TRAIN_FRAMES = 200_000
 def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter]) -> None:
     """Add ``train``."""
     train = jobs.add_parser(
-        "train", help="train a regressor or an RL policy", formatter_class=fmt,
+        "train", help="train a regressor, the hand localizer or an RL policy",
+        formatter_class=fmt,
         description="Train a regressor on labelled frames (any --data spec; default the "
                     "built-in training frames synthetic:third:train, or synthetic:ego:train for "
                     "sgn/mdn/hmdn, rendered on the fly) and write the model file with "
                     "FILE.val.png (validation error per epoch) and FILE.card.json (model card). "
-                    "CNNs are checkpointed atomically after every improvement and stop early.",
+                    "CNNs are checkpointed atomically after every improvement and stop early. "
+                    "'train localizer' trains the hand-centre refiner (default data: "
+                    f"{LOCALIZER_FRAMES} synthetic frames with a forearm, third-person and "
+                    "egocentric alternating, seed 1) and writes FILE and FILE.card.json.",
     )  # fmt: skip
-    train.add_argument("regressor", choices=[*sorted(REGRESSOR_NAMES), "rl"],
-                       help="a regressor, or rl: a PPO policy for the rl optimizer")  # fmt: skip
+    train.add_argument("regressor", choices=[*sorted(REGRESSOR_NAMES), "localizer", "rl"],
+                       help="a regressor, localizer: the hand-centre refiner, or rl: a PPO "
+                            "policy for the rl optimizer")  # fmt: skip
     train.add_argument(
         "--data",
         metavar="SPEC",
@@ -52,6 +59,7 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
     train.add_argument("--loss", choices=["soft", "hard"], default="soft",
                        help="hmdn: soft (eqs. 6.10-6.11) or hard (eqs. 6.8-6.9) loss")  # fmt: skip
     add_int(train, "--seed", default=0, low=0, high=MAX_SEED, help="random seed")
+    add_center(train)
     train.add_argument("--out", required=True, metavar="FILE", help="model file to write")
     train.add_argument("--quiet", action="store_true", help="no progress bars")
     rl = train.add_argument_group("rl (PPO on an environment; needs the rl extra)")

@@ -1,0 +1,113 @@
+"""Hand localisation on held-out frames with a forearm: centre error and speed, depth vs refined.
+
+For each view (third-person, egocentric), ``--frames`` frames of the synthetic test seed
+(7) with a forearm (``SyntheticConfig(view=..., forearm=True)``; the refiner trains on
+seed 1): the distance of each centre from the hand's reference point (centroid of the
+wrist and the MCPs), median and p90, for the depth-only estimate and the shipped
+refiner; and the time per frame of each, best of ``--repeat`` runs, in batches of
+``--batch`` frames (the pipeline's batch, 4 by default) and of all frames at once. The
+refiner's time is its whole iterated refinement from a given depth start
+(``refine_ms``), and with the depth estimate included (``total_ms``); ratios are
+against the depth estimate timed in the same run. Torch runs with ``--threads``.
+
+    python benchmarks/bench_localizer.py --json
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+
+import numpy as np
+import torch
+
+from handsearch.camera import estimate_hand_center
+from handsearch.data.synthetic import SyntheticConfig, generate_frames
+from handsearch.localize import load_localizer, reference_point
+
+
+def best_seconds(fn, repeat: int) -> float:
+    """Shortest wall time of ``repeat`` calls after one warm-up, in seconds."""
+    fn()
+    best = float("inf")
+    for _ in range(repeat):
+        start = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - start)
+    return best
+
+
+def summary(errors: np.ndarray) -> dict[str, float]:
+    """Median and p90 of centre errors (mm)."""
+    return {"median_mm": round(float(np.median(errors)), 2),
+            "p90_mm": round(float(np.percentile(errors, 90)), 2)}  # fmt: skip
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+    parser.add_argument("--frames", type=int, default=200)
+    parser.add_argument("--batch", type=int, default=4)
+    parser.add_argument("--repeat", type=int, default=3)
+    parser.add_argument("--threads", type=int, default=1)
+    parser.add_argument("--model", default=None, help="refiner model (default: the shipped one)")
+    args = parser.parse_args()
+    torch.set_num_threads(args.threads)
+    refiner = load_localizer(args.model)
+    result: dict = {"frames": args.frames, "seed": 7, "forearm": True,
+                    "torch_threads": args.threads, "iterations": refiner.iterations}  # fmt: skip
+    for view in ("third", "ego"):
+        frames = list(generate_frames(args.frames, SyntheticConfig(view=view, forearm=True), 7))
+        refs = reference_point(np.stack([f.joints for f in frames]))
+        depth = np.stack([estimate_hand_center(f.depth, f.camera) for f in frames])
+        refined = refiner.refine(frames, start=depth)
+        entry: dict = {
+            "depth": summary(np.linalg.norm(depth - refs, axis=1)),
+            "refined": summary(np.linalg.norm(refined - refs, axis=1)),
+        }
+        for label, size in (("batch", args.batch), ("all", len(frames))):
+            chunks = [(frames[i : i + size], depth[i : i + size])
+                      for i in range(0, len(frames), size)]  # fmt: skip
+
+            def depth_only(chunks=chunks):
+                for chunk, _ in chunks:
+                    [estimate_hand_center(f.depth, f.camera) for f in chunk]
+
+            def refine_only(chunks=chunks):
+                for chunk, start in chunks:
+                    refiner.refine(chunk, start=start)
+
+            def both(chunks=chunks):
+                for chunk, _ in chunks:
+                    refiner.refine(chunk)
+
+            n = len(frames)
+            depth_ms = 1000 * best_seconds(depth_only, args.repeat) / n
+            refine_ms = 1000 * best_seconds(refine_only, args.repeat) / n
+            total_ms = 1000 * best_seconds(both, args.repeat) / n
+            entry[f"ms_per_frame_{label}{size}"] = {
+                "depth_ms": round(depth_ms, 3),
+                "refine_ms": round(refine_ms, 3),
+                "total_ms": round(total_ms, 3),
+                "refine_over_depth": round(refine_ms / depth_ms, 2),
+                "total_over_depth": round(total_ms / depth_ms, 2),
+            }
+        result[view] = entry
+    if args.json:
+        print(json.dumps(result, indent=2))
+        return
+    for view in ("third", "ego"):
+        e = result[view]
+        print(f"{view:5}  depth {e['depth']['median_mm']:6.1f} / {e['depth']['p90_mm']:6.1f} mm  "
+              f"refined {e['refined']['median_mm']:6.1f} / {e['refined']['p90_mm']:6.1f} mm "
+              "(median / p90)")  # fmt: skip
+        for key, t in e.items():
+            if key.startswith("ms_per_frame"):
+                ratio = t["refine_over_depth"]
+                print(f"       {key}: depth {t['depth_ms']:.2f} ms, refine {t['refine_ms']:.2f} "
+                      f"ms ({ratio:.2f}x), both {t['total_ms']:.2f} ms")  # fmt: skip
+
+
+if __name__ == "__main__":
+    main()

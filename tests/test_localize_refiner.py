@@ -1,0 +1,131 @@
+"""The centre refiner: training, files, and the shipped model on frames with a forearm."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import torch
+
+from handsearch.camera import Crop, estimate_hand_center
+from handsearch.data.frame import Frame
+from handsearch.data.synthetic import SyntheticConfig, generate_frames
+from handsearch.localize import (
+    DEFAULT_LOCALIZER,
+    CenterRefiner,
+    ForearmFrames,
+    LocalizerConfig,
+    RefinedCenters,
+    load_localizer,
+    reference_point,
+    train_localizer,
+)
+from handsearch.localize.training import run_localizer_training
+from handsearch.regressors.zoo import default_model_path
+
+torch.set_num_threads(1)
+
+shipped = pytest.mark.skipif(not DEFAULT_LOCALIZER.is_file(), reason="no shipped localizer")
+
+
+@pytest.fixture(scope="module")
+def small():
+    """16 labelled frames with a forearm, both views (seed 21), and a refiner trained on them."""
+    frames = [*generate_frames(8, SyntheticConfig(view="third", forearm=True), seed=21),
+              *generate_frames(8, SyntheticConfig(view="ego", forearm=True), seed=21)]  # fmt: skip
+    config = LocalizerConfig(epochs=2, batch_size=8, lr=3e-3, width=4, hidden=32)
+    return frames, train_localizer(frames, config=config, seed=0)
+
+
+def _one_step_error(refiner: CenterRefiner, frames: list[Frame]) -> float:
+    """Mean distance (mm) from the reference point after one step from the depth estimate."""
+    refs = reference_point(np.stack([f.joints for f in frames]))
+    return float(np.linalg.norm(refiner.refine(frames, iterations=1) - refs, axis=1).mean())
+
+
+def test_a_tiny_training_run_lowers_the_error_on_its_training_frames(small):
+    frames, result = small
+    held_out = {id(d) for d in result.val_depths}
+    train = [f for f in frames if id(f.depth) not in held_out]
+    assert len(train) == result.train_frames == 14 and result.val_frames == 2
+    untrained = CenterRefiner(width=4, hidden=32)
+    torch.manual_seed(result.refiner.seed)  # the network the run started from
+    untrained.net_ = untrained.build().eval()
+    before, after = _one_step_error(untrained, train), _one_step_error(result.refiner, train)
+    assert after < 0.8 * before, (before, after)
+    assert len(result.log.loss) == 2 and result.log.loss[1] < result.log.loss[0]
+    assert result.refined_errors.shape == result.depth_errors.shape == (2,)
+
+
+def test_refine_takes_frames_or_depth_with_its_camera(small):
+    frames, result = small
+    refiner = result.refiner
+    by_frames = refiner.refine(frames[:3])
+    depth = np.stack([f.depth for f in frames[:3]])
+    np.testing.assert_array_equal(refiner.refine(depth, frames[0].camera), by_frames)
+    one = refiner.refine(frames[0].depth, frames[0].camera)
+    assert one.shape == (3,)
+    np.testing.assert_allclose(one, by_frames[0], atol=1e-3)  # batch of 1: other float sums
+    start = np.stack([estimate_hand_center(f.depth, f.camera) for f in frames[:3]])
+    np.testing.assert_array_equal(refiner.refine(frames[:3], start=start, iterations=0), start)
+    # each step moves at most to the edge of the crop (half a cube)
+    moved = refiner.refine(frames[:3], start=start, iterations=1)
+    for s, m, f in zip(start, moved, frames[:3]):
+        assert np.all(np.abs(Crop(f.camera, s).xyz_to_crop(m)) <= 1.0 + 1e-9)
+
+
+def test_training_refuses_unlabelled_frames_by_name(small):
+    frames, _ = small
+    bare = Frame(depth=frames[1].depth, camera=frames[1].camera)
+    with pytest.raises(ValueError, match="frame 1: no joint labels"):
+        train_localizer([frames[0], bare], config=LocalizerConfig(epochs=1))
+    with pytest.raises(ValueError, match="at least 2 labelled frames"):
+        train_localizer(frames[:1], config=LocalizerConfig(epochs=1))
+
+
+def test_model_file_round_trip_and_card(tmp_path):
+    out = tmp_path / "loc.pt"
+    config = LocalizerConfig(epochs=1, batch_size=8, width=4, hidden=16)
+    card = run_localizer_training(out, frames=12, config=config, command="handsearch train ...")
+    loaded = CenterRefiner.load(out)
+    assert loaded.meta() == {**loaded.meta(), "format": "handsearch-localizer", "width": 4}
+    assert card["command"] == "handsearch train ..." and card["file"] == "loc.pt"
+    assert card["training_data"]["frames"] == 12 and "forearm=True" in card["training_data"]["data"]
+    val = card["validation_center_error"]
+    assert set(val["refined"]) == {"median_mm", "p90_mm"} and val["frames"] == 1
+    assert (tmp_path / "loc.pt.card.json").is_file() and card["size_bytes"] == out.stat().st_size
+    frames = list(ForearmFrames(2, seed=5))
+    np.testing.assert_array_equal(load_localizer(out).refine(frames), loaded.refine(frames))
+
+
+def test_bad_model_files_are_refused_naming_the_file(tmp_path):
+    with pytest.raises(FileNotFoundError, match="no localizer model at"):
+        load_localizer(tmp_path / "missing.pt")
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(b"PK\x03\x04" + b"\x00" * 20)
+    with pytest.raises(ValueError, match=rf"{truncated}: not a readable handsearch localizer"):
+        CenterRefiner.load(truncated)
+    cnn = default_model_path("cnn")
+    if cnn.is_file():
+        with pytest.raises(ValueError, match=rf"{cnn}: not a handsearch localizer file"):
+            CenterRefiner.load(cnn)
+
+
+def test_frames_alternate_views_and_never_share_a_stream():
+    frames = ForearmFrames(4)
+    assert [f.meta["view"] for f in frames] == ["third", "ego", "third", "ego"]
+    assert frames[2].meta == {**frames[2].meta, "seed": 1, "index": 2, "forearm": True}
+    assert not np.allclose(frames[0].params[6:], frames[1].params[6:])
+    with pytest.raises(IndexError, match="frame 4 is out of range"):
+        frames[4]
+
+
+@shipped
+def test_the_shipped_refiner_beats_the_depth_estimate_on_forearm_frames():
+    frames = [*generate_frames(10, SyntheticConfig(view="third", forearm=True), seed=7),
+              *generate_frames(10, SyntheticConfig(view="ego", forearm=True), seed=7)]  # fmt: skip
+    refs = reference_point(np.stack([f.joints for f in frames]))
+    depth = np.stack([estimate_hand_center(f.depth, f.camera) for f in frames])
+    refined = RefinedCenters().centers(frames, range(len(frames)))
+    depth_error = np.median(np.linalg.norm(depth - refs, axis=1))
+    refined_error = np.median(np.linalg.norm(refined - refs, axis=1))
+    assert refined_error < 0.6 * depth_error, (depth_error, refined_error)
