@@ -126,10 +126,10 @@ class ForearmFrames(Sequence[Frame]):
 
     def describe(self) -> str:
         """The card's words for this data."""
+        views = ", ".join(f"{v} for i % {len(self.views)} == {k}" for k, v in enumerate(self.views))
         return (
-            f"synthetic, forearm=True, views {'+'.join(self.views)} alternating "
-            f"(frame i: view {self.views[0]} if i % {len(self.views)} == 0 ...), "
-            f"seed {self.seed}"
+            f"synthetic with a forearm: frame i is SyntheticConfig(view=V, forearm=True) drawn "
+            f"from default_rng([{self.seed}, i]), V = {views}"
         )
 
 
@@ -365,6 +365,8 @@ def run_localizer_training(
         "options": {
             **asdict(cfg),
             **{k: v for k, v in refiner.meta().items() if k not in ("format", "version", "kind")},
+            "seed": seed,
+            "init_seed": refiner.seed,  # the network's initialisation, drawn from seed
         },
         "command": command,
         "best_epoch": result.log.best_epoch + 1,
