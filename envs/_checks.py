@@ -9,12 +9,15 @@ integers (not ``bool``, not floats), real numbers any ``numbers.Real`` but ``boo
 from __future__ import annotations
 
 import numbers
+import os
 from collections.abc import Collection, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from handsearch.data.sources import open_source
+from handsearch.localize.centers import CenterSource, resolve_center
 from handsearch.regressors.base import Regressor
 from handsearch.regressors.zoo import REGRESSORS, load_model_file, load_regressor
 
@@ -22,6 +25,7 @@ __all__ = [
     "DEFAULT_FRAMES",
     "MAX_INT",
     "as_actions",
+    "check_center",
     "check_choice",
     "check_data",
     "check_frame",
@@ -145,4 +149,20 @@ def resolve_regressor(regressor: Any) -> Regressor:
     raise TypeError(
         "regressor must be a shipped regressor's name, a model file path or a Regressor "
         f"instance, got {regressor!r} ({_type(regressor)})"
+    )
+
+
+def check_center(center: Any, data: str) -> CenterSource:
+    """The :class:`~handsearch.localize.CenterSource` an environment's ``center`` names.
+
+    ``depth``, ``refined`` (``refined:FILE.pt``), ``gt``, a centre file with one line per
+    frame of ``data``, or a ``CenterSource``; anything else is refused naming ``center``.
+    """
+    if isinstance(center, (str, Path)):
+        return resolve_center(os.fspath(center), count=lambda: len(open_source(data)))
+    if isinstance(center, CenterSource):
+        return center
+    raise TypeError(
+        f"center must be 'depth', 'refined', 'gt', a centre file path or a CenterSource, got "
+        f"{center!r} ({_type(center)})"
     )
