@@ -26,9 +26,9 @@ import tempfile
 import time
 
 import gymnasium as gym
-import handsearch.envs  # noqa: F401  (registers the environments)
 import torch
 
+import handsearch.envs  # noqa: F401  (registers the environments)
 from handsearch.regressors.zoo import default_model_path
 
 VECTOR = 8

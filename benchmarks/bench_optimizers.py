@@ -31,6 +31,7 @@ from collections.abc import Callable
 
 import numpy as np
 import pyswarms
+
 from handsearch.optimizers import BatchProblem, Problem, minimize, minimize_batch
 from handsearch.optimizers.testfunctions import FUNCTIONS, SPHERE
 

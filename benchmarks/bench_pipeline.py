@@ -17,9 +17,9 @@ import tempfile
 
 import torch
 
+from handsearch.data.sources import load_frames
 from handsearch.regressors.zoo import default_model_path
 from handsearch.search import VARIANTS, build
-from handsearch.data.sources import load_frames
 from handsearch.search.run import run_pipeline
 
 

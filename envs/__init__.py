@@ -1,6 +1,7 @@
 """Gymnasium environments for hand pose search; importing this registers them."""
 
 from gymnasium.envs.registration import register
+
 from handsearch.envs.hierarchical_pose import HierarchicalPoseEnv
 from handsearch.envs.hierarchical_pose_vector import HierarchicalPoseVectorEnv
 from handsearch.envs.pose_refine import PoseRefineEnv

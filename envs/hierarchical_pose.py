@@ -10,6 +10,12 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+
+from handsearch._resources import check_fits, single_thread
+from handsearch.camera import Crop
+from handsearch.data.frame import Frame
+from handsearch.data.sources import load_frames
+from handsearch.energy import GoldenEnergy, SilverEnergy
 from handsearch.envs._checks import (
     DEFAULT_FRAMES,
     as_actions,
@@ -22,12 +28,6 @@ from handsearch.envs._checks import (
     check_reset_options,
     resolve_regressor,
 )
-
-from handsearch._resources import check_fits, single_thread
-from handsearch.camera import Crop
-from handsearch.data.frame import Frame
-from handsearch.data.sources import load_frames
-from handsearch.energy import GoldenEnergy, SilverEnergy
 from handsearch.hand.skeleton import FINGERS, LAYERS, NUM_JOINTS
 from handsearch.localize.centers import CenterSource, DepthCenters
 from handsearch.regressors.base import Context, Regressor

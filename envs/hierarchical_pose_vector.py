@@ -9,6 +9,9 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
+
+from handsearch._resources import check_fits, single_thread
+from handsearch.data.sources import load_frames
 from handsearch.envs._checks import (
     DEFAULT_FRAMES,
     as_actions,
@@ -28,9 +31,6 @@ from handsearch.envs.hierarchical_pose import (
     observation_space,
     render_rgb,
 )
-
-from handsearch._resources import check_fits, single_thread
-from handsearch.data.sources import load_frames
 from handsearch.hand.skeleton import NUM_JOINTS
 from handsearch.localize.centers import CenterSource
 from handsearch.regressors.base import Regressor

@@ -10,6 +10,14 @@ from typing import Any, ClassVar
 import gymnasium as gym
 import numpy as np
 from gymnasium import spaces
+from scipy.spatial.transform import Rotation
+
+from handsearch._resources import check_fits, single_thread
+from handsearch.camera import Camera, Crop
+from handsearch.data.datasets.bighand import BIGHAND_JOINTS  # our 21 joints, identity
+from handsearch.data.frame import Frame
+from handsearch.data.sources import load_frames
+from handsearch.energy import GoldenEnergy
 from handsearch.envs._checks import (
     DEFAULT_FRAMES,
     as_actions,
@@ -22,14 +30,6 @@ from handsearch.envs._checks import (
     check_reset_options,
     resolve_regressor,
 )
-from scipy.spatial.transform import Rotation
-
-from handsearch._resources import check_fits, single_thread
-from handsearch.camera import Camera, Crop
-from handsearch.data.datasets.bighand import BIGHAND_JOINTS  # our 21 joints, identity
-from handsearch.data.frame import Frame
-from handsearch.data.sources import load_frames
-from handsearch.energy import GoldenEnergy
 from handsearch.hand.fitting import fit_labels
 from handsearch.hand.kinematics import NUM_PARAMS, forward_kinematics, joint_limits
 from handsearch.hand.shape import HandShape

@@ -9,6 +9,8 @@ import numpy as np
 from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
+
+from handsearch._resources import check_fits, single_thread
 from handsearch.envs._checks import as_actions, check_int, check_reset_options
 from handsearch.envs.pose_refine import (
     CROP_SIZE,
@@ -24,8 +26,6 @@ from handsearch.envs.pose_refine import (
     rendered_image,
     step_params,
 )
-
-from handsearch._resources import check_fits, single_thread
 from handsearch.hand.kinematics import NUM_PARAMS
 from handsearch.hand.skeleton import NUM_JOINTS
 from handsearch.localize.centers import CenterSource

@@ -19,6 +19,7 @@ from __future__ import annotations
 import argparse
 
 import numpy as np
+
 from handsearch.optimizers import Optimizer, minimize, register
 from handsearch.optimizers.testfunctions import ROSENBROCK
 

@@ -14,10 +14,10 @@ from pathlib import Path
 
 import numpy as np
 
+from handsearch.data.sources import load_frames
 from handsearch.regressors.zoo import load_regressor
 from handsearch.rl.train import train_ppo
 from handsearch.search import HSO
-from handsearch.data.sources import load_frames
 
 
 def main() -> None:

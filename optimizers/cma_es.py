@@ -19,6 +19,7 @@ from __future__ import annotations
 import warnings
 
 import numpy as np
+
 from handsearch.optimizers._validation import check_positive, check_positive_int
 from handsearch.optimizers.protocol import Optimizer, Problem
 from handsearch.optimizers.registry import register

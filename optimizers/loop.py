@@ -25,6 +25,7 @@ from __future__ import annotations
 from typing import Any
 
 import numpy as np
+
 from handsearch.optimizers._validation import (
     all_finite,
     as_energies,

@@ -9,6 +9,7 @@ than M is impossible by construction: draw more samples from the proposal instea
 from __future__ import annotations
 
 import numpy as np
+
 from handsearch.optimizers.protocol import BatchProblem, Optimizer
 from handsearch.optimizers.registry import register
 

@@ -24,6 +24,7 @@ import difflib
 from typing import Any
 
 import numpy as np
+
 from handsearch.optimizers._validation import check_positive_int
 from handsearch.optimizers.protocol import Optimizer, Problem
 from handsearch.optimizers.registry import register_family

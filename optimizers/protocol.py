@@ -47,6 +47,7 @@ from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
 import numpy as np
+
 from handsearch.optimizers._validation import (
     all_finite,
     as_energies,

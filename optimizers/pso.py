@@ -35,6 +35,7 @@ U2, so a batch of one consumes exactly the stream that ``pyswarms`` would (see
 from __future__ import annotations
 
 import numpy as np
+
 from handsearch.optimizers._validation import check_nonnegative, check_positive, check_positive_int
 from handsearch.optimizers.protocol import BatchProblem, Optimizer
 from handsearch.optimizers.registry import register

@@ -24,6 +24,7 @@ from collections.abc import Iterator
 from typing import Any
 
 import numpy as np
+
 from handsearch.optimizers.protocol import Problem
 from handsearch.optimizers.pso import PSO
 from handsearch.optimizers.registry import register

@@ -11,6 +11,7 @@ incumbent; ``shrink = 1`` is plain fixed-step random search (registered as
 from __future__ import annotations
 
 import numpy as np
+
 from handsearch.optimizers._validation import check_fraction, check_positive, check_positive_int
 from handsearch.optimizers.protocol import BatchProblem, Optimizer
 from handsearch.optimizers.registry import register

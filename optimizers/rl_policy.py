@@ -18,6 +18,7 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
+
 from handsearch.optimizers.protocol import BatchProblem, Optimizer
 from handsearch.optimizers.registry import register
 

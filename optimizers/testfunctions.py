@@ -14,6 +14,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
+
 from handsearch.optimizers.protocol import BatchProblem, Problem
 
 __all__ = ["ACKLEY", "FUNCTIONS", "RASTRIGIN", "ROSENBROCK", "SPHERE", "TestFunction"]

@@ -19,8 +19,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
-from handsearch.optimizers import Problem, available, minimize, refresh
-from handsearch.optimizers.registry import broken
 
 from handsearch.cli import main
 from handsearch.data.convert import convert
@@ -28,6 +26,8 @@ from handsearch.data.datasets import DatasetError
 from handsearch.data.shards import ShardDataset, ShardError, read_shard, write_dataset_index
 from handsearch.data.synthetic import SyntheticConfig, synthesize
 from handsearch.metrics import evaluate_files
+from handsearch.optimizers import Problem, available, minimize, refresh
+from handsearch.optimizers.registry import broken
 from handsearch.regressors import CropBatch, HolisticForest
 from handsearch.regressors.cnn import HierCNN
 from handsearch.regressors.mdn import MDN

@@ -6,7 +6,6 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from _realdata import ICVL_GT, NYU_GT
 from hypothesis import given
 from hypothesis import strategies as st
 from PIL import Image
@@ -37,6 +36,8 @@ from handsearch.data.predictions import FORMATS
 from handsearch.data.shards import ShardDataset, ShardError
 from handsearch.data.sources import DataSpec, open_labels, open_source, parse_spec
 from handsearch.data.synthetic import SyntheticConfig, generate_frames
+
+from _realdata import ICVL_GT, NYU_GT
 
 
 def mirror(frame: Frame) -> Frame:

@@ -118,7 +118,6 @@ def test_the_regressor_may_be_a_model_file_or_an_instance(name, tmp_path):
     import shutil
 
     from handsearch.envs import HierarchicalPoseVectorEnv
-
     from handsearch.regressors.zoo import REGRESSORS
 
     shipped = default_model_path(name)

@@ -237,7 +237,6 @@ def support(points):
 def test_the_fast_forest_path_draws_from_the_regressors_proposal():
     """The env's forest kernel reaches the leaves that HierForest.propose reaches."""
     from handsearch.envs.hierarchical_pose import ForestProposer
-
     from handsearch.regressors.base import Context
 
     env = make_single(samples=3000).unwrapped
@@ -290,7 +289,6 @@ def reference_samples(forests, refs, rots, images, index, uniforms, local):
 def test_the_forests_serial_kernel_draws_exactly_what_its_parallel_kernel_reaches(layer):
     """sample_parts_serial (forest.py, used by the env) against Forest.apply, sample for sample."""
     from handsearch.envs.hierarchical_pose import ForestProposer
-
     from handsearch.hand.skeleton import FINGERS
     from handsearch.regressors.inputs import in_plane_angle, rotation_2d
 

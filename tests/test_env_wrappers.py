@@ -138,8 +138,9 @@ def test_wrappers_in_a_sync_vector_env():
 
 @pytest.mark.parametrize(("form", "policy"), [("image", "MultiInputPolicy"), ("flat", "MlpPolicy")])
 def test_ppo_learns_a_few_steps_on_each_form(form, policy):
-    from handsearch.envs import DiscreteProposals, SB3Observation
     from stable_baselines3 import PPO
+
+    from handsearch.envs import DiscreteProposals, SB3Observation
 
     env = SB3Observation(DiscreteProposals(make()), form=form)
     model = PPO(policy, env, n_steps=16, batch_size=16, n_epochs=1, seed=0, device="cpu")

@@ -4,7 +4,6 @@ import json
 
 import numpy as np
 import pytest
-from _realdata import ICVL, NYU
 
 from handsearch.camera import Camera
 from handsearch.cli import main
@@ -18,6 +17,8 @@ from handsearch.data.predictions import (
 )
 from handsearch.data.synthetic import SyntheticConfig, generate_frames
 from handsearch.metrics import evaluate_files, joint_errors
+
+from _realdata import ICVL, NYU
 
 
 def test_published_icvl_numbers():

@@ -6,6 +6,7 @@ import importlib.util
 
 import numpy as np
 import pytest
+
 from handsearch.optimizers import BatchProblem, make, minimize, minimize_batch
 from handsearch.optimizers.testfunctions import FUNCTIONS, RASTRIGIN, ROSENBROCK, SPHERE
 

@@ -4,6 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
 from handsearch.optimizers import (
     BatchProblem,
     Optimizer,
@@ -13,8 +16,6 @@ from handsearch.optimizers import (
     minimize_batch,
 )
 from handsearch.optimizers.testfunctions import ROSENBROCK, SPHERE
-from hypothesis import given
-from hypothesis import strategies as st
 
 
 class Counting:

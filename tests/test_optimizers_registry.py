@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+
+from handsearch.cli import main
 from handsearch.optimizers import (
     PSO,
     Optimizer,
@@ -24,8 +26,6 @@ from handsearch.optimizers import (
     unregister,
 )
 from handsearch.optimizers.testfunctions import SPHERE
-
-from handsearch.cli import main
 
 REPO = Path(__file__).resolve().parents[1]
 

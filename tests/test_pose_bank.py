@@ -5,7 +5,6 @@ import zipfile
 
 import numpy as np
 import pytest
-from _realdata import ICVL_GT
 
 from handsearch.cli import main
 from handsearch.data.bank_fitting import optimizer_refiner
@@ -21,6 +20,8 @@ from handsearch.data.shards import ShardError
 from handsearch.data.synthetic import SyntheticConfig, generate_frames, synthesize
 from handsearch.hand import HandShape, forward_kinematics, joint_limits, sample_articulations
 from handsearch.hand.fitting import calibrate_skeleton, fit_labels
+
+from _realdata import ICVL_GT
 
 
 def poses(n, seed=0, scale=1.0):

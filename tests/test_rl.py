@@ -35,6 +35,7 @@ def policies(tmp_path_factory):
 @pytest.mark.parametrize("form", ["image", "flat"])
 def test_batched_encoding_equals_the_sb3_wrapper(form):
     import gymnasium as gym
+
     import handsearch.envs  # noqa: F401
     from handsearch.envs.wrappers import SB3Observation
 

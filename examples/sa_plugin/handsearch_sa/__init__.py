@@ -8,6 +8,7 @@ walk-through); here it is not decorated with ``@register``: the entry point ``sa
 from __future__ import annotations
 
 import numpy as np
+
 from handsearch.optimizers import Optimizer
 
 __all__ = ["SimulatedAnnealing"]
