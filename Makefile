@@ -29,6 +29,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_regressors.py --json
 	$(BIN)/python benchmarks/bench_pipeline.py --json
 	$(BIN)/python benchmarks/bench_envs.py --json
+	$(BIN)/python benchmarks/bench_localizer.py --json
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
