@@ -153,3 +153,11 @@ def test_an_uninstalled_checkout_still_finds_the_mapped_subpackages(tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
     assert done.stdout.split() == [str(ROOT / "optimizers" / "__init__.py"),
                                    str(ROOT / "envs" / "__init__.py")]  # fmt: skip
+
+
+def test_every_package_is_in_the_pyproject_package_list():
+    tomllib = pytest.importorskip("tomllib")  # Python >= 3.11
+    listed = set(tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+                 ["packages"])  # fmt: skip
+    packages = {m for m, p in MODULES.items() if p.name == "__init__.py"}
+    assert packages - listed == set(), "not installed by pip install: add to pyproject"
