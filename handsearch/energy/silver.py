@@ -9,6 +9,13 @@ For each hypothesised joint ``y``, ``E_Ag = Σ_y [B(y) + D(y)]`` with
   thickness (capped at ``behind_cap_mm``, so a joint hidden behind a finger is
   not punished without bound — occlusion is possible).
 
+``occlusion`` picks how the "behind" part treats a joint that may be hidden:
+``"cap"`` (the default, as measured in Table 5.1) charges it up to ``behind_cap_mm``
+everywhere; ``"aware"`` charges nothing for a joint behind the observed surface
+where its pixel lies inside the hand silhouette (the hand is seen in front of it, so
+it may be hidden there) and keeps the capped charge outside the silhouette. A joint
+in front of the observed surface is charged the same in every mode.
+
 The observed surface depth at a pixel is that of the nearest measured pixel, so a
 sensor hole inside the hand neither rewards nor punishes a joint that projects into
 it: it is scored like its neighbourhood. Joints projecting outside the image are
@@ -32,12 +39,52 @@ from handsearch.energy.observation import Observation
 from handsearch.hand.shape import HandShape
 from handsearch.hand.skeleton import NUM_JOINTS
 
-__all__ = ["SilverEnergy"]
+__all__ = ["OCCLUSION_MODES", "SILVER_OPTIONS", "SilverEnergy", "check_silver_options"]
+
+#: How the depth term treats a joint behind the observed surface (see the module doc).
+OCCLUSION_MODES = ("cap", "aware")
+#: The keyword options of :class:`SilverEnergy` a pipeline may pass through.
+SILVER_OPTIONS = ("behind_cap_mm", "occlusion")
+
+
+def check_silver_options(options: dict | None) -> dict:
+    """A copy of silver-energy ``options``, refused (naming it) on an unknown key or value."""
+    options = dict(options or {})
+    unknown = sorted(set(options) - set(SILVER_OPTIONS))
+    if unknown:
+        raise ValueError(
+            f"unknown silver option(s) {', '.join(map(repr, unknown))}; "
+            f"known: {', '.join(SILVER_OPTIONS)}"
+        )
+    _check_occlusion(options.get("occlusion", "cap"))
+    _check_cap(options.get("behind_cap_mm", 40.0))
+    return options
+
+
+def _check_occlusion(occlusion: object) -> str:
+    if occlusion not in OCCLUSION_MODES:
+        raise ValueError(
+            f"unknown silver occlusion {occlusion!r}; known: {', '.join(OCCLUSION_MODES)}"
+        )
+    return str(occlusion)
+
+
+def _check_cap(cap: object) -> float:
+    try:
+        value = float(cap)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ValueError(f"behind_cap_mm must be a number >= 0, got {cap!r}") from None
+    if not value >= 0:  # NaN fails too; inf (no cap) is allowed
+        raise ValueError(f"behind_cap_mm must be >= 0, got {cap!r}")
+    return value
 
 
 @numba.njit(cache=True)
-def _terms_kernel(u, v, depth, thickness, bg_px, surface, fx, cap):  # pragma: no cover - jit
-    """Background and depth terms of joints at pixels (u, v) and depth, one pass (serial)."""
+def _terms_kernel(u, v, depth, thickness, bg_px, surface, fx, cap, aware):  # pragma: no cover
+    """Background and depth terms of joints at pixels (u, v) and depth, one pass (serial).
+
+    ``aware``: no "behind" charge at a pixel inside the image and the silhouette.
+    """
     height, width = bg_px.shape
     p, k = u.shape
     background = np.empty((p, k))
@@ -54,6 +101,8 @@ def _terms_kernel(u, v, depth, thickness, bg_px, surface, fx, cap):  # pragma: n
             s = surface[y, x]
             front = max(s - d, 0.0)
             behind = min(max(d - s - thickness[j], 0.0), cap)
+            if aware and not outside and bg_px[y, x] == 0.0:
+                behind = 0.0
             depth_term[i, j] = front + behind
     return background, depth_term
 
@@ -64,7 +113,9 @@ class SilverEnergy:
     ``joints`` is ``(P, K, 3)`` in mm (camera frame) and ``joint_ids`` the K joint ids
     (they pick each joint's thickness). ``space`` is ``"crop"`` (the default: the
     64×64 cube crop) or ``"sensor"`` (the full image); ``shape`` gives the joint
-    thickness (default hand unless given).
+    thickness (default hand unless given); ``behind_cap_mm`` and ``occlusion``
+    (``"cap"`` or ``"aware"``) shape the depth term's charge for joints behind the
+    observed surface (module doc).
     """
 
     def __init__(
@@ -75,12 +126,12 @@ class SilverEnergy:
         crop: Crop | None = None,
         shape: HandShape | None = None,
         behind_cap_mm: float = 40.0,
+        occlusion: str = "cap",
     ) -> None:
+        self.behind_cap_mm = _check_cap(behind_cap_mm)
+        self.occlusion = _check_occlusion(occlusion)
         self.observation = Observation.from_frame(frame, space=space, crop=crop)
         self.shape = shape or HandShape.default()
-        if not behind_cap_mm >= 0:
-            raise ValueError(f"behind_cap_mm must be >= 0, got {behind_cap_mm}")
-        self.behind_cap_mm = float(behind_cap_mm)
         obs = self.observation
         # Background distance in pixels to the nearest silhouette pixel (0 inside).
         self._bg_px = ndimage.distance_transform_edt(~obs.silhouette).astype(np.float64)
@@ -148,7 +199,7 @@ class SilverEnergy:
         return _terms_kernel(
             np.ascontiguousarray(u, dtype=np.float64), np.ascontiguousarray(v, dtype=np.float64),
             np.ascontiguousarray(depth, dtype=np.float64), thickness, self._bg_px,
-            self._surface, float(self._cam[0]), self.behind_cap_mm,
+            self._surface, float(self._cam[0]), self.behind_cap_mm, self.occlusion == "aware",
         )  # fmt: skip
 
     def reference_terms(
@@ -158,15 +209,17 @@ class SilverEnergy:
         fx, _, _, _, width, height = self._cam
         iu = np.clip(np.rint(u), 0, width - 1)
         iv = np.clip(np.rint(v), 0, height - 1)
-        off = np.hypot(u - iu, v - iv) * (
-            (u < -0.5) | (u > width - 0.5) | (v < -0.5) | (v > height - 0.5)
-        )
+        outside = (u < -0.5) | (u > width - 0.5) | (v < -0.5) | (v > height - 0.5)
+        off = np.hypot(u - iu, v - iv) * outside
         iu, iv = iu.astype(np.int64), iv.astype(np.int64)
         background = (self._bg_px[iv, iu] + off) * np.maximum(depth, 1.0) / fx
         surface = self._surface[iv, iu]
         thickness = self.shape.thickness[ids][None, :]
         front = np.maximum(surface - depth, 0.0)
         behind = np.minimum(np.maximum(depth - surface - thickness, 0.0), self.behind_cap_mm)
+        if self.occlusion == "aware":
+            hidden = ~outside & (self._bg_px[iv, iu] == 0)
+            behind = np.where(hidden, 0.0, behind)
         return background, front + behind
 
     def from_crop(self, uvd_n: np.ndarray, joint_ids: Sequence[int]) -> np.ndarray:

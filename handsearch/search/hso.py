@@ -34,6 +34,7 @@ import numpy as np
 
 from handsearch.data.frame import Frame
 from handsearch.energy import GoldenEnergy, SilverEnergy
+from handsearch.energy.silver import check_silver_options
 from handsearch.hand.skeleton import LAYERS, NUM_JOINTS
 from handsearch.localize.centers import CenterSource, DepthCenters, resolve_center
 from handsearch.optimizers import BatchProblem, Optimizer, make, minimize_batch
@@ -86,7 +87,9 @@ class HSO:
     frame's crop goes (:func:`handsearch.localize.resolve_center`: ``"depth"``, the
     default the shipped regressors were trained on, ``"refined"``, ``"gt"``, a centre
     file, or a :class:`~handsearch.localize.CenterSource`); a centre file needs the
-    frames' ``indices`` in the data at :meth:`estimate`.
+    frames' ``indices`` in the data at :meth:`estimate`. ``silver_options`` are passed
+    to each frame's :class:`~handsearch.energy.SilverEnergy` (``behind_cap_mm``,
+    ``occlusion``; unknown keys are refused here).
     """
 
     def __init__(
@@ -103,6 +106,7 @@ class HSO:
         temperature_mm: float = 10.0,
         bone_samples: str = "proposal",
         center: str | CenterSource | None = "depth",
+        silver_options: dict[str, Any] | None = None,
     ) -> None:
         if chains < 1 or samples < 1:
             raise ValueError(f"chains and samples must be >= 1, got N={chains}, M={samples}")
@@ -122,6 +126,7 @@ class HSO:
         self.space, self.temperature_mm = space, float(temperature_mm)
         self.bone_samples = bone_samples
         self.center = resolve_center(center)
+        self.silver_options = check_silver_options(silver_options)
         self.draw = self._samples_to_draw()
 
     def estimate(
@@ -150,7 +155,7 @@ class HSO:
         centers = (None if type(self.center) is DepthCenters
                    else self.center.centers(frames, indices))  # fmt: skip
         batch = CropBatch.from_frames(frames, centers=centers)
-        silvers = [SilverEnergy(f, space=self.energy_space, crop=c)
+        silvers = [SilverEnergy(f, space=self.energy_space, crop=c, **self.silver_options)
                    for f, c in zip(frames, batch.crops)]  # fmt: skip
         times["crop"] += time.perf_counter() - t0
         n, chains = len(frames), self.chains

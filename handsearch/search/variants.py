@@ -86,6 +86,7 @@ def build(
     space: str = "joints",
     model_path: str | None = None,
     center: str | CenterSource | None = "depth",
+    silver_options: dict[str, Any] | None = None,
 ) -> tuple[HSO, Variant]:
     """An HSO pipeline for a named variant, or for any regressor × optimizer pair.
 
@@ -93,7 +94,8 @@ def build(
     one, the pair is named ``<regressor>+<optimizer>`` (``optimizer=None``: the
     deterministic regressor) and searches in ``space`` (``joints`` or ``bones``).
     ``model_path`` loads the regressor from that file instead of the shipped model;
-    ``center`` is where the crops go (:func:`handsearch.localize.resolve_center`).
+    ``center`` is where the crops go (:func:`handsearch.localize.resolve_center`);
+    ``silver_options`` go to the silver energy (:class:`HSO`).
     """
     if variant is not None:
         if regressor is not None or optimizer is not None:
@@ -113,5 +115,5 @@ def build(
         model = load_regressor(spec.regressor, model_path)
     pipeline = HSO(model, spec.optimizer, chains=spec.chains or chains, samples=samples,
                    silver=silver, optimizer_options=options, space=spec.space,
-                   center=center)  # fmt: skip
+                   center=center, silver_options=silver_options)  # fmt: skip
     return pipeline, spec

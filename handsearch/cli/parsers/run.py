@@ -13,6 +13,8 @@ __all__ = ["MAX_BATCH", "MAX_CHAINS", "MAX_SAMPLES", "RUN_FRAMES", "add_parsers"
 RUN_FRAMES = 100
 #: N and M at most on their own (their product is bounded by the memory limit).
 MAX_CHAINS = MAX_SAMPLES = 1_000_000
+#: --silver-occlusion's choices (energy.silver.OCCLUSION_MODES, kept light to import).
+SILVER_OCCLUSION = ("cap", "aware")
 #: Frames per pipeline call at most.
 MAX_BATCH = 1024
 
@@ -24,6 +26,17 @@ _SKIPS = (
     "line in OUT/predictions_uvd.txt and are left out of the metrics (metrics.json: "
     "skipped_frames); if every frame is skipped the run fails."
 )
+
+
+def _cap_mm(text: str) -> float:
+    """An argparse type: a number of mm >= 0 (``--silver-behind-cap``)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected mm >= 0, got {text!r}") from None
+    if not value >= 0:  # NaN fails too
+        raise argparse.ArgumentTypeError(f"expected mm >= 0, got {text}")
+    return value
 
 
 def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter]) -> None:
@@ -94,6 +107,15 @@ def _add_run(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter]
         action="store_true",
         help="pass samples straight to golden selection (Chapter 5.5)",
     )
+    run.add_argument(
+        "--silver-occlusion", choices=list(SILVER_OCCLUSION), default="cap",
+        help="silver depth term for a joint behind the observed surface: cap (the default, "
+             "Table 5.1) charges up to --silver-behind-cap mm; aware charges nothing where "
+             "the joint's pixel is inside the hand silhouette (it may be hidden there)",
+    )  # fmt: skip
+    run.add_argument("--silver-behind-cap", type=_cap_mm, default=40.0, metavar="MM",
+                     help="most mm the silver depth term charges a joint behind the "
+                          "observed surface")  # fmt: skip
     add_int(run, "--batch", default=4, high=MAX_BATCH, help="frames per pipeline call")
     add_int(run, "--seed", default=0, low=0, high=MAX_SEED, help="random seed")
     run.add_argument("--out", default="runs/run", metavar="DIR", help="output directory")
