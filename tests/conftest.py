@@ -12,6 +12,13 @@ settings.register_profile("handsearch", max_examples=60, deadline=None, derandom
 settings.load_profile("handsearch")
 
 
+@pytest.fixture(autouse=True)
+def _work_in_a_fresh_folder(tmp_path_factory, monkeypatch):
+    """Run every test in an empty folder: a command's default output (runs/run) or any
+    relative path then never touches, or depends on, the checkout or an earlier make run."""
+    monkeypatch.chdir(tmp_path_factory.mktemp("cwd"))
+
+
 @pytest.fixture(scope="session")
 def third_frames():
     return list(generate_frames(8, SyntheticConfig(view="third"), seed=123))
