@@ -17,7 +17,14 @@ from scipy import ndimage
 from handsearch.camera import Camera, Crop
 from handsearch.data.frame import Frame
 
-__all__ = ["MAX_HAND_FILL", "MIN_HAND_PIXELS", "SPACES", "Observation", "hand_problem"]
+__all__ = [
+    "MAX_HAND_FILL",
+    "MIN_HAND_PIXELS",
+    "SPACES",
+    "Observation",
+    "hand_problem",
+    "hand_problem_at",
+]
 
 SPACES: tuple[str, ...] = ("crop", "sensor")
 
@@ -42,19 +49,36 @@ def hand_problem(frame: Frame, *, cube_mm: float = 250.0, size: int = 64) -> str
     if not frame.has_hand:
         return "depth image has no valid pixel (all zero)"
     crop = Crop.from_depth(frame.depth, frame.camera, cube_mm=cube_mm, size=size)
-    depth = crop.crop_depth_mm(frame.depth)
-    inside = int(((depth > 0) & (np.abs(depth - crop.center[2]) <= cube_mm / 2)).sum())
+    return hand_problem_at(frame.depth, frame.camera, crop.center, cube_mm=cube_mm, size=size)
+
+
+def hand_problem_at(
+    depth: np.ndarray,
+    camera: Camera,
+    center: np.ndarray,
+    *,
+    cube_mm: float = 250.0,
+    size: int = 64,
+) -> str | None:
+    """Why no hand-sized blob of depth is at ``center`` (mm), or None when one is."""
+    c = np.asarray(center, dtype=np.float64).reshape(-1)
+    if c.shape != (3,) or not np.all(np.isfinite(c)) or c[2] <= 0:
+        return f"the centre {np.asarray(center).tolist()} is not a point in front of the camera"
+    crop = Crop(camera, c, cube_mm, size)
+    crop_depth = crop.crop_depth_mm(depth)
+    inside = int(((crop_depth > 0) & (np.abs(crop_depth - c[2]) <= cube_mm / 2)).sum())
+    at = ", ".join(f"{x:.0f}" for x in c)
     least = int(np.ceil(MIN_HAND_PIXELS * size * size / 64**2))
     if inside < least:
         return (
-            f"only {inside} valid depth pixels inside the {cube_mm:.0f} mm cube around the "
-            f"nearest surface (a hand has at least {least}): no hand"
+            f"no hand near its centre ({at}) mm: {inside} valid depth pixels inside the "
+            f"{cube_mm:.0f} mm cube there (a hand has at least {least})"
         )
-    fill = inside / depth.size
+    fill = inside / crop_depth.size
     if fill > MAX_HAND_FILL:
         return (
-            f"depth fills {100 * fill:.0f}% of the {cube_mm:.0f} mm crop around the nearest "
-            f"surface (a hand at most {100 * MAX_HAND_FILL:.0f}%): a wall or surface, not a hand"
+            f"depth fills {100 * fill:.0f}% of the {cube_mm:.0f} mm crop at its centre ({at}) mm "
+            f"(a hand at most {100 * MAX_HAND_FILL:.0f}%): a wall or surface, not a hand"
         )
     return None
 

@@ -8,7 +8,8 @@ estimate there, iterated), :func:`train_localizer`, the ``center=`` protocol
 that a centre has a hand at it (:func:`check_hand_near`).
 """
 
-from handsearch.localize.blob import NoHandError, check_hand_near, hand_problem_at, has_hand_near
+from handsearch.energy.observation import hand_problem_at
+from handsearch.localize.blob import NoHandError, check_hand_near, has_hand_near
 from handsearch.localize.centers import (
     CENTER_CHOICES,
     CENTER_HELP,
