@@ -95,7 +95,7 @@ def as_energies(values: Any, energy: Callable[..., Any]) -> np.ndarray:
         try:
             return np.array([float(v) for v in raw.ravel()], dtype=np.float64).reshape(raw.shape)
         except (TypeError, ValueError):
-            pass
+            pass  # an object that is no number: refused just below
     raise ValueError(
         f"energy {callable_name(energy)} returned {raw.dtype} values, not numbers "
         f"(got {_short(values)}); an energy returns one real number per point"

@@ -146,7 +146,7 @@ def cached_test_frames(view: str, count: int) -> Sequence[Frame]:
         if len(cached) >= count:
             return FirstFrames(cached, count, source.name)
     except ShardError:
-        pass
+        pass  # no cache yet, or an unfinished one: synthesize() below completes it
     with tqdm(total=blocks, desc=f"rendering {source.name} (cached for next time)",
               unit="frame", disable=None, leave=False) as bar:  # fmt: skip
         cached = synthesize(directory, blocks, source.config, source.seed,
