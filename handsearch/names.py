@@ -14,6 +14,7 @@ from __future__ import annotations
 
 __all__ = [
     "EVAL_DATASETS",
+    "RECIPES",
     "REGRESSOR_NAMES",
     "RL_ENVS",
     "SENSOR_PRESETS",
@@ -34,10 +35,14 @@ SENSOR_PRESETS: tuple[str, ...] = (
     "coded-light",
 )
 
+#: Recipes of the built-in synthetic sets: ``realistic`` (the default: forearm, hand
+#: shape, real-sensor presets, background) and ``plain`` (the segmented hand of wave 1).
+RECIPES: tuple[str, ...] = ("realistic", "plain")
+
 #: What a ``--data`` spec may be, as the help and the errors say it.
 SPEC_HELP = (
-    "synthetic:third|ego|full:test|train, shards:DIR (or a shard DIR), icvl:DIR[:test|train], "
-    "nyu:DIR[:test|train], msra:DIR[:subject], bighand:DIR"
+    "synthetic:third|ego|full:test|train[:plain], shards:DIR (or a shard DIR), "
+    "icvl:DIR[:test|train], nyu:DIR[:test|train], msra:DIR[:subject], bighand:DIR"
 )
 
 #: Data sets whose published uvd prediction format ``handsearch eval`` reads.

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from handsearch.data.builtin import CACHE_BLOCK, SPLITS, synthetic_set
-from handsearch.data.sources import frame_count, load_frames, open_source
+from handsearch.data.sources import frame_count, load_frames, open_source, parse_spec
 from handsearch.data.synthetic import SyntheticConfig, generate_frames
 
 
@@ -15,13 +15,28 @@ def cache(tmp_path, monkeypatch):
 
 
 @pytest.mark.parametrize("split", ["test", "train"])
-def test_a_split_is_one_fixed_sequence(split):
+@pytest.mark.parametrize("recipe", ["", ":plain"])
+def test_a_split_is_one_fixed_sequence(split, recipe):
     seed, size = SPLITS[split]
-    source = open_source(f"synthetic:ego:{split}")
-    assert len(source) == size
-    expected = next(generate_frames(1, SyntheticConfig(view="ego"), seed, start=3))
+    source = open_source(f"synthetic:ego:{split}{recipe}")
+    assert len(source) == size and source.name == f"synthetic:ego:{split}{recipe}"
+    config = SyntheticConfig(view="ego") if recipe else SyntheticConfig.realistic("ego")
+    expected = next(generate_frames(1, config, seed, start=3))
     np.testing.assert_array_equal(source[3].depth, expected.depth)
     np.testing.assert_array_equal(source[3].joints, expected.joints)
+
+
+def test_the_default_recipe_is_realistic_and_plain_is_kept_by_name():
+    realistic, plain = open_source("synthetic:third:test"), open_source("synthetic:third:test:plain")
+    assert realistic.config == SyntheticConfig.realistic("third")
+    assert plain.config == SyntheticConfig(view="third")
+    assert not np.array_equal(realistic[0].depth, plain[0].depth)
+    assert str(parse_spec("synthetic:third:test")) == "synthetic:third:test"
+    assert str(parse_spec("synthetic:ego:train:plain")) == "synthetic:ego:train:plain"
+    with pytest.raises(ValueError, match="unknown recipe 'noisy'"):
+        parse_spec("synthetic:third:test:noisy")
+    with pytest.raises(ValueError, match="unknown recipe 'realistic'"):
+        parse_spec("synthetic:third:test:realistic")  # one name per set: the default is unwritten
 
 
 def test_train_and_test_frames_differ():

@@ -263,7 +263,7 @@ def test_open_source_kinds(tmp_path, bighand_frames):
     assert len(synthetic) == 1000 and synthetic[1].meta["view"] == "full"
     np.testing.assert_array_equal(
         synthetic[2].depth,
-        next(generate_frames(1, SyntheticConfig(view="full"), 7, start=2)).depth,
+        next(generate_frames(1, SyntheticConfig.realistic("full"), 7, start=2)).depth,
     )
     write_bighand(tmp_path / "big", bighand_frames)
     assert isinstance(open_source(f"bighand:{tmp_path / 'big'}"), BigHandDataset)

@@ -12,7 +12,7 @@ from handsearch.data.synthetic import SyntheticConfig, generate_frames
 from handsearch.localize import (
     DEFAULT_LOCALIZER,
     CenterRefiner,
-    ForearmFrames,
+    RealisticFrames,
     LocalizerConfig,
     RefinedCenters,
     load_localizer,
@@ -89,11 +89,11 @@ def test_model_file_round_trip_and_card(tmp_path):
     loaded = CenterRefiner.load(out)
     assert loaded.meta() == {**loaded.meta(), "format": "handsearch-localizer", "width": 4}
     assert card["command"] == "handsearch train ..." and card["file"] == "loc.pt"
-    assert card["training_data"]["frames"] == 12 and "forearm=True" in card["training_data"]["data"]
+    assert card["training_data"]["frames"] == 12 and "realistic(V)" in card["training_data"]["data"]
     val = card["validation_center_error"]
     assert set(val["refined"]) == {"median_mm", "p90_mm"} and val["frames"] == 1
     assert (tmp_path / "loc.pt.card.json").is_file() and card["size_bytes"] == out.stat().st_size
-    frames = list(ForearmFrames(2, seed=5))
+    frames = list(RealisticFrames(2, seed=5))
     np.testing.assert_array_equal(load_localizer(out).refine(frames), loaded.refine(frames))
 
 
@@ -111,9 +111,10 @@ def test_bad_model_files_are_refused_naming_the_file(tmp_path):
 
 
 def test_frames_alternate_views_and_never_share_a_stream():
-    frames = ForearmFrames(4)
+    frames = RealisticFrames(4)
     assert [f.meta["view"] for f in frames] == ["third", "ego", "third", "ego"]
-    assert frames[2].meta == {**frames[2].meta, "seed": 1, "index": 2, "forearm": True}
+    assert frames[2].meta == {**frames[2].meta, "seed": 1, "index": 2}
+    assert frames[2].meta["arm"] is not None  # the built-in data's realistic recipe
     assert not np.allclose(frames[0].params[6:], frames[1].params[6:])
     with pytest.raises(IndexError, match="frame 4 is out of range"):
         frames[4]

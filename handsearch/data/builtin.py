@@ -1,7 +1,12 @@
 """The built-in synthetic data sets: one name, one data set, everywhere.
 
-``synthetic:VIEW:SPLIT`` names a fixed sequence of synthetic frames (``VIEW`` is
-``third``, ``ego`` or ``full``):
+``synthetic:VIEW:SPLIT[:RECIPE]`` names a fixed sequence of synthetic frames (``VIEW``
+is ``third``, ``ego`` or ``full``). The recipe is ``realistic`` unless named:
+``SyntheticConfig.realistic(VIEW)`` — a forearm of 0-300 mm, per-bone hand shape, a
+real-sensor preset per frame and a background plane in 30 % of the frames, because
+every real depth frame shows a wrist and an arm. ``plain`` is the segmented hand of
+wave 1 (``SyntheticConfig(view=VIEW)``: no arm, one sensor model, as in MSRA or
+BigHand), kept by name for the results and models that were measured on it:
 
 ========  ======  ===============  ===================================================
 split     seed    frames           use
@@ -40,6 +45,7 @@ from handsearch.data.synthetic import (
     synthesis_recipe,
     synthesize,
 )
+from handsearch.names import RECIPES
 
 __all__ = [
     "CACHE_BLOCK",
@@ -49,6 +55,8 @@ __all__ = [
     "SyntheticSource",
     "cache_dir",
     "cached_test_frames",
+    "recipe_config",
+    "set_name",
     "synthetic_set",
 ]
 
@@ -113,34 +121,47 @@ class FirstFrames(Sequence[Frame]):
         return self.source[index % self.count]
 
 
-def synthetic_set(view: str, split: str) -> SyntheticSource:
-    """The built-in split ``split`` of ``view`` as a lazy, uncached sequence."""
+def recipe_config(view: str, recipe: str = "realistic") -> SyntheticConfig:
+    """The generator settings of a built-in recipe for ``view`` (see the module doc)."""
     if view not in VIEWS:
         raise ValueError(f"unknown synthetic view {view!r}; views: {', '.join(VIEWS)}")
+    if recipe not in RECIPES:
+        raise ValueError(f"unknown synthetic recipe {recipe!r}; recipes: {', '.join(RECIPES)}")
+    return SyntheticConfig.realistic(view) if recipe == "realistic" else SyntheticConfig(view=view)
+
+
+def set_name(view: str, split: str, recipe: str = "realistic") -> str:
+    """The spec that names a built-in set (the default recipe is not written)."""
+    return f"synthetic:{view}:{split}" + ("" if recipe == "realistic" else f":{recipe}")
+
+
+def synthetic_set(view: str, split: str, recipe: str = "realistic") -> SyntheticSource:
+    """The built-in split ``split`` of ``view`` as a lazy, uncached sequence."""
+    config = recipe_config(view, recipe)
     if split not in SPLITS:
         raise ValueError(f"unknown synthetic split {split!r}; splits: {', '.join(SPLITS)}")
     seed, frames = SPLITS[split]
-    return SyntheticSource(SyntheticConfig(view=view), frames, seed, f"synthetic:{view}:{split}")
+    return SyntheticSource(config, frames, seed, set_name(view, split, recipe))
 
 
-def _cache_key(source: SyntheticSource) -> str:
+def _cache_key(source: SyntheticSource, recipe: str) -> str:
     """A name for the cache directory that changes whenever the frames would."""
-    recipe = synthesis_recipe(source.config, source.seed, CACHE_BLOCK)
-    digest = hashlib.sha256(json.dumps(recipe, sort_keys=True).encode()).hexdigest()[:10]
-    return f"{source.config.view}-test-seed{source.seed}-{digest}"
+    settings = synthesis_recipe(source.config, source.seed, CACHE_BLOCK)
+    digest = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
+    return f"{source.config.view}-test-{recipe}-seed{source.seed}-{digest}"
 
 
-def cached_test_frames(view: str, count: int) -> Sequence[Frame]:
-    """The first ``count`` frames of ``synthetic:VIEW:test``, rendered once and cached.
+def cached_test_frames(view: str, count: int, recipe: str = "realistic") -> Sequence[Frame]:
+    """The first ``count`` frames of ``synthetic:VIEW:test[:RECIPE]``, rendered once and cached.
 
-    Identical to ``synthetic_set(view, "test")[:count]``; a progress bar shows the
-    first rendering when standard error is a terminal.
+    Identical to ``synthetic_set(view, "test", recipe)[:count]``; a progress bar shows
+    the first rendering when standard error is a terminal.
     """
-    source = synthetic_set(view, "test")
+    source = synthetic_set(view, "test", recipe)
     if not 1 <= count <= len(source):
-        raise ValueError(f"synthetic:{view}:test has {len(source)} frames, {count} asked")
+        raise ValueError(f"{source.name} has {len(source)} frames, {count} asked")
     blocks = -(-count // CACHE_BLOCK) * CACHE_BLOCK
-    directory = cache_dir() / _cache_key(source)
+    directory = cache_dir() / _cache_key(source, recipe)
     try:
         cached: Sequence[Frame] = ShardDataset(directory)
         if len(cached) >= count:

@@ -5,7 +5,9 @@ spec                       frames
 =========================  ==========================================================
 ``synthetic:VIEW:SPLIT``   a built-in synthetic set (:mod:`handsearch.data.builtin`):
                            VIEW ``third``, ``ego`` or ``full``; SPLIT ``test`` (seed 7,
-                           1,000 frames, cached) or ``train`` (seed 1, 1,000,000 frames)
+                           1,000 frames, cached) or ``train`` (seed 1, 1,000,000 frames);
+                           realistic (forearm, shape, sensors, background) unless
+                           ``:plain`` follows (the segmented hand of wave 1)
 ``shards:DIR``             a handsearch shard directory (a bare DIR means the same)
 ``icvl:DIR[:test|train]``  ICVL label files and ``Depth/`` PNGs (or one label file)
 ``nyu:DIR[:test|train]``   NYU ``joint_data.mat`` and RGB-packed depth PNGs, kinect 1
@@ -30,7 +32,13 @@ from pathlib import Path
 import numpy as np
 
 from handsearch.camera import Camera
-from handsearch.data.builtin import SPLITS, FirstFrames, cached_test_frames, synthetic_set
+from handsearch.data.builtin import (
+    SPLITS,
+    FirstFrames,
+    cached_test_frames,
+    set_name,
+    synthetic_set,
+)
 from handsearch.data.counts import FrameCountError, frame_count
 from handsearch.data.datasets import (
     BIGHAND_JOINTS,
@@ -55,7 +63,7 @@ from handsearch.data.datasets.nyu import _find_mat
 from handsearch.data.frame import Frame
 from handsearch.data.shards import ShardDataset
 from handsearch.hand.joint_map import JointMap
-from handsearch.names import SPEC_HELP, VIEWS
+from handsearch.names import RECIPES, SPEC_HELP, VIEWS
 
 __all__ = [
     "SPEC_HELP",
@@ -78,15 +86,19 @@ _SUBJECT = re.compile(r"^[Pp]?\d+$")
 class DataSpec:
     """A parsed spec: ``kind``, ``path`` (None for synthetic), ``option`` (split, subject).
 
-    A synthetic spec has its view in ``option`` and its split in ``split``.
+    A synthetic spec has its view in ``option``, its split in ``split`` and its recipe
+    in ``recipe`` (``realistic`` or ``plain``).
     """
 
     kind: str
     path: Path | None = None
     option: str | None = None
     split: str | None = None
+    recipe: str = "realistic"
 
     def __str__(self) -> str:
+        if self.kind == "synthetic":
+            return set_name(str(self.option), str(self.split), self.recipe)
         parts = [self.kind]
         if self.path is not None:
             parts.append(str(self.path))
@@ -109,6 +121,7 @@ def parse_spec(text: str | DataSpec) -> DataSpec:
         raise ValueError(f"unknown data spec {text!r}; expected {SPEC_HELP}")
     if kind == "synthetic":
         view, _, split = rest.partition(":")
+        split, _, recipe = split.partition(":")
         if view not in VIEWS:
             views = ", ".join(VIEWS)
             raise ValueError(f"data spec {text!r}: unknown view {view!r}; expected "
@@ -117,7 +130,11 @@ def parse_spec(text: str | DataSpec) -> DataSpec:
             raise ValueError(f"data spec {text!r}: say which built-in set, "
                              f"synthetic:{view}:test (seed 7, 1,000 frames) or "
                              f"synthetic:{view}:train (seed 1, for training)")  # fmt: skip
-        return DataSpec("synthetic", None, view, split)
+        if recipe and recipe not in RECIPES[1:]:
+            raise ValueError(f"data spec {text!r}: unknown recipe {recipe!r}; expected "
+                             f"synthetic:{view}:{split} (realistic) or "
+                             f"synthetic:{view}:{split}:plain (the segmented hand)")  # fmt: skip
+        return DataSpec("synthetic", None, view, split, recipe or "realistic")
     if not rest:
         raise ValueError(f"data spec {text!r} needs a path: {kind}:DIR")
     path, option = rest, None
@@ -139,7 +156,7 @@ def open_source(spec: str | DataSpec, *, complete: bool = True) -> Sequence[Fram
     """
     spec = parse_spec(spec)
     if spec.kind == "synthetic":
-        return synthetic_set(spec.option, spec.split)
+        return synthetic_set(spec.option, spec.split, spec.recipe)
     if spec.kind == "shards":
         return ShardDataset(spec.path)
     if spec.kind == "icvl":
@@ -164,7 +181,7 @@ def load_frames(
     source = open_source(spec, complete=complete)
     count = frame_count(frames, len(source), default=default, flag=flag, data=str(spec))
     if spec.kind == "synthetic" and spec.split == "test":
-        return cached_test_frames(spec.option, count)
+        return cached_test_frames(spec.option, count, spec.recipe)
     return FirstFrames(source, count, str(spec))
 
 

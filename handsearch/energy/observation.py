@@ -18,6 +18,7 @@ from handsearch.camera import Camera, Crop
 from handsearch.data.frame import Frame
 
 __all__ = [
+    "FILL_BEHIND_MM",
     "MAX_HAND_FILL",
     "MIN_HAND_PIXELS",
     "SPACES",
@@ -31,9 +32,13 @@ SPACES: tuple[str, ...] = ("crop", "sensor")
 #: Fewest valid depth pixels of the 64×64 crop inside the cube for a hand (synthetic
 #: hands of every view cover 95 to 1150 of the 4096).
 MIN_HAND_PIXELS = 20
-#: Largest fraction of the crop a hand's depth fills (synthetic hands: at most 0.28);
-#: more is a surface — a wall, a table — facing the camera, not a hand.
-MAX_HAND_FILL = 0.6
+#: Largest fraction of the crop that depth in front of the centre fills (realistic
+#: synthetic hands with forearm, shape and background: at most 0.59 of 300 third-person
+#: frames, 0.29 egocentric); more is a surface — a wall, a table — facing the camera.
+MAX_HAND_FILL = 0.7
+#: The fill counts depth in front of the centre and up to this far behind it (the
+#: hand's own surface): a table or body behind the hand does not make it a wall.
+FILL_BEHIND_MM = 30.0
 
 
 def hand_problem(frame: Frame, *, cube_mm: float = 250.0, size: int = 64) -> str | None:
@@ -42,7 +47,8 @@ def hand_problem(frame: Frame, *, cube_mm: float = 250.0, size: int = 64) -> str
     The check is the pipeline's own crop: the cube of side ``cube_mm`` around the
     nearest surface (:meth:`Crop.from_depth`), resampled to ``size``×``size``. No hand
     is there when no pixel is measured, when fewer than :data:`MIN_HAND_PIXELS` valid
-    pixels (scaled to ``size``) lie inside the cube, or when they fill more than
+    pixels (scaled to ``size``) lie inside the cube, or when those in front of the
+    centre (up to :data:`FILL_BEHIND_MM` behind it) fill more than
     :data:`MAX_HAND_FILL` of the crop (a flat surface facing the camera). A surface
     seen at a grazing angle can pass; the test is meant to catch empty and wall frames.
     """
@@ -74,7 +80,8 @@ def hand_problem_at(
             f"no hand near its centre ({at}) mm: {inside} valid depth pixels inside the "
             f"{cube_mm:.0f} mm cube there (a hand has at least {least})"
         )
-    fill = inside / crop_depth.size
+    front = (crop_depth > 0) & (crop_depth >= c[2] - cube_mm / 2)
+    fill = float((front & (crop_depth <= c[2] + FILL_BEHIND_MM)).mean())
     if fill > MAX_HAND_FILL:
         return (
             f"depth fills {100 * fill:.0f}% of the {cube_mm:.0f} mm crop at its centre ({at}) mm "

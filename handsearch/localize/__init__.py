@@ -27,8 +27,8 @@ from handsearch.localize.centers import (
 from handsearch.localize.reference import REFERENCE_JOINTS, frame_label, reference_point
 from handsearch.localize.refiner import DEFAULT_LOCALIZER, CenterRefiner, load_localizer
 from handsearch.localize.training import (
-    ForearmFrames,
     LocalizerConfig,
+    RealisticFrames,
     center_errors,
     run_localizer_training,
     train_localizer,
@@ -44,9 +44,9 @@ __all__ = [
     "CenterSource",
     "DepthCenters",
     "FileCenters",
-    "ForearmFrames",
     "LocalizerConfig",
     "NoHandError",
+    "RealisticFrames",
     "RefinedCenters",
     "TruthCenters",
     "center_errors",

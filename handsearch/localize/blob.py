@@ -11,8 +11,10 @@ The test lives in :func:`handsearch.energy.observation.hand_problem_at`, which
 :func:`~handsearch.energy.observation.hand_problem` applies to the depth-only crop:
 the cube of side ``cube_mm`` there, resampled to ``size``×``size``, must hold at least
 :data:`~handsearch.energy.observation.MIN_HAND_PIXELS` valid depth pixels (scaled to
-``size``) and fill at most :data:`~handsearch.energy.observation.MAX_HAND_FILL` of the
-crop (more is a wall or table facing the camera). Counting crop pixels does not
+``size``), and the depth in front of the centre (up to
+:data:`~handsearch.energy.observation.FILL_BEHIND_MM` behind it) may fill at most
+:data:`~handsearch.energy.observation.MAX_HAND_FILL` of the crop (more is a wall or table
+facing the camera; a surface behind the hand does not count). Counting crop pixels does not
 depend on the distance: the crop is the cube, whatever its distance.
 """
 

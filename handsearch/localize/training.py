@@ -14,7 +14,7 @@ score (:func:`handsearch.regressors.fit_loop.fit_epochs`, the loop every network
 trainer shares).
 
 :func:`run_localizer_training` is ``handsearch train localizer``: the data (by default
-synthetic frames with a forearm, third-person and egocentric alternating, seed 1),
+realistic synthetic frames, third-person and egocentric alternating, seed 1),
 the training run, the model file and its card.
 """
 
@@ -42,9 +42,9 @@ from handsearch.regressors.fit_loop import TrainLog, fit_epochs
 from handsearch.regressors.transforms import rotation
 
 __all__ = [
-    "ForearmFrames",
     "LocalizerConfig",
     "LocalizerTraining",
+    "RealisticFrames",
     "center_errors",
     "run_localizer_training",
     "train_localizer",
@@ -90,13 +90,14 @@ class LocalizerTraining:
     val_references: np.ndarray | None = field(default=None, repr=False)
 
 
-class ForearmFrames(Sequence[Frame]):
-    """Synthetic frames with a forearm, views alternating: frame ``i`` has view ``views[i % k]``.
+class RealisticFrames(Sequence[Frame]):
+    """Realistic synthetic frames, views alternating: frame ``i`` has view ``views[i % k]``.
 
     Frame ``i`` is drawn from ``default_rng([seed, i])`` with
-    ``SyntheticConfig(view=views[i % k], forearm=True)``, so every frame has its own
-    random stream (no two views share a pose) and the first frames are the same for
-    any length.
+    ``SyntheticConfig.realistic(views[i % k])`` — a forearm of 0-300 mm, per-bone hand
+    shape, a real-sensor preset and a background plane in 30 % of the frames, the
+    built-in data's recipe — so every frame has its own random stream (no two views
+    share a pose) and the first frames are the same for any length.
     """
 
     def __init__(
@@ -105,7 +106,7 @@ class ForearmFrames(Sequence[Frame]):
         if frames < 1:
             raise ValueError(f"frames must be >= 1, got {frames}")
         self.frames, self.views, self.seed = int(frames), tuple(views), int(seed)
-        self.configs = [SyntheticConfig(view=v, forearm=True) for v in self.views]
+        self.configs = [SyntheticConfig.realistic(v) for v in self.views]
         self.camera: Camera = self.configs[0].camera
 
     def __len__(self) -> int:
@@ -118,7 +119,7 @@ class ForearmFrames(Sequence[Frame]):
         frame = generate_frame(
             self.configs[index % len(self.configs)], np.random.default_rng([self.seed, index])
         )
-        frame.meta.update(seed=self.seed, index=index, forearm=True)
+        frame.meta.update(seed=self.seed, index=index)
         return frame
 
     def __iter__(self) -> Iterator[Frame]:
@@ -128,8 +129,9 @@ class ForearmFrames(Sequence[Frame]):
         """The card's words for this data."""
         views = ", ".join(f"{v} for i % {len(self.views)} == {k}" for k, v in enumerate(self.views))
         return (
-            f"synthetic with a forearm: frame i is SyntheticConfig(view=V, forearm=True) drawn "
-            f"from default_rng([{self.seed}, i]), V = {views}"
+            f"realistic synthetic (forearm, hand shape, sensor presets, background): frame i "
+            f"is SyntheticConfig.realistic(V) drawn from default_rng([{self.seed}, i]), "
+            f"V = {views}"
         )
 
 
@@ -312,7 +314,7 @@ def run_localizer_training(
     on_frame: Callable[[], None] | None = None,
     progress: Callable[[int, float, np.ndarray], None] | None = None,
 ) -> dict:
-    """Train the refiner on ``data`` (default :class:`ForearmFrames`), write it and its card.
+    """Train the refiner on ``data`` (default :class:`RealisticFrames`), write it and its card.
 
     ``frames`` <= 0 means all of ``data``. The model is checkpointed after every
     improvement and, at the end, reloaded from its file so that the card describes
@@ -321,7 +323,7 @@ def run_localizer_training(
     out = Path(out)
     cfg = config or LocalizerConfig(epochs=epochs)
     if data is None:
-        source = ForearmFrames(max(frames, 0) or 8000)
+        source = RealisticFrames(max(frames, 0) or 8000)
         described = {"data": source.describe(), "frames": len(source)}
     else:
         source = load_frames(data, None if frames <= 0 else frames)
