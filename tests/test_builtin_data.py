@@ -27,7 +27,8 @@ def test_a_split_is_one_fixed_sequence(split, recipe):
 
 
 def test_the_default_recipe_is_realistic_and_plain_is_kept_by_name():
-    realistic, plain = open_source("synthetic:third:test"), open_source("synthetic:third:test:plain")
+    realistic = open_source("synthetic:third:test")
+    plain = open_source("synthetic:third:test:plain")
     assert realistic.config == SyntheticConfig.realistic("third")
     assert plain.config == SyntheticConfig(view="third")
     assert not np.array_equal(realistic[0].depth, plain[0].depth)

@@ -12,8 +12,8 @@ from handsearch.data.synthetic import SyntheticConfig, generate_frames
 from handsearch.localize import (
     DEFAULT_LOCALIZER,
     CenterRefiner,
-    RealisticFrames,
     LocalizerConfig,
+    RealisticFrames,
     RefinedCenters,
     load_localizer,
     reference_point,
