@@ -30,6 +30,7 @@ from handsearch.envs._checks import (
 )
 from handsearch.hand.skeleton import FINGERS, LAYERS, NUM_JOINTS
 from handsearch.localize.centers import CenterSource, DepthCenters
+from handsearch.names import DEFAULT_CENTER
 from handsearch.regressors.base import Context, Regressor
 from handsearch.regressors.forest import Forest, HierForest, sample_parts_serial
 from handsearch.regressors.inputs import CropBatch, in_plane_angle, rotation_2d
@@ -147,7 +148,7 @@ class HierarchicalPoseEnv(gym.Env):
         reward: str = "silver",
         reward_scale: float = 0.01,
         render_mode: str | None = None,
-        center: str | os.PathLike[str] | CenterSource = "depth",
+        center: str | os.PathLike[str] | CenterSource = DEFAULT_CENTER,
     ) -> None:
         options = check_options(data, frames, samples, reward, reward_scale, render_mode,
                                 self.metadata["render_modes"])  # fmt: skip

@@ -33,6 +33,7 @@ from handsearch.envs.hierarchical_pose import (
 )
 from handsearch.hand.skeleton import NUM_JOINTS
 from handsearch.localize.centers import CenterSource
+from handsearch.names import DEFAULT_CENTER
 from handsearch.regressors.base import Regressor
 
 __all__ = ["HierarchicalPoseVectorEnv"]
@@ -143,7 +144,7 @@ class HierarchicalPoseVectorEnv(VectorEnv):
         reward_scale: float = 0.01,
         render_mode: str | None = None,
         max_episode_steps: int | None = None,
-        center: str | os.PathLike[str] | CenterSource = "depth",
+        center: str | os.PathLike[str] | CenterSource = DEFAULT_CENTER,
     ) -> None:
         n = check_int("num_envs", num_envs)
         if max_episode_steps is not None:

@@ -35,6 +35,7 @@ from handsearch.hand.kinematics import NUM_PARAMS, forward_kinematics, joint_lim
 from handsearch.hand.shape import HandShape
 from handsearch.hand.skeleton import NUM_JOINTS
 from handsearch.localize.centers import CenterSource, DepthCenters
+from handsearch.names import DEFAULT_CENTER
 from handsearch.regressors.base import Regressor, chained_mean
 from handsearch.regressors.inputs import CropBatch
 from handsearch.render import render_poses
@@ -90,7 +91,7 @@ class RefineSource:
         data: str,
         frames: int | None,
         regressor: str | os.PathLike[str] | Regressor,
-        center: str | os.PathLike[str] | CenterSource = "depth",
+        center: str | os.PathLike[str] | CenterSource = DEFAULT_CENTER,
     ) -> None:
         check_data(data)
         if frames is not None:
@@ -334,8 +335,8 @@ class PoseRefineEnv(gym.Env):
     (finite, 0.01), ``rotation_step`` (rad, 0.05), ``translation_step`` (mm, 5.0),
     ``angle_step`` (rad, 0.1), ``joint_step`` (mm, 5.0; the steps finite and > 0),
     ``render_mode`` (``rgb_array`` or None: the observed crop with the pose beside the
-    rendered hypothesis), ``center`` (where each frame's crop goes: ``depth``, the default,
-    ``refined``, ``gt`` or a centre file, see :mod:`handsearch.localize`); a wrong one is
+    rendered hypothesis), ``center`` (where each frame's crop goes: ``refined``, the default,
+    ``depth``, ``gt`` or a centre file, see :mod:`handsearch.localize`); a wrong one is
     refused with an error naming it. ``reset``
     takes one option, ``frame``; other keys are refused. ``info`` holds ``frame``
     (its index), ``golden`` (the golden energy of the hypothesis, mm) and, for
@@ -366,7 +367,7 @@ class PoseRefineEnv(gym.Env):
         angle_step: float = 0.1,
         joint_step: float = 5.0,
         render_mode: str | None = None,
-        center: str | os.PathLike[str] | CenterSource = "depth",
+        center: str | os.PathLike[str] | CenterSource = DEFAULT_CENTER,
     ) -> None:
         max_steps, reward_scale, steps = check_options(
             action_space, max_steps, reward_scale, render_mode, rotation_step=rotation_step,

@@ -29,6 +29,7 @@ from handsearch.envs.pose_refine import (
 from handsearch.hand.kinematics import NUM_PARAMS
 from handsearch.hand.skeleton import NUM_JOINTS
 from handsearch.localize.centers import CenterSource
+from handsearch.names import DEFAULT_CENTER
 from handsearch.regressors.base import Regressor
 
 __all__ = ["PoseRefineVectorEnv"]
@@ -77,7 +78,7 @@ class PoseRefineVectorEnv(VectorEnv):
         angle_step: float = 0.1,
         joint_step: float = 5.0,
         render_mode: str | None = None,
-        center: str | os.PathLike[str] | CenterSource = "depth",
+        center: str | os.PathLike[str] | CenterSource = DEFAULT_CENTER,
     ) -> None:
         n = check_int("num_envs", num_envs)
         check_fits("num_envs", n, n * COPY_BYTES)

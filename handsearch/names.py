@@ -13,6 +13,7 @@ and :data:`handsearch.rl.train.ENVS` — and a test holds each equal to its regi
 from __future__ import annotations
 
 __all__ = [
+    "DEFAULT_CENTER",
     "EVAL_DATASETS",
     "RECIPES",
     "REGRESSOR_NAMES",
@@ -38,6 +39,10 @@ SENSOR_PRESETS: tuple[str, ...] = (
 #: Recipes of the built-in synthetic sets: ``realistic`` (the default: forearm, hand
 #: shape, real-sensor presets, background) and ``plain`` (the segmented hand of wave 1).
 RECIPES: tuple[str, ...] = ("realistic", "plain")
+
+#: Where crops go unless told (``--center``): the shipped refiner's centre, which every
+#: shipped regressor is trained on (a forearm pulls the depth-only estimate off the hand).
+DEFAULT_CENTER = "refined"
 
 #: What a ``--data`` spec may be, as the help and the errors say it.
 SPEC_HELP = (

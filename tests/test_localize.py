@@ -14,6 +14,7 @@ from handsearch.localize import (
     DepthCenters,
     FileCenters,
     NoHandError,
+    RefinedCenters,
     TruthCenters,
     check_hand_near,
     has_hand_near,
@@ -92,7 +93,7 @@ def test_from_frames_refuses_bad_centres(arm_frames, centers, match):
 
 # --- the protocol -----------------------------------------------------------------------------
 def test_resolve_center_names(tmp_path, arm_frames):
-    assert isinstance(resolve_center(None), DepthCenters)
+    assert isinstance(resolve_center(None), RefinedCenters)  # the default
     assert isinstance(resolve_center("depth"), DepthCenters)
     assert isinstance(resolve_center("gt"), TruthCenters)
     source = TruthCenters()

@@ -15,6 +15,8 @@ from handsearch.data.synthetic import SyntheticConfig, generate_frames, synthesi
 from handsearch.localize import (
     DEFAULT_LOCALIZER,
     CenterFileError,
+    DepthCenters,
+    RefinedCenters,
     TruthCenters,
     reference_point,
     write_center_file,
@@ -64,9 +66,13 @@ def _uvd_file(path, frames):
 
 def test_hso_crops_at_the_centres_it_is_given(setup, tmp_path):
     model, frames = setup
-    depth = HSO(model, None).estimate(frames, 0)
-    same = HSO(model, None, center="depth").estimate(frames, 0)
+    depth = HSO(model, None, center="depth").estimate(frames, 0)
+    same = HSO(model, None, center=DepthCenters()).estimate(frames, 0)
     for a, b in zip(depth, same):
+        np.testing.assert_array_equal(a.pose, b.pose)
+    refined = HSO(model, None).estimate(frames, 0)  # the default centre: the refiner's
+    expected = HSO(model, None, center=RefinedCenters()).estimate(frames, 0)
+    for a, b in zip(refined, expected):
         np.testing.assert_array_equal(a.pose, b.pose)
     truth = HSO(model, None, center="gt").estimate(frames, 0)
     path = tmp_path / "centers.txt"
@@ -90,10 +96,18 @@ def test_run_pipeline_tells_each_batch_its_frame_indices(setup, tmp_path):
         np.testing.assert_allclose(a.pose, b.pose, atol=1e-2)
 
 
-def test_a_grid_cell_records_its_centre_unless_depth():
+def test_a_grid_cell_records_its_centre_and_what_its_names_stand_for(tmp_path):
     cell = Cell("HierForest", 1, 1)
-    assert "center" not in _config(cell, "synthetic:third:test", 4, 0)
-    assert _config(cell, "synthetic:third:test", 4, 0, "refined")["center"] == "refined"
+    config = _config(cell, "synthetic:third:test", 4, 0)
+    assert config["center"] == "refined" and set(config["inputs"]) == {"model", "localizer", "data"}
+    depth = _config(cell, "synthetic:third:test", 4, 0, "depth")
+    assert depth["center"] == "depth" and "localizer" not in depth["inputs"]
+    plain = _config(cell, "synthetic:third:test:plain", 4, 0, "depth")
+    assert plain["inputs"]["data"] != depth["inputs"]["data"]  # another recipe: not reused
+    other = tmp_path / "other.pt"
+    other.write_bytes(b"another refiner")
+    assert _config(cell, "synthetic:third:test", 4, 0, f"refined:{other}")["inputs"][
+        "localizer"] != config["inputs"]["localizer"]  # fmt: skip
 
 
 def test_the_grid_refuses_a_centre_file_of_another_length_before_running(arm_data, tmp_path):

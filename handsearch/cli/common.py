@@ -17,6 +17,8 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from handsearch.names import DEFAULT_CENTER
+
 __all__ = [
     "MAX_FRAMES",
     "MAX_SEED",
@@ -90,14 +92,18 @@ def add_int(
                         help=f"{help}; {low} to {high}")  # fmt: skip
 
 
-def add_center(parser: argparse.ArgumentParser | Any) -> None:
-    """Add ``--center``: where each frame's crop goes (checked when the command runs)."""
+def add_center(parser: argparse.ArgumentParser | Any, default: str | None = DEFAULT_CENTER) -> None:
+    """Add ``--center``: where each frame's crop goes (checked when the command runs).
+
+    ``default=None`` lets a command tell an explicit ``--center`` from none given.
+    """
     parser.add_argument(
-        "--center", default="depth", metavar="depth|refined|gt|FILE",
-        help="hand centre of each crop: depth (the depth-only estimate the shipped regressors "
-             "were trained on), refined (the shipped localizer, from the depth estimate; "
-             "refined:MODEL.pt another), gt (the labels' centroid of wrist and MCPs, for "
-             "ablations) or a centre FILE (one 'u v d' line per frame of --data)",
+        "--center", default=default, metavar="refined|depth|gt|FILE",
+        help="hand centre of each crop: refined (default: the shipped localizer, from the "
+             "depth estimate, where the shipped regressors were trained; refined:MODEL.pt "
+             "another), depth (the depth-only estimate: the nearest surface), gt (the labels' "
+             "centroid of wrist and MCPs, for ablations) or a centre FILE (one 'u v d' line "
+             "per frame of --data)",
     )  # fmt: skip
 
 

@@ -15,6 +15,7 @@ from handsearch.cli.common import UsageError, check_out_file
 from handsearch.cli.parsers.train import LOCALIZER_FRAMES, RL_FRAMES, TRAIN_FRAMES
 from handsearch.data.sources import load_frames
 from handsearch.localize.training import run_localizer_training
+from handsearch.names import DEFAULT_CENTER
 from handsearch.regressors.train_job import DENSITY, run_training
 from handsearch.rl.train import train_ppo
 
@@ -102,7 +103,7 @@ def train_command(args: argparse.Namespace) -> int:
     """Train a regressor (or an RL policy) and write the model with its figure and card."""
     named = args.regressor in ("rl", "localizer")
     check_out_file(f"train {args.regressor}" if named else "train", args.out)
-    if named and args.center != "depth":
+    if named and args.center is not None:
         raise UsageError(f"handsearch train {args.regressor}: --center has no effect here (it "
                          "chooses the crops a regressor trains on)")  # fmt: skip
     if args.regressor == "rl":
@@ -112,10 +113,8 @@ def train_command(args: argparse.Namespace) -> int:
     frames = _data_frames(args, TRAIN_FRAMES)
     if args.data is None and frames < 10:
         raise UsageError("handsearch train: --frames must be >= 10 for synthetic training data")
-    center = None
-    if args.center != "depth":
-        center_source("train", args.center, args.data or _default_data(args.regressor))
-        center = args.center
+    center = args.center or DEFAULT_CENTER
+    center_source("train", center, args.data or _default_data(args.regressor))
     command = _command()
     card = run_training(
         args.regressor,

@@ -57,6 +57,7 @@ __all__ = [
     "cached_test_frames",
     "recipe_config",
     "set_name",
+    "source_digest",
     "synthetic_set",
 ]
 
@@ -144,11 +145,19 @@ def synthetic_set(view: str, split: str, recipe: str = "realistic") -> Synthetic
     return SyntheticSource(config, frames, seed, set_name(view, split, recipe))
 
 
+def source_digest(source: SyntheticSource) -> str:
+    """A short digest of everything that makes a synthetic source's frames what they are.
+
+    It changes whenever the frames would (generator settings, seed, renderer version):
+    the cache directory and the grid's cells are keyed by it.
+    """
+    settings = synthesis_recipe(source.config, source.seed, CACHE_BLOCK)
+    return hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
+
+
 def _cache_key(source: SyntheticSource, recipe: str) -> str:
     """A name for the cache directory that changes whenever the frames would."""
-    settings = synthesis_recipe(source.config, source.seed, CACHE_BLOCK)
-    digest = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:10]
-    return f"{source.config.view}-test-{recipe}-seed{source.seed}-{digest}"
+    return f"{source.config.view}-test-{recipe}-seed{source.seed}-{source_digest(source)}"
 
 
 def cached_test_frames(view: str, count: int, recipe: str = "realistic") -> Sequence[Frame]:

@@ -19,6 +19,7 @@ from handsearch.data.frame import Frame
 
 __all__ = [
     "FILL_BEHIND_MM",
+    "FLAT_RMS_MM",
     "MAX_HAND_FILL",
     "MIN_HAND_PIXELS",
     "SPACES",
@@ -39,6 +40,9 @@ MAX_HAND_FILL = 0.7
 #: The fill counts depth in front of the centre and up to this far behind it (the
 #: hand's own surface): a table or body behind the hand does not make it a wall.
 FILL_BEHIND_MM = 30.0
+#: A crop that fills too much is a wall only if its depth is one plane to this RMS
+#: (mm): a hand and forearm reaching towards the camera can fill a crop, flat they are not.
+FLAT_RMS_MM = 10.0
 
 
 def hand_problem(frame: Frame, *, cube_mm: float = 250.0, size: int = 64) -> str | None:
@@ -49,13 +53,23 @@ def hand_problem(frame: Frame, *, cube_mm: float = 250.0, size: int = 64) -> str
     is there when no pixel is measured, when fewer than :data:`MIN_HAND_PIXELS` valid
     pixels (scaled to ``size``) lie inside the cube, or when those in front of the
     centre (up to :data:`FILL_BEHIND_MM` behind it) fill more than
-    :data:`MAX_HAND_FILL` of the crop (a flat surface facing the camera). A surface
+    :data:`MAX_HAND_FILL` of the crop and lie on one plane (:data:`FLAT_RMS_MM`): a
+    flat surface facing the camera. A surface
     seen at a grazing angle can pass; the test is meant to catch empty and wall frames.
     """
     if not frame.has_hand:
         return "depth image has no valid pixel (all zero)"
     crop = Crop.from_depth(frame.depth, frame.camera, cube_mm=cube_mm, size=size)
     return hand_problem_at(frame.depth, frame.camera, crop.center, cube_mm=cube_mm, size=size)
+
+
+def _flat(depth: np.ndarray, mask: np.ndarray) -> bool:
+    """Whether the depth at ``mask`` is one plane to :data:`FLAT_RMS_MM` (a wall, not a hand)."""
+    v, u = np.nonzero(mask)
+    design = np.column_stack([u, v, np.ones_like(u)]).astype(np.float64)
+    d = depth[v, u].astype(np.float64)
+    coef, *_ = np.linalg.lstsq(design, d, rcond=None)
+    return bool(np.sqrt(np.mean((design @ coef - d) ** 2)) <= FLAT_RMS_MM)
 
 
 def hand_problem_at(
@@ -81,8 +95,9 @@ def hand_problem_at(
             f"{cube_mm:.0f} mm cube there (a hand has at least {least})"
         )
     front = (crop_depth > 0) & (crop_depth >= c[2] - cube_mm / 2)
-    fill = float((front & (crop_depth <= c[2] + FILL_BEHIND_MM)).mean())
-    if fill > MAX_HAND_FILL:
+    front &= crop_depth <= c[2] + FILL_BEHIND_MM
+    fill = float(front.mean())
+    if fill > MAX_HAND_FILL and _flat(crop_depth, front):
         return (
             f"depth fills {100 * fill:.0f}% of the {cube_mm:.0f} mm crop at its centre ({at}) mm "
             f"(a hand at most {100 * MAX_HAND_FILL:.0f}%): a wall or surface, not a hand"

@@ -13,6 +13,7 @@ from handsearch.localize.blob import NoHandError, check_hand_near, has_hand_near
 from handsearch.localize.centers import (
     CENTER_CHOICES,
     CENTER_HELP,
+    DEFAULT_CENTER,
     CenterFileError,
     CenterSource,
     DepthCenters,
@@ -37,6 +38,7 @@ from handsearch.localize.training import (
 __all__ = [
     "CENTER_CHOICES",
     "CENTER_HELP",
+    "DEFAULT_CENTER",
     "DEFAULT_LOCALIZER",
     "REFERENCE_JOINTS",
     "CenterFileError",

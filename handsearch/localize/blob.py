@@ -14,7 +14,8 @@ the cube of side ``cube_mm`` there, resampled to ``size``×``size``, must hold a
 ``size``), and the depth in front of the centre (up to
 :data:`~handsearch.energy.observation.FILL_BEHIND_MM` behind it) may fill at most
 :data:`~handsearch.energy.observation.MAX_HAND_FILL` of the crop (more is a wall or table
-facing the camera; a surface behind the hand does not count). Counting crop pixels does not
+facing the camera, when its depth is also one plane; a surface behind the hand does
+not count). Counting crop pixels does not
 depend on the distance: the crop is the cube, whatever its distance.
 """
 

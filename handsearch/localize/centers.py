@@ -35,13 +35,15 @@ import numpy as np
 from handsearch.camera import estimate_hand_center
 from handsearch.data.frame import Frame
 from handsearch.data.shards import atomic_write_bytes
-from handsearch.localize.blob import NoHandError, check_hand_near
+from handsearch.localize.blob import NoHandError, check_hand_near, has_hand_near
 from handsearch.localize.reference import frame_label, reference_point
 from handsearch.localize.refiner import CenterRefiner, load_localizer
+from handsearch.names import DEFAULT_CENTER
 
 __all__ = [
     "CENTER_CHOICES",
     "CENTER_HELP",
+    "DEFAULT_CENTER",
     "CenterFileError",
     "CenterSource",
     "DepthCenters",
@@ -105,7 +107,13 @@ class DepthCenters:
 
 
 class RefinedCenters:
-    """The learned refiner's centres, from the depth-only estimate; each checked for a hand."""
+    """The learned refiner's centres, from the depth-only estimate; each checked for a hand.
+
+    Where the refined centre has no hand-sized blob of depth (the refiner went astray,
+    onto a background surface say) the depth-only start is kept if it has one, and
+    counted in ``fallbacks``; a frame with a hand at neither is refused
+    (:class:`NoHandError`, naming the frame).
+    """
 
     def __init__(self, refiner: CenterRefiner | str | os.PathLike[str] | None = None) -> None:
         if isinstance(refiner, CenterRefiner):
@@ -114,14 +122,20 @@ class RefinedCenters:
             self.refiner = load_localizer(refiner)
             self.name = "refined" if refiner is None else f"refined:{refiner}"
         self._depth = DepthCenters()
+        self.fallbacks = 0
 
     def centers(self, frames: Sequence[Frame], indices: Sequence[int] | None) -> np.ndarray:
         start = self._depth.centers(frames, indices)
         if not len(start):
             return start
         out = self.refiner.refine(frames, start=start)
-        for frame, index, center in zip(frames, _indices(frames, indices), out):
-            check_hand_near(frame.depth, frame.camera, center, frame_label(frame, index))
+        for k, (frame, index) in enumerate(zip(frames, _indices(frames, indices))):
+            if has_hand_near(frame.depth, frame.camera, out[k]):
+                continue
+            # the refiner left the hand (onto a background, say): keep the depth start
+            check_hand_near(frame.depth, frame.camera, start[k], frame_label(frame, index))
+            out[k] = start[k]
+            self.fallbacks += 1
         return out
 
 
@@ -230,14 +244,14 @@ def resolve_center(
     *,
     count: int | Callable[[], int] | None = None,
 ) -> CenterSource:
-    """The :class:`CenterSource` a ``center=`` argument names (None: ``depth``).
+    """The :class:`CenterSource` a ``center=`` argument names (None: :data:`DEFAULT_CENTER`).
 
     ``count`` is the number of frames of the data (or a function giving it, called only
     for a centre file), to refuse a centre file of another length. A name that is
     neither a choice nor an existing file is refused, saying both.
     """
     if center is None:
-        return DepthCenters()
+        center = DEFAULT_CENTER
     if isinstance(center, CenterSource) and not isinstance(center, (str, os.PathLike)):
         return center
     if not isinstance(center, (str, os.PathLike)):
@@ -265,7 +279,7 @@ def resolve_center(
 def center_name(center: str | os.PathLike[str] | CenterSource | None) -> str:
     """What a run's configuration records for a ``center=`` argument."""
     if center is None:
-        return "depth"
+        return DEFAULT_CENTER
     if isinstance(center, (str, os.PathLike)):
         return os.fspath(center)
     return str(getattr(center, "name", type(center).__name__))

@@ -4,8 +4,9 @@ The model file is written atomically (CNNs after every improvement on the
 validation frames); next to it go ``FILE.val.png`` (validation error per layer per
 epoch) and ``FILE.card.json`` (training data, options, the command, validation
 error per layer) — the model card the README quotes. ``center`` chooses where the
-training crops go (:func:`handsearch.localize.resolve_center`; default ``depth``, as
-every shipped model was trained), and the card records it.
+training crops go (:func:`handsearch.localize.resolve_center`; default ``refined``,
+where inference puts them, so training sees the refiner's residuals), and the card
+records it.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from tqdm import tqdm
 from handsearch.data.frame import Frame
 from handsearch.data.shards import atomic_write_bytes
 from handsearch.data.sources import load_frames, open_source
+from handsearch.localize.blob import NoHandError
 from handsearch.localize.centers import CenterSource, DepthCenters, center_name, resolve_center
 from handsearch.regressors.inputs import CropBatch
 from handsearch.regressors.mdn_training import MDNTrainConfig, crops_and_visibility, train_mdn
@@ -64,6 +66,33 @@ def _chunks(frames: Iterable[Frame]) -> Iterator[tuple[int, list[Frame]]]:
         start += len(chunk)
 
 
+def _centred(
+    frames: Iterable[Frame], centers: CenterSource, source: dict
+) -> Iterator[tuple[list[Frame], np.ndarray]]:
+    """Chunks of frames with their crop centres, leaving out frames with no hand at theirs.
+
+    A training frame whose centre has no hand-sized blob of depth (a background nearer
+    than the hand, say) is left out, as inference skips it; ``source["skipped_frames"]``
+    counts them for the card.
+    """
+    source.setdefault("skipped_frames", 0)
+    for start, chunk in _chunks(frames):
+        try:
+            yield chunk, centers.centers(chunk, range(start, start + len(chunk)))
+            continue
+        except NoHandError:
+            pass  # one frame spoils the chunk: centre its frames one by one below
+        kept, found = [], []
+        for k, frame in enumerate(chunk):
+            try:
+                found.append(centers.centers([frame], [start + k])[0])
+                kept.append(frame)
+            except NoHandError:
+                source["skipped_frames"] += 1
+        if kept:
+            yield kept, np.stack(found)
+
+
 def _is_depth(center: CenterSource) -> bool:
     return type(center) is DepthCenters
 
@@ -73,7 +102,7 @@ def training_data(
 ) -> tuple[CropBatch, dict]:
     """Labelled crops from a data spec (a bare path: shards), or training frames of ``view``.
 
-    ``center`` (None: ``depth``) is where the crops go; see the module docstring.
+    ``center`` (None: ``refined``) is where the crops go; see the module docstring.
     """
     source_centers = _center_source(center, data, view)
     iterator, n, source = _frames(data, frames, view)
@@ -81,8 +110,7 @@ def training_data(
     if _is_depth(source_centers):
         return CropBatch.from_frames(frames_iter), source
     parts = []
-    for start, chunk in _chunks(frames_iter):
-        centers = source_centers.centers(chunk, range(start, start + len(chunk)))
+    for chunk, centers in _centred(frames_iter, source_centers, source):
         parts.append(CropBatch.from_frames(chunk, centers=centers))
     return CropBatch.concat(parts), source
 
@@ -98,8 +126,7 @@ def training_data_with_visibility(
         batch, visible = crops_and_visibility(frames_iter)
         return batch, visible, source
     parts, seen = [], []
-    for start, chunk in _chunks(frames_iter):
-        centers = source_centers.centers(chunk, range(start, start + len(chunk)))
+    for chunk, centers in _centred(frames_iter, source_centers, source):
         batch, visible = crops_and_visibility(chunk, centers=centers)
         parts.append(batch)
         seen.append(visible)
@@ -122,7 +149,7 @@ def run_training(
     """Train regressor ``name`` and write the model, its validation figure and card.
 
     ``regressor_options`` go to the regressor's constructor (``components``, ``loss``);
-    ``center`` is where the training crops go (None: the depth-only estimate).
+    ``center`` is where the training crops go (None: :data:`~handsearch.names.DEFAULT_CENTER`).
     """
     out = Path(out)
     density = name in DENSITY
@@ -132,8 +159,7 @@ def run_training(
         batch, visible, source = training_data_with_visibility(data, frames, quiet, view, center)
     else:
         batch, source = training_data(data, frames, quiet, view, center)
-    if center is not None and center != "depth":
-        source["center"] = center_name(center)  # absent for depth: the cards of before
+    source["center"] = center_name(center)
     rng = np.random.default_rng(seed)
     order = rng.permutation(len(batch))
     n_val = max(1, len(batch) // 10)

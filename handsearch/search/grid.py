@@ -15,6 +15,7 @@ frames); ``fps`` is the grid's throughput over all workers.
 
 from __future__ import annotations
 
+import hashlib
 import io
 import json
 import os
@@ -29,10 +30,14 @@ from typing import Any
 
 import numpy as np
 
+from handsearch.data.builtin import SyntheticSource, source_digest
 from handsearch.data.shards import atomic_write_bytes
 from handsearch.data.sources import load_frames, open_source
 from handsearch.localize.centers import resolve_center
+from handsearch.localize.refiner import DEFAULT_LOCALIZER
 from handsearch.metrics import joint_errors
+from handsearch.names import DEFAULT_CENTER
+from handsearch.regressors.zoo import default_model_path
 from handsearch.safe_load import load_npz
 from handsearch.search.hso import Estimate
 from handsearch.search.run import summarize_run
@@ -116,7 +121,12 @@ def _init_worker(threads: int) -> None:
 
 
 def _estimate_batches(
-    cell: Cell, data: str, count: int, seed: int, starts: Sequence[int], center: str = "depth"
+    cell: Cell,
+    data: str,
+    count: int,
+    seed: int,
+    starts: Sequence[int],
+    center: str = DEFAULT_CENTER,
 ) -> list[tuple[int, np.ndarray, float]]:
     """Poses of the frames of each batch starting at ``starts``: (start, poses, seconds).
 
@@ -141,19 +151,42 @@ def _estimate_batches(
 
 
 # --- cells ------------------------------------------------------------------------------
-def _config(cell: Cell, data: str, frames: int, seed: int, center: str = "depth") -> dict[str, Any]:
+def _config(
+    cell: Cell, data: str, frames: int, seed: int, center: str = DEFAULT_CENTER
+) -> dict[str, Any]:
     """What a cell was run with; a finished cell is reused only for the same configuration.
 
-    ``center`` is recorded only when it is not ``depth``, so that the cells of grids
-    run before centres could be chosen are still reused.
+    Besides the names, the configuration holds digests of what the names stand for —
+    the regressor's model file, the localizer's with a refined centre, a synthetic
+    set's recipe — so a retrained model or a changed generator reruns the cell
+    instead of reusing numbers measured with something else.
     """
     spec = VARIANTS[cell.variant]
     config = {"data": data, "frames": frames, "seed": seed, "regressor": spec.regressor,
               "optimizer": spec.optimizer, "N": cell.chains, "M": cell.samples,
-              "cell": asdict(cell)}  # fmt: skip
-    if center != "depth":
-        config["center"] = center
+              "cell": asdict(cell), "center": center,
+              "inputs": _input_digests(spec.regressor, data, center)}  # fmt: skip
     return config
+
+
+def _file_digest(path: Path) -> str | None:
+    """The first 12 hex digits of a file's SHA-256 (None: no such file)."""
+    return hashlib.sha256(path.read_bytes()).hexdigest()[:12] if path.is_file() else None
+
+
+def _input_digests(regressor: str, data: str, center: str) -> dict[str, str | None]:
+    """Digests of the model files and synthetic recipe a cell's numbers depend on."""
+    digests = {"model": _file_digest(default_model_path(regressor))}
+    if center == "refined":
+        digests["localizer"] = _file_digest(DEFAULT_LOCALIZER)
+    elif center.startswith("refined:"):
+        digests["localizer"] = _file_digest(Path(center.removeprefix("refined:")))
+    elif Path(center).is_file():
+        digests["centers"] = _file_digest(Path(center))
+    source = open_source(data)
+    if isinstance(source, SyntheticSource):
+        digests["data"] = source_digest(source)
+    return digests
 
 
 def load_cell(directory: str | Path, cell: Cell, config: dict[str, Any]) -> GridResult | None:
@@ -220,7 +253,7 @@ def run_cell(
     pool: ProcessPoolExecutor | None = None,
     jobs: int = 1,
     progress: Callable[[int], None] | None = None,
-    center: str = "depth",
+    center: str = DEFAULT_CENTER,
 ) -> GridResult:
     """Run one cell on the first ``count`` frames (split over ``pool``'s workers if given).
 
@@ -265,7 +298,7 @@ def run_grid(
     jobs: int = 1,
     on_cell: Callable[[GridResult, bool], None] | None = None,
     progress: Callable[[Cell], Callable[[int], None] | None] | None = None,
-    center: str | os.PathLike[str] = "depth",
+    center: str | os.PathLike[str] = DEFAULT_CENTER,
 ) -> list[GridResult]:
     """Run (or reuse) every cell; ``on_cell(result, reused)`` after each.
 

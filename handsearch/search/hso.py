@@ -36,7 +36,12 @@ from handsearch.data.frame import Frame
 from handsearch.energy import GoldenEnergy, SilverEnergy
 from handsearch.energy.silver import check_silver_options
 from handsearch.hand.skeleton import LAYERS, NUM_JOINTS
-from handsearch.localize.centers import CenterSource, DepthCenters, resolve_center
+from handsearch.localize.centers import (
+    CenterSource,
+    DepthCenters,
+    resolve_center,
+)
+from handsearch.names import DEFAULT_CENTER
 from handsearch.optimizers import BatchProblem, Optimizer, make, minimize_batch
 from handsearch.regressors.base import Context, Regressor, chained_mean
 from handsearch.regressors.inputs import CropBatch
@@ -84,8 +89,8 @@ class HSO:
     silver temperature; ``bone_samples="proposal"`` starts the search from the
     proposal's samples encoded into that space, ``"prior"`` from the hand-set prior
     N(φ, Σ) around the proposal mean, as the thesis does). ``center`` says where each
-    frame's crop goes (:func:`handsearch.localize.resolve_center`: ``"depth"``, the
-    default the shipped regressors were trained on, ``"refined"``, ``"gt"``, a centre
+    frame's crop goes (:func:`handsearch.localize.resolve_center`: ``"refined"``, the
+    default the shipped regressors were trained on, ``"depth"``, ``"gt"``, a centre
     file, or a :class:`~handsearch.localize.CenterSource`); a centre file needs the
     frames' ``indices`` in the data at :meth:`estimate`. ``silver_options`` are passed
     to each frame's :class:`~handsearch.energy.SilverEnergy` (``behind_cap_mm``,
@@ -105,7 +110,7 @@ class HSO:
         space: str = "joints",
         temperature_mm: float = 10.0,
         bone_samples: str = "proposal",
-        center: str | CenterSource | None = "depth",
+        center: str | CenterSource | None = DEFAULT_CENTER,
         silver_options: dict[str, Any] | None = None,
     ) -> None:
         if chains < 1 or samples < 1:

@@ -18,6 +18,7 @@ from dataclasses import dataclass
 from typing import Any
 
 from handsearch.localize.centers import CenterSource
+from handsearch.names import DEFAULT_CENTER
 from handsearch.regressors.base import Regressor
 from handsearch.regressors.zoo import load_regressor
 from handsearch.search.hso import HSO
@@ -85,7 +86,7 @@ def build(
     options: dict[str, Any] | None = None,
     space: str = "joints",
     model_path: str | None = None,
-    center: str | CenterSource | None = "depth",
+    center: str | CenterSource | None = DEFAULT_CENTER,
     silver_options: dict[str, Any] | None = None,
 ) -> tuple[HSO, Variant]:
     """An HSO pipeline for a named variant, or for any regressor × optimizer pair.

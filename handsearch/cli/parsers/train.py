@@ -59,7 +59,7 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
     train.add_argument("--loss", choices=["soft", "hard"], default="soft",
                        help="hmdn: soft (eqs. 6.10-6.11) or hard (eqs. 6.8-6.9) loss")  # fmt: skip
     add_int(train, "--seed", default=0, low=0, high=MAX_SEED, help="random seed")
-    add_center(train)
+    add_center(train, default=None)  # None: refined for a regressor, refused for rl or localizer
     train.add_argument("--out", required=True, metavar="FILE", help="model file to write")
     train.add_argument("--quiet", action="store_true", help="no progress bars")
     rl = train.add_argument_group("rl (PPO on an environment; needs the rl extra)")
