@@ -138,6 +138,8 @@ FOREST_CASES = {
     "missing array": (lambda a: a.pop("all/roots"), r"lacks array 'all/roots'"),
     "unknown option": (_meta({"colour": "red"}), r"unknown forest-holistic option 'colour'"),
     "option of the wrong type": (_meta({"trees": "3"}), r"option 'trees' is '3'"),
+    "negative augment": (_meta({"augment": -1}), r"augment must be a whole number >= 0"),
+    "fractional augment": (_meta({"augment": 1.5}), r"augment must be a whole number >= 0"),
 }
 
 

@@ -12,7 +12,13 @@ from tqdm import tqdm
 from handsearch.cli.centers import center_source
 from handsearch.cli.checks import data_spec
 from handsearch.cli.common import UsageError, check_out_file
-from handsearch.cli.parsers.train import LOCALIZER_FRAMES, RL_FRAMES, TRAIN_FRAMES
+from handsearch.cli.parsers.train import (
+    FOREST_AUGMENT,
+    FORESTS,
+    LOCALIZER_FRAMES,
+    RL_FRAMES,
+    TRAIN_FRAMES,
+)
 from handsearch.data.sources import load_frames
 from handsearch.localize.training import run_localizer_training
 from handsearch.regressors.train_job import DENSITY, run_training
@@ -61,6 +67,13 @@ def _density_options(args: argparse.Namespace) -> dict:
     return {}
 
 
+def _forest_options(args: argparse.Namespace) -> dict:
+    """Constructor options of the forests from the train flags (none for the others)."""
+    if args.regressor not in FORESTS:
+        return {}
+    return {"augment": FOREST_AUGMENT if args.augment is None else args.augment}
+
+
 def _train_localizer(args: argparse.Namespace) -> int:
     frames = _data_frames(args, LOCALIZER_FRAMES)
     if args.data is None and frames < 10:
@@ -105,6 +118,10 @@ def train_command(args: argparse.Namespace) -> int:
     if named and args.center != "depth":
         raise UsageError(f"handsearch train {args.regressor}: --center has no effect here (it "
                          "chooses the crops a regressor trains on)")  # fmt: skip
+    if args.augment is not None and args.regressor not in FORESTS:
+        raise UsageError(f"handsearch train {args.regressor}: --augment is an option of "
+                         f"{' and '.join(FORESTS)} only (augmented copies of their training "
+                         "crops)")  # fmt: skip
     if args.regressor == "rl":
         return _train_rl(args)
     if args.regressor == "localizer":
@@ -126,7 +143,7 @@ def train_command(args: argparse.Namespace) -> int:
         seed=args.seed,
         command=command,
         quiet=args.quiet,
-        regressor_options=_density_options(args),
+        regressor_options={**_density_options(args), **_forest_options(args)},
         center=center,
     )
     layers = ", ".join(f"{x:.1f}" for x in card["validation_mm_per_layer"])

@@ -8,6 +8,10 @@ every finger is seen upright. Trees are grown by scikit-learn; each leaf keeps t
 training targets that reach it, and the proposal for an input is the empirical
 distribution of the targets in the leaves it reaches (each tree weighted equally).
 
+With ``augment=K`` the forests also train on K warped copies of every training crop
+(:func:`handsearch.regressors.augment.augmented_copies`: the CNNs' rotation, translation
+and scale, image and joints alike), drawn from a generator spawned from the fit's seed.
+
 A forest is stored as plain arrays (node tables, leaf sample lists, targets,
 offsets) and traversed by a Numba kernel that computes only the features on its
 path; nothing is unpickled on load.
@@ -25,6 +29,7 @@ from sklearn.ensemble import RandomForestRegressor
 
 from handsearch.data.shards import atomic_write_bytes
 from handsearch.hand.skeleton import FINGERS, LAYERS, NUM_JOINTS
+from handsearch.regressors.augment import augmented_copies
 from handsearch.regressors.base import Context, Regressor
 from handsearch.regressors.inputs import CropBatch, in_plane_angle, rotation_2d
 from handsearch.regressors.proposals import Empirical, Independent, Proposal
@@ -64,6 +69,26 @@ def depth_features(
     probe1 = refs[:, None, :] + np.einsum("nij,fj->nfi", rots, offsets[:, 0])
     probe2 = refs[:, None, :] + np.einsum("nij,fj->nfi", rots, offsets[:, 1])
     return _pixel_values(images, img_idx, probe1) - _pixel_values(images, img_idx, probe2)
+
+
+#: References whose features :func:`_training_features` computes at once.
+_FEATURE_CHUNK = 4096
+
+
+def _training_features(
+    images: np.ndarray, refs: np.ndarray, rots: np.ndarray, offsets: np.ndarray
+) -> np.ndarray:
+    """:func:`depth_features` of reference ``i`` in ``images[i]``, a chunk of rows at a time.
+
+    The same numbers as one call; the probes' float64 temporaries (about 40 times the
+    features' size) stay bounded however many (augmented) training crops there are.
+    """
+    n = refs.shape[0]
+    out = np.empty((n, offsets.shape[0]), dtype=np.float32)
+    for lo in range(0, n, _FEATURE_CHUNK):
+        hi = min(lo + _FEATURE_CHUNK, n)
+        out[lo:hi] = depth_features(images, np.arange(lo, hi), refs[lo:hi], rots[lo:hi], offsets)
+    return out
 
 
 @numba.njit(cache=True, inline="always")
@@ -392,16 +417,39 @@ class _ForestRegressor(Regressor):
         min_leaf: int = 5,
         features: int = 400,
         bootstrap: bool = True,
+        augment: int = 0,
         seed: int = 0,
     ) -> None:
+        if type(augment) is bool or not isinstance(augment, (int, np.integer)) or augment < 0:
+            raise ValueError(
+                f"forest option augment must be a whole number >= 0 (augmented copies of "
+                f"each training crop), got {augment!r}"
+            )
         self.trees, self.depth, self.min_leaf = trees, depth, min_leaf
         self.features, self.bootstrap, self.seed = features, bootstrap, seed
+        self.augment = int(augment)
         self.forests_: dict[str, Forest] = {}
 
     def get_params(self) -> dict:
         return {"trees": self.trees, "depth": self.depth, "min_leaf": self.min_leaf,
                 "features": self.features, "bootstrap": self.bootstrap,
-                "seed": self.seed}  # fmt: skip
+                "augment": self.augment, "seed": self.seed}  # fmt: skip
+
+    def _training_arrays(
+        self, batch: CropBatch, rng: np.random.Generator
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The images and joints the forests train on: the crops and ``augment`` copies.
+
+        The copies' generator is spawned from ``rng`` (the fit's seed), which leaves
+        ``rng``'s own draws, and so ``augment=0``, exactly as without augmentation.
+        """
+        if batch.joints is None:
+            raise ValueError("fitting needs labelled crops (joints)")
+        if not self.augment:
+            return batch.images, batch.joints
+        child = rng.spawn(1)[0]
+        seed = int(child.integers(2**63))
+        return augmented_copies(batch.images, batch.joints, self.augment, seed)
 
     def _tree_options(self, seed: int) -> dict:
         return {"trees": self.trees, "depth": self.depth, "min_leaf": self.min_leaf,
@@ -437,7 +485,11 @@ class _ForestRegressor(Regressor):
         except (UnicodeDecodeError, json.JSONDecodeError) as exc:
             raise ValueError(f"{path}: corrupt forest metadata ({exc})") from exc
         check_model_header(meta, str(path), FORMAT, VERSION, cls.kind)
-        model = cls(**cls._checked_options(meta.get("options"), str(path)))
+        options = cls._checked_options(meta.get("options"), str(path))
+        try:
+            model = cls(**options)
+        except ValueError as exc:  # an option the constructor refuses (augment < 0)
+            raise ValueError(f"{path}: {exc}") from None
         prefixes = sorted({k.split("/")[0] for k in arrays})
         model.forests_ = {p: Forest.from_arrays(arrays, p, str(path)) for p in prefixes}
         model._validate_loaded(str(path))
@@ -482,14 +534,13 @@ class HolisticForest(_ForestRegressor):
     hierarchical = False
 
     def fit(self, batch: CropBatch, rng: np.random.Generator | int | None = None) -> HolisticForest:
-        if batch.joints is None:
-            raise ValueError("fitting needs labelled crops (joints)")
         rng = np.random.default_rng(self.seed if rng is None else rng)
-        n = len(batch)
+        images, joints = self._training_arrays(batch, rng)
+        n = len(images)
         offsets = _random_offsets(rng, self.features, 0.8)
         refs, rots = np.zeros((n, 2)), np.broadcast_to(np.eye(2), (n, 2, 2))
-        x = depth_features(batch.images, np.arange(n), refs, rots, offsets)
-        y = batch.joints.reshape(n, NUM_JOINTS * 3)
+        x = _training_features(images, refs, rots, offsets)
+        y = joints.reshape(n, NUM_JOINTS * 3)
         self.forests_ = {"all": Forest.fit(x, y, offsets, **self._tree_options(self.seed))}
         return self
 
@@ -539,16 +590,14 @@ class HierForest(_ForestRegressor):
         self._check_targets(where, {k: 3 * len(LAYERS[0]) if k == "palm" else 3 for k in expected})
 
     def fit(self, batch: CropBatch, rng: np.random.Generator | int | None = None) -> HierForest:
-        if batch.joints is None:
-            raise ValueError("fitting needs labelled crops (joints)")
         rng = np.random.default_rng(self.seed if rng is None else rng)
-        n = len(batch)
-        joints = batch.joints.astype(np.float64)
-        idx = np.arange(n)
+        images, joints = self._training_arrays(batch, rng)
+        n = len(images)
+        joints = joints.astype(np.float64)
         forests = {}
         offsets = _random_offsets(rng, self.features, 0.8)
-        x = depth_features(batch.images, idx, np.zeros((n, 2)),
-                           np.broadcast_to(np.eye(2), (n, 2, 2)), offsets)  # fmt: skip
+        x = _training_features(images, np.zeros((n, 2)), np.broadcast_to(np.eye(2), (n, 2, 2)),
+                               offsets)  # fmt: skip
         y = joints[:, list(LAYERS[0])].reshape(n, -1)
         forests["palm"] = Forest.fit(x, y, offsets, **self._tree_options(self.seed))
         theta = in_plane_angle(joints) + rng.normal(0, self.angle_noise, n)
@@ -557,7 +606,7 @@ class HierForest(_ForestRegressor):
             for f, chain in enumerate(FINGERS):
                 parent = joints[:, chain[layer - 1]] + rng.normal(0, self.parent_noise, (n, 3))
                 offsets = _random_offsets(rng, self.features, 0.4)
-                x = depth_features(batch.images, idx, parent[:, :2], rots, offsets)
+                x = _training_features(images, parent[:, :2], rots, offsets)
                 y = self._to_local(joints[:, chain[layer]], parent, rots)
                 seed = self.seed + 10 * layer + f
                 forests[f"L{layer}F{f}"] = Forest.fit(x, y, offsets, **self._tree_options(seed))

@@ -3,9 +3,11 @@
 The model file is written atomically (CNNs after every improvement on the
 validation frames); next to it go ``FILE.val.png`` (validation error per layer per
 epoch) and ``FILE.card.json`` (training data, options, the command, validation
-error per layer) — the model card the README quotes. ``center`` chooses where the
-training crops go (:func:`handsearch.localize.resolve_center`; default ``depth``, as
-every shipped model was trained), and the card records it.
+error per layer) — the model card the README quotes; its options are the training
+run's (CNNs) or the regressor's (forests: with ``augment`` copies, their transform
+ranges too). ``center`` chooses where the training crops go
+(:func:`handsearch.localize.resolve_center`; default ``depth``, as every shipped model
+was trained), and the card records it.
 """
 
 from __future__ import annotations
@@ -24,6 +26,7 @@ from handsearch.data.frame import Frame
 from handsearch.data.shards import atomic_write_bytes
 from handsearch.data.sources import load_frames, open_source
 from handsearch.localize.centers import CenterSource, DepthCenters, center_name, resolve_center
+from handsearch.regressors.augment import ROTATE_DEG, SCALE, TRANSLATE
 from handsearch.regressors.inputs import CropBatch
 from handsearch.regressors.mdn_training import MDNTrainConfig, crops_and_visibility, train_mdn
 from handsearch.regressors.training import TrainConfig, layer_errors_mm, train_cnn
@@ -170,6 +173,8 @@ def run_training(
         model.fit(train, rng)
         model.save(out)
         options = model.get_params()
+        if options.get("augment"):  # a forest's copies: the CNNs' default ranges
+            options.update(rotate_deg=ROTATE_DEG, translate=TRANSLATE, scale=list(SCALE))
         best_epoch = None
     val_mm = layer_errors_mm(model.predict(val), val)
     card = {

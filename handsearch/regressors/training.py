@@ -1,9 +1,10 @@
 """Training of the CNN regressors: augmentation, the loop, early stop, spread estimation.
 
-Augmentation (Chapter 6.6.2): in-plane rotation, translation and scale of the crop,
-applied to the image (nearest-neighbour, so no depth is invented at the silhouette)
-and to the joints alike. HierCNN's finger networks are trained on ground-truth
-parents and θ perturbed by noise, so that they tolerate imperfect earlier layers.
+Augmentation (Chapter 6.6.2, :mod:`handsearch.regressors.augment`): in-plane rotation,
+translation and scale of the crop, applied to the image (nearest-neighbour, so no depth
+is invented at the silhouette) and to the joints alike, every mini-batch anew.
+HierCNN's finger networks are trained on ground-truth parents and θ perturbed by
+noise, so that they tolerate imperfect earlier layers.
 After training, the Gaussian spread of every joint coordinate is the standard
 deviation of the one-step residuals on the held-out frames (earlier layers at the
 ground truth), i.e. the spread of the conditional distribution HSO samples from.
@@ -12,7 +13,6 @@ The epochs, early stop and checkpoints are :func:`handsearch.regressors.fit_loop
 
 from __future__ import annotations
 
-import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,11 +23,12 @@ import torch.nn.functional as F
 
 from handsearch.hand.skeleton import FINGERS, LAYERS, NUM_JOINTS
 from handsearch.metrics import joint_errors
+from handsearch.regressors.augment import ROTATE_DEG, SCALE, TRANSLATE, augment
 from handsearch.regressors.base import Context
 from handsearch.regressors.cnn import HierCNN, HolisticCNN
 from handsearch.regressors.fit_loop import TrainLog, fit_epochs
 from handsearch.regressors.inputs import CropBatch, in_plane_angle, rotation_2d
-from handsearch.regressors.transforms import rotation, to_patch
+from handsearch.regressors.transforms import to_patch
 
 __all__ = ["TrainConfig", "TrainLog", "layer_errors_mm", "train_cnn"]
 
@@ -41,9 +42,9 @@ class TrainConfig:
     lr: float = 1e-3
     val_fraction: float = 0.1
     patience: int = 5
-    rotate_deg: float = 30.0
-    translate: float = 0.08
-    scale: tuple[float, float] = (0.9, 1.1)
+    rotate_deg: float = ROTATE_DEG
+    translate: float = TRANSLATE
+    scale: tuple[float, float] = SCALE
     parent_noise: float = 0.03
     angle_noise: float = 0.1
 
@@ -64,19 +65,9 @@ def layer_errors_mm(pred: np.ndarray, batch: CropBatch) -> np.ndarray:
 
 def _augment(images: torch.Tensor, joints: torch.Tensor, cfg: TrainConfig,
              gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
-    n = images.shape[0]
-    angle = (torch.rand(n, generator=gen) * 2 - 1) * math.radians(cfg.rotate_deg)
-    lo, hi = cfg.scale
-    scale = lo + torch.rand(n, generator=gen) * (hi - lo)
-    shift = (torch.rand(n, 2, generator=gen) * 2 - 1) * cfg.translate
-    rot = rotation(angle)  # x' = s R x + t
-    inv = rot.transpose(1, 2) / scale[:, None, None]
-    affine = torch.cat([inv, -(inv @ shift[:, :, None])], dim=2)
-    grid = F.affine_grid(affine, images.shape, align_corners=False)
-    warped = F.grid_sample(images - 1, grid, mode="nearest", padding_mode="zeros",
-                           align_corners=False) + 1  # fmt: skip
-    uv = scale[:, None, None] * torch.einsum("nij,nkj->nki", rot, joints[..., :2]) + shift[:, None]
-    return warped, torch.cat([uv, joints[..., 2:]], dim=-1)
+    """A mini-batch warped by :func:`handsearch.regressors.augment.augment`, ``cfg``'s ranges."""
+    return augment(images, joints, gen, rotate_deg=cfg.rotate_deg, translate=cfg.translate,
+                   scale=cfg.scale)  # fmt: skip
 
 
 def _finger_loss(net, x, joints, cfg: TrainConfig, gen: torch.Generator) -> torch.Tensor:

@@ -7,7 +7,16 @@ import argparse
 from handsearch.cli.common import MAX_SEED, add_center, add_int
 from handsearch.names import REGRESSOR_NAMES, RL_ENVS
 
-__all__ = ["LOCALIZER_FRAMES", "MAX_TRAIN_FRAMES", "RL_FRAMES", "TRAIN_FRAMES", "add_parsers"]
+__all__ = [
+    "FORESTS",
+    "FOREST_AUGMENT",
+    "LOCALIZER_FRAMES",
+    "MAX_AUGMENT",
+    "MAX_TRAIN_FRAMES",
+    "RL_FRAMES",
+    "TRAIN_FRAMES",
+    "add_parsers",
+]
 
 #: Frames a regressor trains on without --frames (synthetic: generated; --data: all, up to).
 TRAIN_FRAMES = 10_000
@@ -17,6 +26,11 @@ RL_FRAMES = 200
 LOCALIZER_FRAMES = 8000
 #: Training frames at most: their 64×64 float32 crops stay in memory (about 3.3 GB).
 MAX_TRAIN_FRAMES = 200_000
+#: The regressors that take --augment, and its default for them (augmented copies per crop).
+FORESTS = ("forest", "forest-holistic")
+FOREST_AUGMENT = 1
+#: --augment at most: every copy is another set of crops in memory.
+MAX_AUGMENT = 10
 
 
 def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter]) -> None:
@@ -58,6 +72,11 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
             help="mdn, hmdn: C, Gaussians of the occluded mixture")  # fmt: skip
     train.add_argument("--loss", choices=["soft", "hard"], default="soft",
                        help="hmdn: soft (eqs. 6.10-6.11) or hard (eqs. 6.8-6.9) loss")  # fmt: skip
+    add_int(train, "--augment", default=None, low=0, high=MAX_AUGMENT, metavar="K",
+            help=f"forest, forest-holistic: K augmented copies of every training crop added "
+                 f"to the originals (the CNNs' in-plane rotation ±30°, translation ±0.08, "
+                 f"scale 0.9-1.1, image and joints alike); 0 = none; default "
+                 f"{FOREST_AUGMENT}")  # fmt: skip
     add_int(train, "--seed", default=0, low=0, high=MAX_SEED, help="random seed")
     add_center(train)
     train.add_argument("--out", required=True, metavar="FILE", help="model file to write")

@@ -1,0 +1,91 @@
+"""Image augmentation of training crops (Chapter 6.6.2), shared by the CNNs and the forests.
+
+One random similarity per crop — an in-plane rotation about the crop centre, a scale
+and a translation, ``x' = s R x + t`` in normalised crop uv — applied to the image
+(nearest-neighbour, so no depth is invented at the silhouette; what comes in from
+outside the crop is background, 1) and to the joints' u, v alike; depth is left as
+it is. The CNNs warp every mini-batch (:mod:`handsearch.regressors.training`); the
+forests add warped copies of their training crops (:func:`augmented_copies`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import torch
+import torch.nn.functional as F
+
+from handsearch._resources import check_fits
+from handsearch.regressors.transforms import rotation
+
+__all__ = ["ROTATE_DEG", "SCALE", "TRANSLATE", "augment", "augmented_copies"]
+
+#: Default ranges: rotation ±30°, translation ±0.08 of the half-crop, scale 0.9-1.1.
+ROTATE_DEG = 30.0
+TRANSLATE = 0.08
+SCALE = (0.9, 1.1)
+
+#: Crops warped per call by :func:`augmented_copies` (bounds the sampling grid's memory).
+_CHUNK = 1024
+
+
+def augment(
+    images: torch.Tensor,
+    joints: torch.Tensor,
+    gen: torch.Generator,
+    *,
+    rotate_deg: float = ROTATE_DEG,
+    translate: float = TRANSLATE,
+    scale: tuple[float, float] = SCALE,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Warp crops ``(n, 1, S, S)`` and their joints ``(n, J, 3)`` by one random similarity each.
+
+    Draws the angles, then the scales, then the shifts from ``gen`` (uniform in
+    ±``rotate_deg``, ``scale``, ±``translate``).
+    """
+    n = images.shape[0]
+    angle = (torch.rand(n, generator=gen) * 2 - 1) * math.radians(rotate_deg)
+    lo, hi = scale
+    factor = lo + torch.rand(n, generator=gen) * (hi - lo)
+    shift = (torch.rand(n, 2, generator=gen) * 2 - 1) * translate
+    rot = rotation(angle)  # x' = s R x + t
+    inv = rot.transpose(1, 2) / factor[:, None, None]
+    affine = torch.cat([inv, -(inv @ shift[:, :, None])], dim=2)
+    grid = F.affine_grid(affine, images.shape, align_corners=False)
+    warped = F.grid_sample(images - 1, grid, mode="nearest", padding_mode="zeros",
+                           align_corners=False) + 1  # fmt: skip
+    uv = factor[:, None, None] * torch.einsum("nij,nkj->nki", rot, joints[..., :2])
+    return warped, torch.cat([uv + shift[:, None], joints[..., 2:]], dim=-1)
+
+
+def augmented_copies(
+    images: np.ndarray, joints: np.ndarray, copies: int, seed: int
+) -> tuple[np.ndarray, np.ndarray]:
+    """The crops ``(n, S, S)`` and joints ``(n, J, 3)`` followed by ``copies`` warped copies.
+
+    Returns ``((copies + 1) n, S, S)`` float32 images and their joints: the originals
+    first, then copy 1 of every crop, copy 2, ... Each copy is drawn by :func:`augment`
+    with the default ranges from one generator seeded with ``seed``, so the result is
+    deterministic. The output is allocated once (after a memory check naming
+    ``augment``) and filled ``_CHUNK`` crops at a time, so the warp's temporaries stay
+    small whatever the number of crops.
+    """
+    if copies == 0:
+        return images, joints
+    n = images.shape[0]
+    total = (copies + 1) * n
+    check_fits("augment", copies, total * (images[0].nbytes + joints[0].nbytes))
+    out_images = np.empty((total, *images.shape[1:]), dtype=np.float32)
+    out_joints = np.empty((total, *joints.shape[1:]), dtype=np.float32)
+    out_images[:n], out_joints[:n] = images, joints
+    gen = torch.Generator().manual_seed(seed)
+    for copy in range(1, copies + 1):
+        for lo in range(0, n, _CHUNK):
+            hi = min(lo + _CHUNK, n)
+            x = torch.from_numpy(np.ascontiguousarray(images[lo:hi], dtype=np.float32))
+            y = torch.from_numpy(np.ascontiguousarray(joints[lo:hi], dtype=np.float32))
+            warped, moved = augment(x[:, None], y, gen)
+            out_images[copy * n + lo : copy * n + hi] = warped[:, 0].numpy()
+            out_joints[copy * n + lo : copy * n + hi] = moved.numpy()
+    return out_images, out_joints
