@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 TORCH   := torch==2.13.0
 
-.PHONY: run test bench lint setup clean
+.PHONY: run test bench robustness lint setup clean
 
 setup: $(STAMP)
 
@@ -30,6 +30,10 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_pipeline.py --json
 	$(BIN)/python benchmarks/bench_envs.py --json
 	$(BIN)/python benchmarks/bench_localizer.py --json
+
+# not part of bench: about 10 minutes on 2 cores (16 sets of 100 frames, 3 variants)
+robustness: $(STAMP)
+	$(BIN)/python benchmarks/eval_robustness.py --out runs/robustness
 
 lint: $(STAMP)
 	$(BIN)/ruff check .
