@@ -69,7 +69,7 @@ from handsearch.data.shards import atomic_write_bytes
 from handsearch.data.synthetic import SyntheticConfig, generate_frames, synthesis_recipe
 from handsearch.hand.shape import ShapeModel
 from handsearch.localize.centers import CENTER_CHOICES
-from handsearch.names import SENSOR_PRESETS
+from handsearch.names import DEFAULT_CENTER, SENSOR_PRESETS
 from handsearch.report.canvas import new_figure
 from handsearch.report.frames import save_figure
 from handsearch.report.styles import bar_style
@@ -223,7 +223,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     parser.add_argument(
         "--center",
         choices=CENTER_CHOICES,
-        default="depth",
+        default=DEFAULT_CENTER,
         help="hand centre of each crop, as handsearch run --center",
     )
     parser.add_argument("--out", default="runs/robustness", help="output directory")
@@ -254,7 +254,7 @@ def evaluate(
     *,
     seed: int = TEST_SEED,
     search_seed: int = 0,
-    center: str = "depth",
+    center: str = DEFAULT_CENTER,
     progress: bool = True,
 ) -> dict[str, Any]:
     """Run every level of ``factors`` with every variant; the report as a JSON-ready dict.
