@@ -198,3 +198,40 @@ def test_hand_check_passes_every_hand_and_refuses_empty_space(arm_frames):
     wall = np.full_like(frame.depth, 400.0)  # a flat surface facing the camera
     with pytest.raises(NoHandError, match=r"fills 100% of the 250 mm crop .*not a hand"):
         check_hand_near(wall, frame.camera, frame.camera.uvd_to_xyz([160, 120, 400]), "frame 4")
+
+
+def test_a_hand_before_a_surface_is_no_wall_and_a_tilted_wall_is_one(arm_frames):
+    frame = arm_frames[0]
+    ref = reference_point(frame.joints)
+    v, u = np.mgrid[: frame.depth.shape[0], : frame.depth.shape[1]]
+    # a body or table 60 mm behind the hand, filling the whole image behind it
+    behind = np.where(frame.depth > 0, frame.depth, ref[2] + 60.0).astype(frame.depth.dtype)
+    assert has_hand_near(behind, frame.camera, ref)
+    # a wall tilted by 0.5 mm of depth per pixel: flat, and refused
+    tilted = (ref[2] + 0.5 * (u - frame.camera.cx)).astype(np.float32)
+    at = frame.camera.uvd_to_xyz([frame.camera.cx, frame.camera.cy, ref[2]])
+    with pytest.raises(NoHandError, match="a wall or surface, not a hand"):
+        check_hand_near(tilted, frame.camera, at, "frame 1")
+    # a hand and forearm pressed into the crop (fills it, but is no plane) passes
+    bumpy = (ref[2] + 40.0 * np.sin(u / 6.0) * np.cos(v / 5.0)).astype(np.float32)
+    assert has_hand_near(bumpy, frame.camera, at)
+
+
+class _AstrayRefiner:
+    """A stand-in refiner that always moves the centre 400 mm away from the camera."""
+
+    iterations = 1
+
+    def refine(self, frames, start=None):
+        return np.asarray(start, dtype=np.float64) + [0.0, 0.0, 400.0]
+
+
+def test_a_refined_centre_without_a_hand_keeps_the_depth_start(arm_frames):
+    centers = RefinedCenters()
+    centers.refiner = _AstrayRefiner()
+    start = DepthCenters().centers(arm_frames[:3], None)
+    np.testing.assert_array_equal(centers.centers(arm_frames[:3], None), start)
+    assert centers.fallbacks == 3
+    empty = Frame(np.zeros_like(arm_frames[0].depth), arm_frames[0].camera)
+    with pytest.raises(NoHandError, match="frame 7"):
+        centers.centers([arm_frames[0], empty], [6, 7])

@@ -16,12 +16,14 @@ from handsearch.localize import (
     DEFAULT_LOCALIZER,
     CenterFileError,
     DepthCenters,
+    NoHandError,
     RefinedCenters,
     TruthCenters,
     reference_point,
     write_center_file,
 )
 from handsearch.regressors import CropBatch, HierForest
+from handsearch.regressors.train_job import training_data
 from handsearch.regressors.zoo import default_model_path
 from handsearch.search import HSO
 from handsearch.search.grid import Cell, _config, run_grid
@@ -199,3 +201,26 @@ def test_environments_refuse_a_bad_center_by_name(arm_data, center, error, match
         center = center.format(short=arm_data / "short.txt")
     with pytest.raises(error, match=match):
         HierarchicalPoseEnv(data=str(arm_data / "data"), center=center)
+
+
+class _NoHandAt:
+    """Truth centres, except that frame ``bad`` of the data has no hand at its centre."""
+
+    name = "no-hand-at"
+
+    def __init__(self, bad: int) -> None:
+        self.bad = bad
+
+    def centers(self, frames, indices):
+        if self.bad in list(indices):
+            raise NoHandError(f"frame {self.bad}: no hand")
+        return TruthCenters().centers(frames, indices)
+
+
+def test_training_leaves_out_frames_with_no_hand_at_their_centre_and_counts_them(arm_data):
+    data = str(arm_data / "data")
+    whole, source = training_data(data, 0, quiet=True, center=TruthCenters())
+    assert len(whole) == 6 and source["skipped_frames"] == 0
+    batch, source = training_data(data, 0, quiet=True, center=_NoHandAt(2))
+    assert len(batch) == 5 and source["skipped_frames"] == 1
+    np.testing.assert_array_equal(batch.images, whole.subset([0, 1, 3, 4, 5]).images)
