@@ -103,17 +103,19 @@ def run_command(args: argparse.Namespace) -> int:
     _search_memory("run", min(args.batch, most), chains, 0 if deterministic else args.M, most)
     silver_options = {"occlusion": args.silver_occlusion,
                       "behind_cap_mm": args.silver_behind_cap}  # fmt: skip
+    golden_options = {"arm": args.golden_arm}
     if args.variant:
         pipeline, variant = build(args.variant, chains=args.N, samples=args.M,
                                   silver=not args.no_silver, options=options,
                                   model_path=args.model, center=center,
-                                  silver_options=silver_options)  # fmt: skip
+                                  silver_options=silver_options,
+                                  golden_options=golden_options)  # fmt: skip
     else:
         pipeline, variant = build(
             regressor=args.regressor or "cnn", optimizer=optimizer,
             chains=args.N, samples=args.M, silver=not args.no_silver, options=options,
             space=args.space, model_path=args.model, center=center,
-            silver_options=silver_options,
+            silver_options=silver_options, golden_options=golden_options,
         )  # fmt: skip
     out = check_out_dir("run", args.out, earlier=RUN_FILES, force=args.force)
     frames = load_frames(args.data, args.frames, default=RUN_FRAMES)
@@ -136,7 +138,8 @@ def run_command(args: argparse.Namespace) -> int:
               "optimizer": variant.optimizer,
               "N": pipeline.chains, "M": pipeline.samples, "silver": pipeline.silver,
               "space": pipeline.space, "options": options, "seed": args.seed,
-              "center": args.center, "silver_options": silver_options}  # fmt: skip
+              "center": args.center, "silver_options": silver_options,
+              "golden_options": golden_options}  # fmt: skip
     metrics = summarize_run(frames, result.estimates, result.seconds, variant, config,
                             fps=result.fps, warmup_s=result.first_batch_seconds)  # fmt: skip
     write_outputs(out, metrics, frames, result.estimates, spec.kind)

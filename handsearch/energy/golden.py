@@ -31,7 +31,7 @@ from handsearch.render.rasterize import (
     zbuffer_spheres,
 )
 
-__all__ = ["GoldenEnergy"]
+__all__ = ["ARM_MODES", "GoldenEnergy"]
 
 _HOLE = -1.0  # observed value of a pixel that is not compared
 
@@ -90,13 +90,105 @@ def _golden_kernel(joints, idx, wts, radii, labels, a, b, fx, fy, cx, cy, observ
             out[p] = total / (height * width)
 
 
+@numba.njit(cache=True)
+def _arm_line(jp, offset, fx, fy, cx, cy):
+    """The image line beyond which a hypothesis' forearm lies: a point and a direction.
+
+    The point is the wrist moved ``offset`` mm away from the fingers, the direction the
+    projected wrist-to-MCP-centroid axis; a pixel ``x`` is on the arm's side when
+    ``(x - point) . direction < 0``.
+    """
+    mx, my, mz = 0.0, 0.0, 0.0
+    for j in range(1, 6):
+        mx += jp[j, 0] / 5.0
+        my += jp[j, 1] / 5.0
+        mz += jp[j, 2] / 5.0
+    ax, ay, az = mx - jp[0, 0], my - jp[0, 1], mz - jp[0, 2]
+    norm = max(np.sqrt(ax * ax + ay * ay + az * az), 1e-9)
+    px = jp[0, 0] - offset * ax / norm
+    py = jp[0, 1] - offset * ay / norm
+    pz = max(jp[0, 2] - offset * az / norm, 1e-6)
+    qu, qv = fx * px / pz + cx, fy * py / pz + cy
+    wz, mz = max(jp[0, 2], 1e-6), max(mz, 1e-6)
+    du = fx * mx / mz - fx * jp[0, 0] / wz
+    dv = fy * my / mz - fy * jp[0, 1] / wz
+    return qu, qv, du, dv
+
+
+@numba.njit(parallel=True, cache=True, fastmath=False)
+def _golden_arm_kernel(joints, idx, wts, radii, labels, a, b, fx, fy, cx, cy, observed, ou, ov,
+                       tau, offset, cbuf, zbuf, boxes, out):  # fmt: skip
+    """:func:`_golden_kernel` where observed depth on the arm's side of the wrist line
+    costs nothing unless the hypothesis renders there (``arm="ignore"``).
+
+    ``ou``, ``ov`` are the observed hand pixels: each hypothesis' base cost is ``tau``
+    per such pixel on the fingers' side of its own wrist line.
+    """
+    n_hyp = joints.shape[0]
+    height, width = observed.shape
+    n_workers = zbuf.shape[0]
+    n_sph = idx.shape[0]
+    inf = np.inf
+    for w in numba.prange(n_workers):
+        start = (n_hyp * w) // n_workers
+        stop = (n_hyp * (w + 1)) // n_workers
+        zb = zbuf[w]
+        box = boxes[w]
+        c = cbuf[w]
+        for p in range(start, stop):
+            jp = joints[p]
+            qu, qv, du, dv = _arm_line(jp, offset, fx, fy, cx, cy)
+            total = 0.0
+            for k in range(ou.shape[0]):
+                if (ou[k] - qu) * du + (ov[k] - qv) * dv >= 0.0:
+                    total += tau
+            for s in range(n_sph):
+                for k in range(3):
+                    c[s, k] = (wts[s, 0] * jp[idx[s, 0], k] + wts[s, 1] * jp[idx[s, 1], k]
+                               + wts[s, 2] * jp[idx[s, 2], k])  # fmt: skip
+            sphere_boxes(c, radii, fx, fy, cx, cy, width, height, box)
+            u_lo, u_hi, v_lo, v_hi = width, -1, height, -1
+            for s in range(n_sph):
+                if box[s, 0] <= box[s, 1] and box[s, 2] <= box[s, 3]:
+                    u_lo = min(u_lo, int(box[s, 0]))
+                    u_hi = max(u_hi, int(box[s, 1]))
+                    v_lo = min(v_lo, int(box[s, 2]))
+                    v_hi = max(v_hi, int(box[s, 3]))
+            if u_lo <= u_hi:
+                for v in range(v_lo, v_hi + 1):
+                    for u in range(u_lo, u_hi + 1):
+                        zb[v, u] = inf
+                zbuffer_spheres(c, radii, labels, a, b, box, zb, None)
+                for v in range(v_lo, v_hi + 1):
+                    for u in range(u_lo, u_hi + 1):
+                        r = zb[v, u]
+                        if r != inf:
+                            o = observed[v, u]
+                            if o > 0.0:
+                                total += min(abs(r - o), tau)
+                                if (u - qu) * du + (v - qv) * dv >= 0.0:
+                                    total -= tau
+                            elif o == 0.0:
+                                total += tau
+            out[p] = total / (height * width)
+
+
+#: How the golden energy treats observed depth beyond the hypothesis' wrist (``arm=``).
+ARM_MODES = ("count", "ignore")
+
+
 class GoldenEnergy:
     """Golden energy of full poses against one frame: ``energy(poses (P, 21, 3)) -> (P,)``.
 
     ``space`` is ``"crop"`` (default: render directly in the 64×64 cube crop) or
     ``"sensor"`` (the full image, slower); ``shape`` is the hand shape of the sphere
     model (the default hand unless given); ``tau_mm`` the truncation and the cost of
-    a silhouette mismatch.
+    a silhouette mismatch. ``arm="ignore"`` drops the cost of observed depth that the
+    hypothesis does not explain on the arm's side of its wrist (beyond a line through
+    the wrist, ``arm_offset_mm`` towards the elbow, across the wrist-to-MCP axis): the
+    sphere model has no forearm, and with ``"count"`` (the thesis' energy, the
+    default) every hypothesis pays for the forearm alike, except those that stretch
+    a finger over it.
     """
 
     def __init__(
@@ -108,9 +200,16 @@ class GoldenEnergy:
         shape: HandShape | None = None,
         tau_mm: float = 50.0,
         forearm: bool = False,
+        arm: str = "count",
+        arm_offset_mm: float = 15.0,
     ) -> None:
         if not (np.isfinite(tau_mm) and tau_mm > 0):
             raise ValueError(f"tau_mm must be positive, got {tau_mm}")
+        if arm not in ARM_MODES:
+            raise ValueError(f"unknown golden arm mode {arm!r}; known: {', '.join(ARM_MODES)}")
+        if not (isinstance(arm_offset_mm, (int, float)) and 0 <= arm_offset_mm <= 100):
+            raise ValueError(f"arm_offset_mm must be in [0, 100] mm, got {arm_offset_mm!r}")
+        self.arm, self.arm_offset_mm = arm, float(arm_offset_mm)
         self.observation = Observation.from_frame(frame, space=space, crop=crop)
         self.shape = shape or HandShape.default()
         self.tau_mm = float(tau_mm)
@@ -119,6 +218,9 @@ class GoldenEnergy:
         observed = np.where(obs.holes, _HOLE, obs.depth).astype(np.float64)
         self._observed = kernel_array(observed, np.float64)
         self._base = self.tau_mm * float(np.count_nonzero(observed > 0))
+        ov, ou = np.nonzero(observed > 0)
+        self._obs_u = kernel_array(ou.astype(np.float64), np.float64)
+        self._obs_v = kernel_array(ov.astype(np.float64), np.float64)
         self._rays = pixel_rays(obs.camera)
         self._layout = sparse_layout(forearm=forearm)
         _, radius_weights, labels = sphere_layout(forearm=forearm)
@@ -154,11 +256,30 @@ class GoldenEnergy:
         cbuf = np.empty((workers, idx.shape[0], 3), dtype=np.float64)
         zbuf = np.empty((workers, h, w), dtype=np.float64)
         boxes = np.empty((workers, idx.shape[0], 4), dtype=np.float64)
+        if self.arm == "ignore":
+            _golden_arm_kernel(
+                poses, idx, wts, self._radii, self._labels, *self._rays, cam.fx, cam.fy, cam.cx,
+                cam.cy, self._observed, self._obs_u, self._obs_v, self.tau_mm, self.arm_offset_mm,
+                cbuf, zbuf, boxes, out,
+            )  # fmt: skip
+            return out
         _golden_kernel(
             poses, idx, wts, self._radii, self._labels, *self._rays, cam.fx, cam.fy, cam.cx, cam.cy,
             self._observed, self._base, self.tau_mm, cbuf, zbuf, boxes, out,
         )  # fmt: skip
         return out
+
+    def finger_side(self, poses: np.ndarray) -> np.ndarray:
+        """Masks ``(P, H, W)``: the pixels on the fingers' side of each pose's wrist line."""
+        poses = self._poses(poses)
+        cam = self.observation.camera
+        h, w = self._observed.shape
+        v, u = np.mgrid[:h, :w].astype(np.float64)
+        masks = np.empty((poses.shape[0], h, w), dtype=bool)
+        for p, pose in enumerate(poses):
+            qu, qv, du, dv = _arm_line(pose, self.arm_offset_mm, cam.fx, cam.fy, cam.cx, cam.cy)
+            masks[p] = (u - qu) * du + (v - qv) * dv >= 0.0
+        return masks
 
     def reference(self, poses: np.ndarray, *, method: str = "reference") -> np.ndarray:
         """The same energy from rendered images (unfused; for tests and benchmarks)."""
@@ -172,4 +293,6 @@ class GoldenEnergy:
         cost = np.where(hand_r & hand_o, np.minimum(np.abs(rendered - obs), self.tau_mm), 0.0)
         cost = np.where(hand_r ^ hand_o, self.tau_mm, cost)
         cost = np.where(obs == _HOLE, 0.0, cost)
+        if self.arm == "ignore":  # unexplained depth beyond the wrist line costs nothing
+            cost = np.where(hand_o & ~hand_r & ~self.finger_side(poses), 0.0, cost)
         return cost.mean(axis=(1, 2))

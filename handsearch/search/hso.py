@@ -34,6 +34,7 @@ import numpy as np
 
 from handsearch.data.frame import Frame
 from handsearch.energy import GoldenEnergy, SilverEnergy
+from handsearch.energy.golden import ARM_MODES
 from handsearch.energy.silver import check_silver_options
 from handsearch.hand.skeleton import LAYERS, NUM_JOINTS
 from handsearch.localize.centers import (
@@ -79,6 +80,22 @@ def _contexts(batch: CropBatch, fixed: np.ndarray, layer: int) -> list[dict[str,
             for b in range(fixed.shape[0]) for c in range(fixed.shape[1])]  # fmt: skip
 
 
+GOLDEN_OPTIONS = ("arm", "arm_offset_mm", "tau_mm")
+
+
+def _golden_options(options: dict[str, Any] | None) -> dict[str, Any]:
+    """Golden-energy options, checked now (unknown keys, bad values) rather than mid-run."""
+    options = dict(options or {})
+    unknown = sorted(set(options) - set(GOLDEN_OPTIONS))
+    if unknown:
+        raise ValueError(f"unknown golden option(s) {', '.join(unknown)}; known: "
+                         f"{', '.join(GOLDEN_OPTIONS)}")  # fmt: skip
+    arm = options.get("arm", "count")
+    if arm not in ARM_MODES:
+        raise ValueError(f"unknown golden arm mode {arm!r}; known: {', '.join(ARM_MODES)}")
+    return options
+
+
 class HSO:
     """The HSO pipeline around a regressor and an optimizer.
 
@@ -94,7 +111,8 @@ class HSO:
     file, or a :class:`~handsearch.localize.CenterSource`); a centre file needs the
     frames' ``indices`` in the data at :meth:`estimate`. ``silver_options`` are passed
     to each frame's :class:`~handsearch.energy.SilverEnergy` (``behind_cap_mm``,
-    ``occlusion``; unknown keys are refused here).
+    ``occlusion``; unknown keys are refused here), ``golden_options`` to its
+    :class:`~handsearch.energy.GoldenEnergy` (``arm``, ``arm_offset_mm``, ``tau_mm``).
     """
 
     def __init__(
@@ -112,6 +130,7 @@ class HSO:
         bone_samples: str = "proposal",
         center: str | CenterSource | None = DEFAULT_CENTER,
         silver_options: dict[str, Any] | None = None,
+        golden_options: dict[str, Any] | None = None,
     ) -> None:
         if chains < 1 or samples < 1:
             raise ValueError(f"chains and samples must be >= 1, got N={chains}, M={samples}")
@@ -132,6 +151,7 @@ class HSO:
         self.bone_samples = bone_samples
         self.center = resolve_center(center)
         self.silver_options = check_silver_options(silver_options)
+        self.golden_options = _golden_options(golden_options)
         self.draw = self._samples_to_draw()
 
     def estimate(
@@ -196,7 +216,8 @@ class HSO:
             if chains == 1:
                 golden = np.full(1, np.nan)
             else:
-                golden = GoldenEnergy(frame, space=self.energy_space, crop=batch.crops[b])(poses[b])
+                golden = GoldenEnergy(frame, space=self.energy_space, crop=batch.crops[b],
+                                      **self.golden_options)(poses[b])  # fmt: skip
             best = int(np.nanargmin(golden)) if chains > 1 else 0
             results.append(Estimate(poses[b, best], poses[b], best_silver[b], golden, best))
         times["golden"] += time.perf_counter() - t0

@@ -88,6 +88,7 @@ def build(
     model_path: str | None = None,
     center: str | CenterSource | None = DEFAULT_CENTER,
     silver_options: dict[str, Any] | None = None,
+    golden_options: dict[str, Any] | None = None,
 ) -> tuple[HSO, Variant]:
     """An HSO pipeline for a named variant, or for any regressor × optimizer pair.
 
@@ -96,7 +97,7 @@ def build(
     deterministic regressor) and searches in ``space`` (``joints`` or ``bones``).
     ``model_path`` loads the regressor from that file instead of the shipped model;
     ``center`` is where the crops go (:func:`handsearch.localize.resolve_center`);
-    ``silver_options`` go to the silver energy (:class:`HSO`).
+    ``silver_options`` and ``golden_options`` go to the energies (:class:`HSO`).
     """
     if variant is not None:
         if regressor is not None or optimizer is not None:
@@ -116,5 +117,6 @@ def build(
         model = load_regressor(spec.regressor, model_path)
     pipeline = HSO(model, spec.optimizer, chains=spec.chains or chains, samples=samples,
                    silver=silver, optimizer_options=options, space=spec.space,
-                   center=center, silver_options=silver_options)  # fmt: skip
+                   center=center, silver_options=silver_options,
+                   golden_options=golden_options)  # fmt: skip
     return pipeline, spec

@@ -15,6 +15,8 @@ RUN_FRAMES = 100
 MAX_CHAINS = MAX_SAMPLES = 1_000_000
 #: --silver-occlusion's choices (energy.silver.OCCLUSION_MODES, kept light to import).
 SILVER_OCCLUSION = ("cap", "aware")
+#: --golden-arm's choices (energy.golden.ARM_MODES, kept light to import).
+GOLDEN_ARM = ("count", "ignore")
 #: Frames per pipeline call at most.
 MAX_BATCH = 1024
 
@@ -116,6 +118,12 @@ def _add_run(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter]
     run.add_argument("--silver-behind-cap", type=_cap_mm, default=40.0, metavar="MM",
                      help="most mm the silver depth term charges a joint behind the "
                           "observed surface")  # fmt: skip
+    run.add_argument(
+        "--golden-arm", choices=list(GOLDEN_ARM), default="count",
+        help="golden energy and the forearm: count (the default, the thesis' energy) charges "
+             "observed depth the hand does not explain everywhere; ignore does not charge it "
+             "beyond the hypothesis' wrist, on the forearm's side",
+    )  # fmt: skip
     add_int(run, "--batch", default=4, high=MAX_BATCH, help="frames per pipeline call")
     add_int(run, "--seed", default=0, low=0, high=MAX_SEED, help="random seed")
     run.add_argument("--out", default="runs/run", metavar="DIR", help="output directory")
