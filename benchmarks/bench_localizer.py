@@ -1,10 +1,11 @@
 """Hand localisation on held-out frames with a forearm: centre error and speed, depth vs refined.
 
-For each view (third-person, egocentric), ``--frames`` frames of the synthetic test seed
-(7) with a forearm (``SyntheticConfig(view=..., forearm=True)``; the refiner trains on
-seed 1): the distance of each centre from the hand's reference point (centroid of the
-wrist and the MCPs), median and p90, for the depth-only estimate and the shipped
-refiner; and the time per frame of each, best of ``--repeat`` runs, in batches of
+For each view (third-person, egocentric), the first ``--frames`` frames of the built-in
+test set ``synthetic:VIEW:test`` (seed 7, the realistic recipe: forearm, hand shape,
+sensor presets, background; the refiner trains on seed 1): the distance of each
+centre from the hand's reference point (centroid of the wrist and the MCPs), median
+and p90, for the depth-only estimate and the shipped refiner; and the time per frame
+of each, best of ``--repeat`` runs, in batches of
 ``--batch`` frames (the pipeline's batch, 4 by default) and of all frames at once. The
 refiner's time is its whole iterated refinement from a given depth start
 (``refine_ms``), and with the depth estimate included (``total_ms``); ratios are
@@ -23,7 +24,7 @@ import numpy as np
 import torch
 
 from handsearch.camera import estimate_hand_center
-from handsearch.data.synthetic import SyntheticConfig, generate_frames
+from handsearch.data.sources import load_frames
 from handsearch.localize import load_localizer, reference_point
 
 
@@ -55,10 +56,10 @@ def main() -> None:
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     refiner = load_localizer(args.model)
-    result: dict = {"frames": args.frames, "seed": 7, "forearm": True,
+    result: dict = {"frames": args.frames, "data": "synthetic:VIEW:test",
                     "torch_threads": args.threads, "iterations": refiner.iterations}  # fmt: skip
     for view in ("third", "ego"):
-        frames = list(generate_frames(args.frames, SyntheticConfig(view=view, forearm=True), 7))
+        frames = list(load_frames(f"synthetic:{view}:test", args.frames))
         refs = reference_point(np.stack([f.joints for f in frames]))
         depth = np.stack([estimate_hand_center(f.depth, f.camera) for f in frames])
         refined = refiner.refine(frames, start=depth)

@@ -1,7 +1,8 @@
 """Accuracy of the regressors and of their proposal distributions on a held-out test set.
 
-On a fresh synthetic third-person test set (seed not used in training), for each
-regressor that has a model:
+On the built-in third-person test set ``synthetic:third:test`` (seed 7, realistic;
+training used seed 1), cropped where inference crops (``--center``, default refined),
+for each regressor that has a model:
 
 * the mean joint error per layer (mm) used deterministically — each layer's mean,
   chained through the hierarchy (``Regressor.predict``);
@@ -26,9 +27,11 @@ matplotlib.use("Agg")
 import matplotlib.pyplot as plt
 import numpy as np
 
-from handsearch.data.synthetic import SyntheticConfig, generate_frames
+from handsearch.data.sources import load_frames
 from handsearch.hand import LAYERS
+from handsearch.localize.centers import resolve_center
 from handsearch.metrics import joint_errors
+from handsearch.names import DEFAULT_CENTER
 from handsearch.regressors import Context, CropBatch
 from handsearch.regressors.training import layer_errors_mm
 from handsearch.regressors.zoo import REGRESSORS, default_model_path, load_regressor
@@ -60,13 +63,16 @@ def main() -> None:
         description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter
     )
     parser.add_argument("--frames", type=int, default=300, help="test frames")
-    parser.add_argument("--seed", type=int, default=7, help="test set seed (training used 1)")
+    parser.add_argument("--data", default="synthetic:third:test", help="data spec")
+    parser.add_argument("--center", default=DEFAULT_CENTER, help="crop centres (as run --center)")
     parser.add_argument("--out", default="runs/regressors", help="output directory")
     args = parser.parse_args()
-    batch = CropBatch.from_frames(generate_frames(args.frames, SyntheticConfig(view="third"),
-                                                 args.seed))  # fmt: skip
+    frames = list(load_frames(args.data, args.frames))
+    centers = resolve_center(args.center).centers(frames, range(len(frames)))
+    batch = CropBatch.from_frames(frames, centers=centers)
     rng = np.random.default_rng(0)
-    result: dict = {"frames": args.frames, "seed": args.seed, "m": list(M_VALUES), "models": {}}
+    result: dict = {"frames": args.frames, "data": args.data, "center": args.center,
+                    "m": list(M_VALUES), "models": {}}  # fmt: skip
     for name in REGRESSORS:
         if not default_model_path(name).is_file():
             print(f"{name}: no shipped model, skipped")
