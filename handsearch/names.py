@@ -62,7 +62,7 @@ REGRESSOR_NAMES: tuple[str, ...] = (
 VARIANT_NAMES: tuple[str, ...] = (
     "HolisticForest", "HierForest", "HolisticCNN", "HierCNN", "HS_FO_N", "HS_FO_P",
     "HS_CO_N", "HS_CO_P", "HS_FO_C", "HS_CO_C", "HS_FO_R", "HS_CO_R", "HS_MO_N", "HS_MO_P",
-    "Hybr_Hier_SA", "HS_CO_PK",
+    "Hybr_Hier_SA", "HS_CO_PK", "HS_CO_P+R", "HS_FO_P+R",
 )  # fmt: skip
 
 #: Environments ``handsearch train rl`` trains on.

@@ -47,6 +47,7 @@ from handsearch.optimizers import BatchProblem, Optimizer, make, minimize_batch
 from handsearch.regressors.base import Context, Regressor, chained_mean
 from handsearch.regressors.inputs import CropBatch
 from handsearch.search.bone_space import BoneSpace
+from handsearch.search.recombine import SELECTIONS, recombine
 
 __all__ = ["HSO", "Estimate"]
 
@@ -113,6 +114,10 @@ class HSO:
     to each frame's :class:`~handsearch.energy.SilverEnergy` (``behind_cap_mm``,
     ``occlusion``; unknown keys are refused here), ``golden_options`` to its
     :class:`~handsearch.energy.GoldenEnergy` (``arm``, ``arm_offset_mm``, ``tau_mm``).
+    ``select`` is how the answer is chosen among the chains: ``"golden"`` (the
+    thesis: the chain of lowest golden energy) or ``"recombine"`` (from that chain,
+    each finger taken from whichever chain lowers the golden energy of the whole pose,
+    ``recombine_passes`` rounds; :mod:`handsearch.search.recombine`).
     """
 
     def __init__(
@@ -131,7 +136,14 @@ class HSO:
         center: str | CenterSource | None = DEFAULT_CENTER,
         silver_options: dict[str, Any] | None = None,
         golden_options: dict[str, Any] | None = None,
+        select: str = "golden",
+        recombine_passes: int = 2,
     ) -> None:
+        if select not in SELECTIONS:
+            raise ValueError(f"unknown selection {select!r}; known: {', '.join(SELECTIONS)}")
+        if not (isinstance(recombine_passes, int) and recombine_passes >= 1):
+            raise ValueError(f"recombine_passes must be an integer >= 1, got {recombine_passes!r}")
+        self.select, self.recombine_passes = select, recombine_passes
         if chains < 1 or samples < 1:
             raise ValueError(f"chains and samples must be >= 1, got N={chains}, M={samples}")
         if space not in ("joints", "bones"):
@@ -216,10 +228,15 @@ class HSO:
             if chains == 1:
                 golden = np.full(1, np.nan)
             else:
-                golden = GoldenEnergy(frame, space=self.energy_space, crop=batch.crops[b],
-                                      **self.golden_options)(poses[b])  # fmt: skip
+                energy = GoldenEnergy(frame, space=self.energy_space, crop=batch.crops[b],
+                                      **self.golden_options)  # fmt: skip
+                golden = energy(poses[b])
             best = int(np.nanargmin(golden)) if chains > 1 else 0
-            results.append(Estimate(poses[b, best], poses[b], best_silver[b], golden, best))
+            pose = poses[b, best]
+            if chains > 1 and self.select == "recombine":
+                pose, _ = recombine(energy, poses[b], best, passes=self.recombine_passes,
+                                    energies=golden)  # fmt: skip
+            results.append(Estimate(pose, poses[b], best_silver[b], golden, best))
         times["golden"] += time.perf_counter() - t0
         for r in results:
             r.seconds = {k: v / n for k, v in times.items()}

@@ -8,7 +8,9 @@ and ``HS_FO_R`` / ``HS_CO_R`` the ``rl`` optimizer (the shipped PPO policy);
 ``HS_MO_N`` / ``HS_MO_P`` take the occlusion-aware proposals of the HMDN (Chapter 6).
 ``Hybr_Hier_SA`` is Chapter 4's method: the CNN hierarchy with partial PSO in the
 bone-rotation space under kinematic constraints (one chain); ``HS_CO_PK`` is the same
-search inside HSO with N chains and golden selection.
+search inside HSO with N chains and golden selection. ``HS_CO_P+R`` and ``HS_FO_P+R``
+are HS_CO_P and HS_FO_P whose answer is recombined finger by finger from the chains
+(:mod:`handsearch.search.recombine`; not in the thesis).
 Any other pair composes through :func:`build` with a regressor and an optimizer name.
 """
 
@@ -37,6 +39,7 @@ class Variant:
     sampling: bool
     space: str = "joints"
     chains: int | None = None  # fixed chain count (None: the caller's N)
+    select: str = "golden"  # how the answer is chosen among the chains (HSO(select=))
 
     @property
     def regressor_kind(self) -> str:
@@ -71,6 +74,8 @@ VARIANTS: dict[str, Variant] = {
         _variant("HS_MO_P", "hmdn", "pso"),
         _variant("Hybr_Hier_SA", "cnn", "pso", space="bones", chains=1),
         _variant("HS_CO_PK", "cnn", "pso", space="bones"),
+        _variant("HS_CO_P+R", "cnn", "pso", select="recombine"),
+        _variant("HS_FO_P+R", "forest", "pso", select="recombine"),
     )
 }
 
@@ -89,6 +94,7 @@ def build(
     center: str | CenterSource | None = DEFAULT_CENTER,
     silver_options: dict[str, Any] | None = None,
     golden_options: dict[str, Any] | None = None,
+    select: str | None = None,
 ) -> tuple[HSO, Variant]:
     """An HSO pipeline for a named variant, or for any regressor × optimizer pair.
 
@@ -97,7 +103,8 @@ def build(
     deterministic regressor) and searches in ``space`` (``joints`` or ``bones``).
     ``model_path`` loads the regressor from that file instead of the shipped model;
     ``center`` is where the crops go (:func:`handsearch.localize.resolve_center`);
-    ``silver_options`` and ``golden_options`` go to the energies (:class:`HSO`).
+    ``silver_options`` and ``golden_options`` go to the energies (:class:`HSO`);
+    ``select`` overrides the variant's selection (``golden`` or ``recombine``).
     """
     if variant is not None:
         if regressor is not None or optimizer is not None:
@@ -118,5 +125,6 @@ def build(
     pipeline = HSO(model, spec.optimizer, chains=spec.chains or chains, samples=samples,
                    silver=silver, optimizer_options=options, space=spec.space,
                    center=center, silver_options=silver_options,
-                   golden_options=golden_options)  # fmt: skip
+                   golden_options=golden_options,
+                   select=select or spec.select)  # fmt: skip
     return pipeline, spec
