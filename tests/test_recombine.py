@@ -6,6 +6,7 @@ import pytest
 from handsearch.data.synthetic import SyntheticConfig, generate_frames
 from handsearch.energy import GoldenEnergy
 from handsearch.hand.skeleton import FINGERS
+from handsearch.metrics.selection import selection_gap
 from handsearch.regressors import HierForest
 from handsearch.regressors.inputs import CropBatch
 from handsearch.search import HSO
@@ -82,3 +83,26 @@ def test_the_recombining_variants_are_the_thesis_rows_plus_selection():
     model = HierForest(trees=1, depth=2)
     pipeline, _ = build(regressor=model, optimizer="pso", select="recombine", center="depth")
     assert pipeline.select == "recombine"
+
+
+def test_the_selection_gap_orders_its_oracles():
+    rng = np.random.default_rng(2)
+    truths = [rng.normal(0.0, 50.0, (21, 3)) for _ in range(4)]
+    chains = [t + rng.normal(0.0, 10.0, (20, 21, 3)) for t in truths]
+    picks = [3, 0, 7, 19]
+    gap = selection_gap(chains, picks, [c[p] for c, p in zip(chains, picks)], truths)
+    assert gap["answer"] == pytest.approx(gap["pick"])
+    assert gap["best_joints"] <= gap["best_fingers"] <= gap["pick"]
+    assert gap["best_joints"] <= gap["best_chain"] <= gap["median_chain"]
+    labelled = np.zeros(21, dtype=bool)
+    labelled[:6] = True  # the palm only: the fingers' oracle leaves it as the pick's
+    palm = selection_gap(chains, picks, [c[p] for c, p in zip(chains, picks)], truths, labelled)
+    assert palm["best_fingers"] == pytest.approx(palm["pick"])
+
+
+def test_the_command_line_selection_choices_are_the_pipeline_ones():
+    from handsearch.cli.parsers.run import DEFAULT_PAIR_SELECT
+    from handsearch.cli.parsers.run import SELECTIONS as CLI_SELECTIONS
+    from handsearch.search.recombine import SELECTIONS
+
+    assert CLI_SELECTIONS == SELECTIONS and DEFAULT_PAIR_SELECT in SELECTIONS

@@ -17,7 +17,7 @@ from handsearch.cli.common import (
     check_out_dir,
     float64_bytes,
 )
-from handsearch.cli.parsers.run import RUN_FRAMES
+from handsearch.cli.parsers.run import DEFAULT_PAIR_SELECT, RUN_FRAMES
 from handsearch.data.sources import load_frames
 from handsearch.hand.skeleton import NUM_JOINTS
 from handsearch.report.grid import write_grid_report
@@ -109,13 +109,14 @@ def run_command(args: argparse.Namespace) -> int:
                                   silver=not args.no_silver, options=options,
                                   model_path=args.model, center=center,
                                   silver_options=silver_options,
-                                  golden_options=golden_options)  # fmt: skip
+                                  golden_options=golden_options, select=args.select)  # fmt: skip
     else:
         pipeline, variant = build(
             regressor=args.regressor or "cnn", optimizer=optimizer,
             chains=args.N, samples=args.M, silver=not args.no_silver, options=options,
             space=args.space, model_path=args.model, center=center,
             silver_options=silver_options, golden_options=golden_options,
+            select=args.select or DEFAULT_PAIR_SELECT,
         )  # fmt: skip
     out = check_out_dir("run", args.out, earlier=RUN_FILES, force=args.force)
     frames = load_frames(args.data, args.frames, default=RUN_FRAMES)
@@ -139,7 +140,7 @@ def run_command(args: argparse.Namespace) -> int:
               "N": pipeline.chains, "M": pipeline.samples, "silver": pipeline.silver,
               "space": pipeline.space, "options": options, "seed": args.seed,
               "center": args.center, "silver_options": silver_options,
-              "golden_options": golden_options}  # fmt: skip
+              "golden_options": golden_options, "select": pipeline.select}  # fmt: skip
     metrics = summarize_run(frames, result.estimates, result.seconds, variant, config,
                             fps=result.fps, warmup_s=result.first_batch_seconds)  # fmt: skip
     write_outputs(out, metrics, frames, result.estimates, spec.kind)
@@ -158,6 +159,12 @@ def _print_summary(data, name, pipeline, metrics, result, out: Path) -> None:
     print(f"mean error     {metrics['mean_error_mm']:.1f} mm")
     print(f"per layer      {layers} mm")
     print(f"joints within  {within}")
+    if "selection_mm" in metrics:
+        gap = metrics["selection_mm"]
+        print(
+            f"chains hold    pick {gap['pick']:.1f}  best chain {gap['best_chain']:.1f}  "
+            f"best fingers {gap['best_fingers']:.1f}  best joints {gap['best_joints']:.1f} mm"
+        )
     first = f"first batch {result.first_batch_seconds:.1f} s incl. compilation"
     how = f"steady; {first}" if result.steady else f"one batch only: {first}"
     print(f"speed          {metrics['fps']:.1f} frames/s ({metrics['ms_per_frame']:.0f} ms/frame, "

@@ -29,6 +29,7 @@ from handsearch.data.shards import atomic_write_bytes
 from handsearch.energy.observation import hand_problem
 from handsearch.hand.skeleton import JOINT_NAMES, LAYERS, NUM_JOINTS
 from handsearch.metrics import joint_errors, success_curves
+from handsearch.metrics.selection import selection_gap
 from handsearch.report.curves import plot_success_curves
 from handsearch.report.frames import save_figure
 from handsearch.search.hso import HSO, Estimate
@@ -186,6 +187,12 @@ def summarize_run(
     }
     if warmup_s is not None:
         metrics["warmup_s"] = warmup_s
+    if all(e.chains.shape[0] > 1 for e in done):  # the gap between the pick and the chains
+        index = [i for i, e in enumerate(estimates) if e is not None]
+        metrics["selection_mm"] = selection_gap(
+            [e.chains for e in done], [e.best for e in done], [e.pose for e in done],
+            [np.asarray(frames[i].joints, dtype=np.float64) for i in index], labelled,
+        )  # fmt: skip
     return metrics
 
 

@@ -15,6 +15,10 @@ RUN_FRAMES = 100
 MAX_CHAINS = MAX_SAMPLES = 1_000_000
 #: --silver-occlusion's choices (energy.silver.OCCLUSION_MODES, kept light to import).
 SILVER_OCCLUSION = ("cap", "aware")
+#: --select's choices (search.recombine.SELECTIONS, kept light to import).
+SELECTIONS = ("golden", "recombine")
+#: The selection of a --regressor/--optimizer run without --select.
+DEFAULT_PAIR_SELECT = "golden"
 #: --golden-arm's choices (energy.golden.ARM_MODES, kept light to import).
 GOLDEN_ARM = ("count", "ignore")
 #: Frames per pipeline call at most.
@@ -118,6 +122,13 @@ def _add_run(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter]
     run.add_argument("--silver-behind-cap", type=_cap_mm, default=40.0, metavar="MM",
                      help="most mm the silver depth term charges a joint behind the "
                           "observed surface")  # fmt: skip
+    run.add_argument(
+        "--select", choices=list(SELECTIONS), default=None,
+        help="how the answer is chosen among the N chains: golden (the chain of lowest golden "
+             "energy, the thesis) or recombine (from it, each finger from whichever chain "
+             "lowers the golden energy of the whole pose); default: the variant's own, "
+             f"{DEFAULT_PAIR_SELECT} for --regressor/--optimizer",
+    )  # fmt: skip
     run.add_argument(
         "--golden-arm", choices=list(GOLDEN_ARM), default="count",
         help="golden energy and the forearm: count (the default, the thesis' energy) charges "
