@@ -36,6 +36,26 @@ __all__ = ["ARM_MODES", "GoldenEnergy"]
 _HOLE = -1.0  # observed value of a pixel that is not compared
 
 
+@numba.njit(cache=True)
+def _blend_and_box(jp, idx, wts, radii, fx, fy, cx, cy, width, height, c, box):
+    """Blend one pose's sphere centres into ``c``, each sphere's pixel box into ``box``;
+    return the union box ``(u_lo, u_hi, v_lo, v_hi)`` (empty: ``u_lo > u_hi``)."""
+    n_sph = idx.shape[0]
+    for s in range(n_sph):
+        for k in range(3):
+            c[s, k] = (wts[s, 0] * jp[idx[s, 0], k] + wts[s, 1] * jp[idx[s, 1], k]
+                       + wts[s, 2] * jp[idx[s, 2], k])  # fmt: skip
+    sphere_boxes(c, radii, fx, fy, cx, cy, width, height, box)
+    u_lo, u_hi, v_lo, v_hi = width, -1, height, -1
+    for s in range(n_sph):
+        if box[s, 0] <= box[s, 1] and box[s, 2] <= box[s, 3]:
+            u_lo = min(u_lo, int(box[s, 0]))
+            u_hi = max(u_hi, int(box[s, 1]))
+            v_lo = min(v_lo, int(box[s, 2]))
+            v_hi = max(v_hi, int(box[s, 3]))
+    return u_lo, u_hi, v_lo, v_hi
+
+
 @numba.njit(parallel=True, cache=True, fastmath=False)
 def _golden_kernel(joints, idx, wts, radii, labels, a, b, fx, fy, cx, cy, observed, base, tau,
                    cbuf, zbuf, boxes, out):  # fmt: skip
@@ -50,7 +70,6 @@ def _golden_kernel(joints, idx, wts, radii, labels, a, b, fx, fy, cx, cy, observ
     n_hyp = joints.shape[0]
     height, width = observed.shape
     n_workers = zbuf.shape[0]
-    n_sph = idx.shape[0]
     inf = np.inf
     for w in numba.prange(n_workers):
         start = (n_hyp * w) // n_workers
@@ -60,18 +79,8 @@ def _golden_kernel(joints, idx, wts, radii, labels, a, b, fx, fy, cx, cy, observ
         c = cbuf[w]
         for p in range(start, stop):
             jp = joints[p]
-            for s in range(n_sph):
-                for k in range(3):
-                    c[s, k] = (wts[s, 0] * jp[idx[s, 0], k] + wts[s, 1] * jp[idx[s, 1], k]
-                               + wts[s, 2] * jp[idx[s, 2], k])  # fmt: skip
-            sphere_boxes(c, radii, fx, fy, cx, cy, width, height, box)
-            u_lo, u_hi, v_lo, v_hi = width, -1, height, -1
-            for s in range(n_sph):
-                if box[s, 0] <= box[s, 1] and box[s, 2] <= box[s, 3]:
-                    u_lo = min(u_lo, int(box[s, 0]))
-                    u_hi = max(u_hi, int(box[s, 1]))
-                    v_lo = min(v_lo, int(box[s, 2]))
-                    v_hi = max(v_hi, int(box[s, 3]))
+            u_lo, u_hi, v_lo, v_hi = _blend_and_box(jp, idx, wts, radii, fx, fy, cx, cy, width,
+                                                    height, c, box)  # fmt: skip
             total = base
             if u_lo <= u_hi:
                 for v in range(v_lo, v_hi + 1):
@@ -127,7 +136,6 @@ def _golden_arm_kernel(joints, idx, wts, radii, labels, a, b, fx, fy, cx, cy, ob
     n_hyp = joints.shape[0]
     height, width = observed.shape
     n_workers = zbuf.shape[0]
-    n_sph = idx.shape[0]
     inf = np.inf
     for w in numba.prange(n_workers):
         start = (n_hyp * w) // n_workers
@@ -142,18 +150,8 @@ def _golden_arm_kernel(joints, idx, wts, radii, labels, a, b, fx, fy, cx, cy, ob
             for k in range(ou.shape[0]):
                 if (ou[k] - qu) * du + (ov[k] - qv) * dv >= 0.0:
                     total += tau
-            for s in range(n_sph):
-                for k in range(3):
-                    c[s, k] = (wts[s, 0] * jp[idx[s, 0], k] + wts[s, 1] * jp[idx[s, 1], k]
-                               + wts[s, 2] * jp[idx[s, 2], k])  # fmt: skip
-            sphere_boxes(c, radii, fx, fy, cx, cy, width, height, box)
-            u_lo, u_hi, v_lo, v_hi = width, -1, height, -1
-            for s in range(n_sph):
-                if box[s, 0] <= box[s, 1] and box[s, 2] <= box[s, 3]:
-                    u_lo = min(u_lo, int(box[s, 0]))
-                    u_hi = max(u_hi, int(box[s, 1]))
-                    v_lo = min(v_lo, int(box[s, 2]))
-                    v_hi = max(v_hi, int(box[s, 3]))
+            u_lo, u_hi, v_lo, v_hi = _blend_and_box(jp, idx, wts, radii, fx, fy, cx, cy, width,
+                                                    height, c, box)  # fmt: skip
             if u_lo <= u_hi:
                 for v in range(v_lo, v_hi + 1):
                     for u in range(u_lo, u_hi + 1):
