@@ -11,6 +11,7 @@ import pytest
 from gymnasium.utils.env_checker import check_env
 
 from handsearch.cli import main
+from handsearch.data.frame import Frame
 from handsearch.data.synthetic import SyntheticConfig, generate_frames, synthesize
 from handsearch.localize import (
     DEFAULT_LOCALIZER,
@@ -224,3 +225,18 @@ def test_training_leaves_out_frames_with_no_hand_at_their_centre_and_counts_them
     batch, source = training_data(data, 0, quiet=True, center=_NoHandAt(2))
     assert len(batch) == 5 and source["skipped_frames"] == 1
     np.testing.assert_array_equal(batch.images, whole.subset([0, 1, 3, 4, 5]).images)
+
+
+def test_a_frame_whose_depth_crop_is_a_wall_is_kept_when_its_centre_finds_the_hand(setup):
+    model, frames = setup
+    frame = frames[0]
+    depth = frame.depth.copy()
+    near = float(depth[depth > 0].min()) - 150.0
+    depth[depth == 0] = near  # a flat surface 150 mm nearer than the hand, all around it
+    walled = Frame(depth, frame.camera, joints=frame.joints)
+    skipped = []
+    run = run_pipeline(HSO(model, None, center="depth"), [walled], 1,
+                       on_skip=lambda i, why: skipped.append(why))  # fmt: skip
+    assert run.estimates == [None] and "a wall or surface" in skipped[0]
+    kept = run_pipeline(HSO(model, None, center="gt"), [walled], 1)
+    assert kept.estimates[0] is not None and not kept.skipped

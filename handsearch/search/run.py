@@ -28,6 +28,8 @@ from handsearch.data.predictions import predictions_to_uvd
 from handsearch.data.shards import atomic_write_bytes
 from handsearch.energy.observation import hand_problem
 from handsearch.hand.skeleton import JOINT_NAMES, LAYERS, NUM_JOINTS
+from handsearch.localize.blob import NoHandError
+from handsearch.localize.centers import DepthCenters
 from handsearch.metrics import joint_errors, success_curves
 from handsearch.metrics.selection import selection_gap
 from handsearch.report.curves import plot_success_curves
@@ -80,6 +82,22 @@ class PipelineRun:
         return len(self.estimated) / max(self.seconds, 1e-9)
 
 
+def _no_hand(pipeline: HSO, frame: Frame, index: int) -> str | None:
+    """Why a frame is skipped (no hand at the depth-only crop nor at the pipeline's centre).
+
+    The depth-only crop can land on a surface nearer than the hand (a tilted table);
+    a learned or given centre that finds the hand there keeps the frame.
+    """
+    reason = hand_problem(frame)
+    if reason is None or type(pipeline.center) is DepthCenters or not frame.has_hand:
+        return reason
+    try:
+        pipeline.center.centers([frame], [index])
+    except NoHandError as exc:
+        return f"{reason}; at the {pipeline.center.name} centre: {exc}"
+    return None
+
+
 def run_pipeline(
     pipeline: HSO,
     frames: Sequence[Frame],
@@ -93,6 +111,7 @@ def run_pipeline(
     """Estimates for the first ``count`` frames, skipping those without a hand.
 
     A frame in which :func:`~handsearch.energy.observation.hand_problem` finds no hand
+    at the depth-only crop, and the pipeline's centre source none at its centre either,
     is not estimated: ``on_skip(index, reason)`` is told at once and its estimate is
     None. The others go through the pipeline ``batch`` at a time, in order, drawing
     from one generator seeded with ``seed``; each batch tells the pipeline its frames'
@@ -117,7 +136,7 @@ def run_pipeline(
         pending.clear()
 
     for index in range(count):
-        reason = hand_problem(frames[index])
+        reason = _no_hand(pipeline, frames[index], index)
         if reason is not None:
             skipped[index] = reason
             if on_skip:
