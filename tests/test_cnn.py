@@ -159,3 +159,17 @@ def test_the_chained_mean_conditions_each_layer_on_the_earlier_means(crops):
     estimates = HSO(model, optimizer=None, center="depth").estimate(frames, 0)
     np.testing.assert_array_equal(np.stack([e.pose for e in estimates]),
                                   batch.to_xyz(chained_mean(model, batch)))  # fmt: skip
+
+
+def test_the_proposal_spread_is_robust_to_the_frames_a_model_gets_wrong():
+    from handsearch.regressors.training import TrainConfig, residual_spread
+
+    rng = np.random.default_rng(0)
+    residuals = rng.normal(0.0, 0.04, (4000, 21, 3))
+    np.testing.assert_allclose(residual_spread(residuals), 0.04, rtol=0.08)  # Gaussian: σ
+    np.testing.assert_allclose(residual_spread(residuals, "std"), 0.04, rtol=0.08)
+    residuals[:400] += rng.normal(0.0, 0.5, (400, 21, 3))  # 10 % of frames badly wrong
+    assert np.all(residual_spread(residuals) < 0.06)
+    assert np.all(residual_spread(residuals, "std") > 0.12)
+    with pytest.raises(ValueError, match="unknown spread 'iqr'"):
+        TrainConfig(spread="iqr")

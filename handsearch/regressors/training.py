@@ -5,9 +5,14 @@ translation and scale of the crop, applied to the image (nearest-neighbour, so n
 is invented at the silhouette) and to the joints alike, every mini-batch anew.
 HierCNN's finger networks are trained on ground-truth parents and θ perturbed by
 noise, so that they tolerate imperfect earlier layers.
-After training, the Gaussian spread of every joint coordinate is the standard
-deviation of the one-step residuals on the held-out frames (earlier layers at the
-ground truth), i.e. the spread of the conditional distribution HSO samples from.
+After training, the Gaussian spread of every joint coordinate is estimated from the
+one-step residuals on the held-out frames (earlier layers at the ground truth), i.e.
+the spread of the conditional distribution HSO samples from: by default robustly,
+1.4826 × their median absolute deviation (``spread="mad"``), since the standard
+deviation (``"std"``, the shipped models before the realistic data) is inflated by the
+few frames a model gets badly wrong, and HSO then samples most chains too wide — on
+realistic third-person frames the MAD halves the palm's spread and takes HS_CO_P from
+15.2 to 14.1 mm (11.6 with recombination), 50 frames.
 The epochs, early stop and checkpoints are :func:`handsearch.regressors.fit_loop.fit_epochs`.
 """
 
@@ -47,6 +52,25 @@ class TrainConfig:
     scale: tuple[float, float] = SCALE
     parent_noise: float = 0.03
     angle_noise: float = 0.1
+    spread: str = "mad"
+
+    def __post_init__(self) -> None:
+        if self.spread not in SPREADS:
+            raise ValueError(f"unknown spread {self.spread!r}; known: {', '.join(SPREADS)}")
+
+
+#: How the proposals' Gaussian spread is estimated from held-out residuals.
+SPREADS = ("mad", "std")
+
+
+def residual_spread(residuals: np.ndarray, how: str = "mad") -> np.ndarray:
+    """The spread ``(21, 3)`` of residuals ``(B, 21, 3)``: ``mad`` (1.4826 × the median
+    absolute deviation, the σ of the typical frame) or ``std`` (the standard deviation,
+    inflated by the frames a model gets badly wrong)."""
+    if how == "std":
+        return residuals.std(axis=0) + 1e-4
+    centre = np.median(residuals, axis=0)
+    return 1.4826 * np.median(np.abs(residuals - centre), axis=0) + 1e-4
 
 
 def layer_errors_mm(pred: np.ndarray, batch: CropBatch) -> np.ndarray:
@@ -167,7 +191,7 @@ def train_cnn(
         return float(val_mm.mean()), val_mm
 
     def save_checkpoint() -> None:
-        model.std_ = _one_step_residuals(model, val).std(axis=0) + 1e-4
+        model.std_ = residual_spread(_one_step_residuals(model, val), cfg.spread)
         model.save(checkpoint)
 
     log = fit_epochs(
@@ -175,7 +199,7 @@ def train_cnn(
         batch_size=cfg.batch_size, patience=cfg.patience, generator=gen, log=TrainLog(),
         on_improvement=None if checkpoint is None else save_checkpoint, progress=progress,
     )  # fmt: skip
-    model.std_ = _one_step_residuals(model, val).std(axis=0) + 1e-4
+    model.std_ = residual_spread(_one_step_residuals(model, val), cfg.spread)
     if checkpoint is not None:
         model.save(checkpoint)
     return log
