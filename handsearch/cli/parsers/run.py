@@ -18,7 +18,7 @@ SILVER_OCCLUSION = ("cap", "aware")
 #: --select's choices (search.recombine.SELECTIONS, kept light to import).
 SELECTIONS = ("golden", "recombine")
 #: The selection of a --regressor/--optimizer run without --select.
-DEFAULT_PAIR_SELECT = "golden"
+DEFAULT_PAIR_SELECT = "recombine"
 #: --golden-arm's choices (energy.golden.ARM_MODES, kept light to import).
 GOLDEN_ARM = ("count", "ignore")
 #: Frames per pipeline call at most.
