@@ -71,7 +71,7 @@ def test_json_and_markdown_agree_with_the_csv(small_run):
     out, report = small_run
     stored = json.loads((out / "robustness.json").read_text())
     assert stored["rows"] == report["rows"]
-    assert stored["frames"] == 2 and stored["seed"] == 7 and stored["center"] == "depth"
+    assert stored["frames"] == 2 and stored["seed"] == 7 and stored["center"] == "refined"
     assert set(stored["recipes"]) == {"background/none", "background/always", "plain/plain"}
     assert "background" in stored["recipes"]["background/always"]
     assert "arm" not in stored["recipes"]["plain/plain"]  # the segmented hand

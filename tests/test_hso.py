@@ -15,7 +15,7 @@ def setup():
 
 def test_hso_picks_the_golden_best_chain(setup):
     model, frames = setup
-    estimates = HSO(model, "pso", chains=5, samples=12).estimate(frames, rng=0)
+    estimates = HSO(model, "pso", chains=5, samples=12, center="depth").estimate(frames, rng=0)
     assert len(estimates) == 4
     for est, frame in zip(estimates, frames):
         assert est.chains.shape == (5, 21, 3) and est.pose.shape == (21, 3)

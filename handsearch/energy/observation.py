@@ -51,8 +51,8 @@ def hand_problem(frame: Frame, *, cube_mm: float = 250.0, size: int = 64) -> str
     The check is the pipeline's own crop: the cube of side ``cube_mm`` around the
     nearest surface (:meth:`Crop.from_depth`), resampled to ``size``×``size``. No hand
     is there when no pixel is measured, when fewer than :data:`MIN_HAND_PIXELS` valid
-    pixels (scaled to ``size``) lie inside the cube, or when those in front of the
-    centre (up to :data:`FILL_BEHIND_MM` behind it) fill more than
+    pixels (scaled to ``size``) lie inside the cube or in front of the centre (up to
+    :data:`FILL_BEHIND_MM` behind it), or when those in front fill more than
     :data:`MAX_HAND_FILL` of the crop and lie on one plane (:data:`FLAT_RMS_MM`): a
     flat surface facing the camera. A surface
     seen at a grazing angle can pass; the test is meant to catch empty and wall frames.
@@ -96,7 +96,15 @@ def hand_problem_at(
         )
     front = (crop_depth > 0) & (crop_depth >= c[2] - cube_mm / 2)
     front &= crop_depth <= c[2] + FILL_BEHIND_MM
-    fill = float(front.mean())
+    if int(front.sum()) < least:
+        return (
+            f"no hand at its centre ({at}) mm: {int(front.sum())} valid depth pixels within "
+            f"{FILL_BEHIND_MM:.0f} mm behind it or nearer (a hand has at least {least}); the "
+            "depth there is a surface further back"
+        )
+    cols, rows = crop.sample_pixels()  # the fill is of the crop's pixels inside the image
+    in_image = (cols >= 0) & (cols < camera.width) & (rows >= 0) & (rows < camera.height)
+    fill = float(front.sum() / max(int(in_image.sum()), 1))
     if fill > MAX_HAND_FILL and _flat(crop_depth, front):
         return (
             f"depth fills {100 * fill:.0f}% of the {cube_mm:.0f} mm crop at its centre ({at}) mm "
