@@ -119,8 +119,8 @@ class HierarchicalPoseEnv(gym.Env):
     whose header says its kind; or a :class:`~handsearch.regressors.base.Regressor`
     instance), ``samples`` (M, 16), ``reward`` (``silver``/``golden``/``both``),
     ``reward_scale`` (finite, 0.01), ``render_mode`` (``rgb_array`` or None), ``center``
-    (where each frame's crop goes: ``depth``, the default, the depth-only estimate the
-    shipped regressors were trained on; ``refined``, the shipped centre refiner; ``gt``,
+    (where each frame's crop goes: ``refined``, the default, the shipped centre refiner
+    the shipped regressors were trained on; ``depth``, the depth-only estimate; ``gt``,
     the labels' reference point; or a centre file, see :mod:`handsearch.localize`). Each is
     checked, and a wrong one refused with an error that names it. ``info`` holds the
     layer, the energies (``silver`` every step, ``golden`` at the last) and, for
