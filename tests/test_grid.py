@@ -55,6 +55,14 @@ def test_grid_writes_table_report_and_figures_and_resumes(tmp_path):
     assert float(hier["mean_mm"]) == pytest.approx(expected, abs=0.01)
     report = (tmp_path / "report.md").read_text()
     assert "| HS_FO_P |" in report and "HS_FO_N " in report  # the table and a checked claim
+    # the selection gap of every cell with chains: the oracles bound the golden pick
+    assert "selection_mm" not in results[0].metrics  # HierForest: one chain
+    for r in results[1:3]:
+        gap = r.metrics["selection_mm"]
+        assert gap["best_joints"] <= gap["best_fingers"] <= gap["pick"] + 1e-9
+        assert gap["best_chain"] <= gap["pick"] + 1e-9 and gap["answer"] == pytest.approx(
+            gap["pick"])  # fmt: skip
+    assert "## Proposals or selection?" in report and "| HS_FO_P | " in report
 
     # a second run keeps every finished cell; a corrupt cell runs again
     (tmp_path / "cells" / "HS_FO_N.json").write_text("{ truncated")

@@ -25,7 +25,10 @@ import numpy as np
 
 from handsearch.hand.skeleton import FINGERS
 
-__all__ = ["selection_gap"]
+__all__ = ["SELECTION_KEYS", "selection_gap"]
+
+#: The keys of :func:`selection_gap`'s result, in its order.
+SELECTION_KEYS = ("answer", "pick", "best_chain", "median_chain", "best_fingers", "best_joints")
 
 
 def selection_gap(
@@ -40,9 +43,7 @@ def selection_gap(
     ``labelled`` ``(21,)`` limits every mean to the joints labelled in all frames.
     """
     mask = np.ones(21, dtype=bool) if labelled is None else np.asarray(labelled, dtype=bool)
-    rows: dict[str, list[float]] = {k: [] for k in
-                                    ("answer", "pick", "best_chain", "median_chain",
-                                     "best_fingers", "best_joints")}  # fmt: skip
+    rows: dict[str, list[float]] = {k: [] for k in SELECTION_KEYS}
     for poses, pick, answer, truth in zip(chains, picks, answers, truths):
         err = np.linalg.norm(np.asarray(poses) - truth, axis=-1)  # (N, 21)
         per_chain = err[:, mask].mean(axis=1)

@@ -212,6 +212,27 @@ def _markdown(rows: list[dict[str, object]], claims, data: str, figures: list[st
     return "\n".join(lines) + "\n"
 
 
+def _selection(results: Sequence[GridResult]) -> str:
+    """The selection gap of every cell that recorded one: proposals or selection?"""
+    rows = [r for r in results if "selection_mm" in r.metrics]
+    if not rows:
+        return ""
+    lines = [
+        "",
+        "## Proposals or selection? (mm; `handsearch.metrics.selection`)",
+        "",
+        "| method | answer | golden pick | best chain | median chain | best fingers "
+        "| best joints |",
+        "|---|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        gap = r.metrics["selection_mm"]
+        lines.append(f"| {r.cell.key} | " + " | ".join(f"{gap[k]:.1f}" for k in (
+            "answer", "pick", "best_chain", "median_chain", "best_fingers", "best_joints"))
+            + " |")  # fmt: skip
+    return "\n".join(lines) + "\n"
+
+
 def write_grid_report(results: Sequence[GridResult], out: str | Path, data: str) -> list[Path]:
     """``grid.csv``, ``report.md`` and the figures into ``out``; returns the files written."""
     out = Path(out)
@@ -232,6 +253,6 @@ def write_grid_report(results: Sequence[GridResult], out: str | Path, data: str)
         save_figure(_fig_time(sweep), out / "fig5_9_time.png")
         save_figure(_fig_mn(sweep), out / "fig5_10_mn.png")
         figures += ["fig5_9_time.png", "fig5_10_mn.png"]
-    text = _markdown(rows, check_claims(results), data, figures)
+    text = _markdown(rows, check_claims(results), data, figures) + _selection(table)
     atomic_write_bytes(out / "report.md", text.encode())
     return written + [out / "report.md"] + [out / f for f in figures]

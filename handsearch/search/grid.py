@@ -36,6 +36,7 @@ from handsearch.data.sources import load_frames, open_source
 from handsearch.localize.centers import resolve_center
 from handsearch.localize.refiner import DEFAULT_LOCALIZER
 from handsearch.metrics import joint_errors
+from handsearch.metrics.selection import SELECTION_KEYS, selection_gap
 from handsearch.names import DEFAULT_CENTER
 from handsearch.regressors.zoo import default_model_path
 from handsearch.safe_load import load_npz
@@ -127,8 +128,11 @@ def _estimate_batches(
     seed: int,
     starts: Sequence[int],
     center: str = DEFAULT_CENTER,
-) -> list[tuple[int, np.ndarray, float]]:
-    """Poses of the frames of each batch starting at ``starts``: (start, poses, seconds).
+) -> list[tuple[int, np.ndarray, float, np.ndarray | None]]:
+    """Each batch starting at ``starts``: (start, poses, seconds, selection gaps or None).
+
+    The gaps are :func:`handsearch.metrics.selection.selection_gap`'s numbers per frame
+    ``(n, 6)``, for pipelines with more than one chain.
 
     ``center`` is a ``center=`` name (a string, so that it reaches worker processes).
     """
@@ -146,7 +150,13 @@ def _estimate_batches(
         rng = np.random.default_rng([seed, start])
         t0 = time.perf_counter()
         estimates = pipeline.estimate(chunk, rng, indices=indices)
-        out.append((start, np.stack([e.pose for e in estimates]), time.perf_counter() - t0))
+        seconds = time.perf_counter() - t0
+        gaps = None
+        if all(e.chains.shape[0] > 1 for e in estimates):  # the selection gap, per frame
+            gaps = np.array([list(selection_gap([e.chains], [e.best], [e.pose],
+                                                [np.asarray(f.joints, dtype=np.float64)]).values())
+                             for e, f in zip(estimates, chunk)])  # fmt: skip
+        out.append((start, np.stack([e.pose for e in estimates]), seconds, gaps))
     return out
 
 
@@ -273,17 +283,20 @@ def run_cell(
     for part in parts:
         done.extend(part)
         if progress:
-            progress(sum(len(p) for _, p, _ in part))
+            progress(sum(len(b[1]) for b in part))
     wall = time.perf_counter() - wall
     done.sort(key=lambda b: b[0])
-    poses = np.concatenate([p for _, p, _ in done])
-    seconds = np.concatenate([np.full(len(p), t / len(p)) for _, p, t in done])
+    poses = np.concatenate([b[1] for b in done])
+    seconds = np.concatenate([np.full(len(b[1]), b[2] / len(b[1])) for b in done])
     estimates = [Estimate(p, p[None], np.full((1, 4), np.nan), np.full(1, np.nan), 0,
                           {"total": float(t)}) for p, t in zip(poses, seconds)]  # fmt: skip
     metrics = summarize_run(frames, estimates, wall, VARIANTS[cell.variant],
                             _config(cell, data, count, seed, center))  # fmt: skip
     metrics.update(key=cell.key, jobs=jobs, ms_per_frame=1000 * float(seconds.mean()))
     metrics.pop("ms_per_frame_by_stage", None)
+    if all(b[3] is not None for b in done):
+        gaps = np.concatenate([b[3] for b in done]).mean(axis=0)
+        metrics["selection_mm"] = dict(zip(SELECTION_KEYS, (float(g) for g in gaps)))
     truth = np.stack([frames[i].joints for i in range(count)]).astype(np.float64)
     return GridResult(cell, metrics, joint_errors(poses, truth), seconds)
 
