@@ -219,9 +219,10 @@ class GoldenEnergy:
         observed = np.where(obs.holes, _HOLE, obs.depth).astype(np.float64)
         self._observed = kernel_array(observed, np.float64)
         self._base = self.tau_mm * float(np.count_nonzero(observed > 0))
-        ov, ou = np.nonzero(observed > 0)
-        self._obs_u = kernel_array(ou.astype(np.float64), np.float64)
-        self._obs_v = kernel_array(ov.astype(np.float64), np.float64)
+        if arm == "ignore":  # the observed hand pixels, for each hypothesis' own base cost
+            ov, ou = np.nonzero(observed > 0)
+            self._obs_u = kernel_array(ou.astype(np.float64), np.float64)
+            self._obs_v = kernel_array(ov.astype(np.float64), np.float64)
         self._rays = pixel_rays(obs.camera)
         self._layout = sparse_layout(forearm=forearm)
         _, radius_weights, labels = sphere_layout(forearm=forearm)

@@ -40,7 +40,6 @@ class Variant:
     space: str = "joints"
     chains: int | None = None  # fixed chain count (None: the caller's N)
     select: str = "golden"  # how the answer is chosen among the chains (HSO(select=))
-    golden: tuple[tuple[str, Any], ...] = ()  # golden-energy options (HSO(golden_options=))
 
     @property
     def regressor_kind(self) -> str:
@@ -126,6 +125,6 @@ def build(
     pipeline = HSO(model, spec.optimizer, chains=spec.chains or chains, samples=samples,
                    silver=silver, optimizer_options=options, space=spec.space,
                    center=center, silver_options=silver_options,
-                   golden_options={**dict(spec.golden), **(golden_options or {})},
+                   golden_options=golden_options,
                    select=select or spec.select)  # fmt: skip
     return pipeline, spec
