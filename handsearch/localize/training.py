@@ -70,7 +70,7 @@ class LocalizerConfig:
     width: int = 12
     hidden: int = 128
     cube_mm: float = 250.0
-    iterations: int = 3
+    iterations: int = 6
     huber_mm: float = 5.0
 
 
