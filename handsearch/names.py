@@ -14,6 +14,7 @@ from __future__ import annotations
 
 __all__ = [
     "DEFAULT_CENTER",
+    "EGO_REGRESSORS",
     "EVAL_DATASETS",
     "RECIPES",
     "REGRESSOR_NAMES",
@@ -22,6 +23,7 @@ __all__ = [
     "SPEC_HELP",
     "VARIANT_NAMES",
     "VIEWS",
+    "training_view",
 ]
 
 #: Viewpoints of the synthetic data (third person, egocentric, any rotation).
@@ -55,8 +57,18 @@ EVAL_DATASETS: tuple[str, ...] = ("icvl", "nyu", "msra", "bighand")
 
 #: Registered regressor names, in registry order.
 REGRESSOR_NAMES: tuple[str, ...] = (
-    "cnn", "cnn-holistic", "forest", "forest-holistic", "sgn", "mdn", "hmdn",
+    "cnn", "cnn-holistic", "forest", "forest-holistic", "sgn", "mdn", "hmdn", "cnn-ego",
 )  # fmt: skip
+
+#: Regressors whose shipped model is egocentric: trained on ``synthetic:ego:train`` by
+#: default (Chapter 6's density networks, and the egocentric HierCNN); the rest third-person.
+EGO_REGRESSORS: tuple[str, ...] = ("sgn", "mdn", "hmdn", "cnn-ego")
+
+
+def training_view(regressor: str) -> str:
+    """The view of a regressor's default training data: ``ego`` or ``third``."""
+    return "ego" if regressor in EGO_REGRESSORS else "third"
+
 
 #: The named variants of Table 5.1 and the extensions, in table order.
 VARIANT_NAMES: tuple[str, ...] = (

@@ -136,3 +136,14 @@ def test_the_parsers_choices_are_the_registries_names():
     assert tuple(REGRESSORS) == REGRESSOR_NAMES
     assert tuple(VARIANTS) == VARIANT_NAMES
     assert tuple(ENVS) == RL_ENVS
+
+
+def test_egocentric_regressors_train_on_egocentric_frames_by_default():
+    from handsearch.cli.train import _default_data
+    from handsearch.names import EGO_REGRESSORS, REGRESSOR_NAMES, training_view
+    from handsearch.regressors.train_job import DENSITY
+
+    assert set(DENSITY) < set(EGO_REGRESSORS) <= set(REGRESSOR_NAMES)
+    assert _default_data("cnn-ego") == "synthetic:ego:train"
+    assert _default_data("cnn") == "synthetic:third:train"
+    assert [training_view(n) for n in ("hmdn", "cnn-ego", "forest")] == ["ego", "ego", "third"]

@@ -21,8 +21,8 @@ from handsearch.cli.parsers.train import (
 )
 from handsearch.data.sources import load_frames
 from handsearch.localize.training import run_localizer_training
-from handsearch.names import DEFAULT_CENTER
-from handsearch.regressors.train_job import DENSITY, run_training
+from handsearch.names import DEFAULT_CENTER, training_view
+from handsearch.regressors.train_job import run_training
 from handsearch.rl.train import train_ppo
 
 __all__ = ["train_command"]
@@ -57,7 +57,7 @@ def _train_rl(args: argparse.Namespace) -> int:
 
 def _default_data(regressor: str) -> str:
     """The training data of a regressor without --data (as :func:`run_training` picks it)."""
-    return f"synthetic:{'ego' if regressor in DENSITY else 'third'}:train"
+    return f"synthetic:{training_view(regressor)}:train"
 
 
 def _density_options(args: argparse.Namespace) -> dict:

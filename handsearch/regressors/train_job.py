@@ -27,6 +27,7 @@ from handsearch.data.shards import atomic_write_bytes
 from handsearch.data.sources import load_frames, open_source
 from handsearch.localize.blob import NoHandError
 from handsearch.localize.centers import CenterSource, DepthCenters, center_name, resolve_center
+from handsearch.names import training_view
 from handsearch.regressors.augment import ROTATE_DEG, SCALE, TRANSLATE
 from handsearch.regressors.inputs import CropBatch
 from handsearch.regressors.mdn_training import MDNTrainConfig, crops_and_visibility, train_mdn
@@ -155,7 +156,7 @@ def run_training(
     """
     out = Path(out)
     density = name in DENSITY
-    view = "ego" if density else "third"  # default synthetic data; Chapter 6 is egocentric
+    view = training_view(name)  # default synthetic data; Chapter 6 is egocentric
     visible = None
     if name == "hmdn":
         batch, visible, source = training_data_with_visibility(data, frames, quiet, view, center)

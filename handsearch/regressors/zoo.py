@@ -30,12 +30,13 @@ REGRESSORS: dict[str, type] = {
     "sgn": SGN,
     "mdn": MDN,
     "hmdn": HMDN,
+    "cnn-ego": HierCNN,  # the hierarchical CNN trained on egocentric frames
 }
 
 #: Where the shipped default models live.
 MODEL_DIR = Path(__file__).resolve().parent.parent / "models"
 _SUFFIX = {"cnn": ".pt", "cnn-holistic": ".pt", "forest": ".npz", "forest-holistic": ".npz",
-           "sgn": ".pt", "mdn": ".pt", "hmdn": ".pt"}  # fmt: skip
+           "sgn": ".pt", "mdn": ".pt", "hmdn": ".pt", "cnn-ego": ".pt"}  # fmt: skip
 
 
 def _known() -> str:
