@@ -10,14 +10,15 @@
 True
 
 Built-ins (registered on import): ``naive``, ``pso``, ``pso-pyswarms``, ``cma``,
-``random``, ``random-fixed``, ``rl`` (a trained policy; needs the ``rl`` extra) and the
-family ``nevergrad:<Name>``. Third-party
+``cma-ref``, ``random``, ``random-fixed``, ``rl`` (a trained policy; needs the ``rl``
+extra) and the family ``nevergrad:<Name>``. Third-party
 optimizers come through the entry-point group ``handsearch.optimizers``; see
 :mod:`handsearch.optimizers.registry` and ``examples/sa_plugin``.
 """
 
 from handsearch.optimizers import (  # noqa: F401  (imported to register the built-ins)
     cma_es,
+    cma_package,
     naive,
     nevergrad_bridge,
     pso,
@@ -26,6 +27,7 @@ from handsearch.optimizers import (  # noqa: F401  (imported to register the bui
     rl_policy,
 )
 from handsearch.optimizers.cma_es import CMAES
+from handsearch.optimizers.cma_package import CMAPackage
 from handsearch.optimizers.loop import minimize, minimize_batch
 from handsearch.optimizers.naive import Naive
 from handsearch.optimizers.nevergrad_bridge import NevergradOptimizer
@@ -50,6 +52,7 @@ __all__ = [
     "ENTRY_POINT_GROUP",
     "PSO",
     "BatchProblem",
+    "CMAPackage",
     "Naive",
     "NevergradOptimizer",
     "Optimizer",

@@ -10,7 +10,7 @@ import pytest
 from handsearch.optimizers import BatchProblem, make, minimize, minimize_batch
 from handsearch.optimizers.testfunctions import FUNCTIONS, RASTRIGIN, ROSENBROCK, SPHERE
 
-BUILTINS = ["naive", "pso", "pso-pyswarms", "cma", "random", "random-fixed"]
+BUILTINS = ["naive", "pso", "pso-pyswarms", "cma", "cma-ref", "random", "random-fixed"]
 HAVE_NEVERGRAD = importlib.util.find_spec("nevergrad") is not None
 BATTERY = BUILTINS + (["nevergrad:OnePlusOne"] if HAVE_NEVERGRAD else [])
 STOCHASTIC = [n for n in BATTERY if n != "naive"]
@@ -181,18 +181,19 @@ def test_random_search_shrinks_its_step_only_when_it_fails():
     assert fixed.shrink == 1.0 and type(fixed) is type(opt)
 
 
-# --- cma ------------------------------------------------------------------------------
-def test_cma_starts_from_the_mean_and_spread_of_the_samples():
+# --- cma (the batched one has its own file, test_cma.py) -------------------------------
+def test_cma_ref_starts_from_the_mean_and_spread_of_the_samples():
     p = rosenbrock_problem(0, m=200)
-    opt = make("cma", sigma=0.5)
+    opt = make("cma-ref", sigma=0.5)
     opt.setup(p, 0)
     np.testing.assert_allclose(opt.es_.mean, p.initial.mean(axis=0))
     np.testing.assert_allclose(opt.es_.stds, 0.5 * p.initial.std(axis=0), rtol=1e-4)
 
 
-def test_cma_converges_on_the_sphere_and_stops_by_itself():
+@pytest.mark.parametrize("name", ["cma", "cma-ref"])
+def test_cma_converges_on_the_sphere_and_stops_by_itself(name):
     p = SPHERE.problem(4, np.random.default_rng(0), m=20, shift=2.0)
-    r = minimize("cma", p, 5000, rng=0)
+    r = minimize(name, p, 5000, rng=0)
     assert r.f < 1e-8 and r.evaluations < 5000
 
 

@@ -153,7 +153,7 @@ def test_clone_needs_options_stored_under_their_names():
         Forgetful().clone()
 
 
-@pytest.mark.parametrize("name", ["naive", "pso", "random", "pso-pyswarms", "cma"])
+@pytest.mark.parametrize("name", ["naive", "pso", "random", "pso-pyswarms", "cma", "cma-ref"])
 def test_budget_is_spent_exactly_by_optimizers_that_do_not_stop(name):
     energy = Counting()
     result = minimize(name, sphere_problem(m=12, energy=energy), 47, rng=3)
@@ -235,7 +235,7 @@ def test_asked_points_are_clipped_into_the_bounds():
         return SPHERE(X)
 
     p = sphere_problem(energy=energy, lower=[-0.5, 0.0, 0.5], upper=[0.5, 1.0, 0.6])
-    for name in ["naive", "pso", "random", "cma", "pso-pyswarms"]:
+    for name in ["naive", "pso", "random", "cma", "cma-ref", "pso-pyswarms"]:
         seen.clear()
         result = minimize(name, p, 60, rng=0)
         X = np.concatenate(seen)
@@ -270,21 +270,21 @@ def test_direct_ask_tell_protocol():
     with pytest.raises(RuntimeError, match="use the matching ask/tell"):
         opt.ask_batch()
     with pytest.raises(TypeError, match="not batched"):
-        make("cma").setup_batch(SPHERE.batch_problem(2, 3, np.random.default_rng(0)), 0)
+        make("cma-ref").setup_batch(SPHERE.batch_problem(2, 3, np.random.default_rng(0)), 0)
 
 
 # --- results --------------------------------------------------------------------------
 def test_result_is_an_evaluated_point_with_a_monotone_history():
     energy = Counting(ROSENBROCK)
     p = sphere_problem(d=4, energy=energy)
-    for name in ["naive", "pso", "random", "cma", "pso-pyswarms", "random-fixed"]:
+    for name in ["naive", "pso", "random", "cma", "cma-ref", "pso-pyswarms", "random-fixed"]:
         r = minimize(name, p, 200, rng=5)
         assert r.optimizer == name and r.f == pytest.approx(float(ROSENBROCK(r.x)))
         assert np.all(np.diff(r.history) <= 0) and r.history[-1] == r.f
 
 
 # --- batches --------------------------------------------------------------------------
-@pytest.mark.parametrize("name", ["cma", "pso-pyswarms"])
+@pytest.mark.parametrize("name", ["cma-ref", "pso-pyswarms"])
 def test_fallback_loop_equals_solving_problems_one_by_one(name):
     bp = ROSENBROCK.batch_problem(3, 4, np.random.default_rng(7), m=10)
     energy = Counting(ROSENBROCK)
@@ -315,7 +315,7 @@ def test_fallback_pads_problems_that_stopped_or_asked_fewer():
     assert [len(r.history) for r in results] == [1, 3, 2] and energy.calls == 3
 
 
-@pytest.mark.parametrize("name", ["naive", "pso", "random"])
+@pytest.mark.parametrize("name", ["naive", "pso", "random", "cma"])
 def test_native_batch_makes_one_energy_call_per_round(name):
     energy = Counting(ROSENBROCK)
     src = ROSENBROCK.batch_problem(50, 5, np.random.default_rng(0), m=30)
@@ -330,7 +330,7 @@ def test_native_batch_makes_one_energy_call_per_round(name):
 
 def test_native_batch_of_one_equals_minimize():
     p = sphere_problem(d=5, m=30, seed=4, energy=ROSENBROCK)
-    for name in ["pso", "random", "naive"]:
+    for name in ["pso", "random", "naive", "cma"]:
         alone = minimize(name, p, 300, rng=9)
         [batched] = minimize_batch(name, BatchProblem.from_problems([p]), 300, rng=9)
         np.testing.assert_array_equal(alone.x, batched.x)

@@ -44,7 +44,7 @@ def clean_registry():
 
 def test_builtins_are_registered_on_import():
     names = available()
-    for name in ["naive", "pso", "pso-pyswarms", "cma", "random", "random-fixed"]:
+    for name in ["naive", "pso", "pso-pyswarms", "cma", "cma-ref", "random", "random-fixed"]:
         assert name in names
         assert {i.name: i.origin for i in describe()}[name] == "built-in"
     assert "nevergrad:<Name>" in [i.name for i in describe()]
@@ -53,7 +53,7 @@ def test_builtins_are_registered_on_import():
 def test_unknown_name_lists_the_known_ones():
     with pytest.raises(
         ValueError,
-        match=r"unknown optimizer 'psoo' \(did you mean 'pso'\?\); known: cma, naive, pso",
+        match=r"unknown optimizer 'psoo' \(did you mean 'pso'\?\); known: cma, cma-ref, naive, pso",
     ):
         make("psoo")
     with pytest.raises(ValueError, match="nevergrad:<Name>"):
@@ -85,6 +85,9 @@ def test_unknown_option_names_it_and_the_accepted_ones():
         ("random", {"popsize": 2.5}, "popsize must be an integer"),
         ("cma", {"sigma": -1}, "option sigma must be finite and > 0"),
         ("cma", {"diagonal": "yes"}, "diagonal must be True or False"),
+        ("cma", {"popsize": 1}, "option popsize must be None or an integer >= 2"),
+        ("cma-ref", {"sigma": -1}, "option sigma must be finite and > 0"),
+        ("cma-ref", {"popsize": 0}, "option popsize must be an integer >= 1"),
     ],
 )
 def test_bad_option_values_fail_at_make(name, options, match):
@@ -218,7 +221,8 @@ def test_cli_optimizers_lists_name_origin_and_description(capsys):
     assert "built-in" in rows["pso"] and "Inertia-weight PSO" in rows["pso"]
     assert main(["optimizers", "--json"]) == 0
     listed = json.loads(capsys.readouterr().out)
-    assert {"name": "naive", "origin": "built-in"}.items() <= listed[1].items()
+    by_name = {row["name"]: row for row in listed}
+    assert {"name": "naive", "origin": "built-in"}.items() <= by_name["naive"].items()
     assert all(set(row) == {"name", "origin", "description"} for row in listed)
     assert main(["optimizers", "--bogus"]) == 2
 
