@@ -1,4 +1,4 @@
-"""Benchmark of the optimizers: PSO overhead against pyswarms, and final energies at equal budgets.
+"""Optimizer benchmark: PSO and CMA-ES against their libraries, final energies at equal budgets.
 
 1. Overhead. On the same cheap energy (the sphere in d = 15, the size of a finger
    layer), the time per PSO iteration *outside* the energy — the optimizer's own
@@ -8,7 +8,13 @@
    the best of ``--repeat`` runs in this process, and ``ratio`` = pso / pyswarms.
    ``pso_batched_us_per_problem_iter`` is the same for ``minimize_batch("pso", ...)``
    over ``--batch`` problems at once (the HSO pipeline's N chains), per problem.
-2. Final energies, mean over ``--seeds`` problems, of every built-in at the same
+2. Batched CMA-ES. Microseconds per problem (a whole search), energy time subtracted, of
+   ``minimize_batch("cma", ...)`` (natively batched) against ``minimize_batch("cma-ref",
+   ...)`` (one ``cma.CMAEvolutionStrategy`` per problem) on a batch like one HSO layer's:
+   ``--cma-batch`` problems (default 400: 4 frames × 100 chains) of dimension
+   ``--cma-dim`` (3, one joint) on the sphere, budget ``--cma-budget`` (150) each, best
+   of ``--cma-repeat``; ``cma_speedup`` = cma-ref / cma.
+3. Final energies, mean over ``--seeds`` problems, of every built-in at the same
    budget (a) on standard test functions (d = ``--dim``; M = budget proposal samples
    Gaussian around a point 1 away from the minimum in every coordinate, scale 1) and
    (b) on a real partial-pose problem: layer 1 (the five PIP joints, d = 15) of
@@ -18,6 +24,8 @@
 
     python benchmarks/bench_optimizers.py            # tables
     python benchmarks/bench_optimizers.py --json     # one JSON object
+    python benchmarks/bench_optimizers.py --iters 2 --repeat 1 --batch 2 --cma-batch 4 \
+        --cma-repeat 1 --cma-budget 20 --budget 20 --seeds 2 --frames 1 --pose-budget 20  # smoke
 """
 
 from __future__ import annotations
@@ -35,7 +43,7 @@ import pyswarms
 from handsearch.optimizers import BatchProblem, Problem, minimize, minimize_batch
 from handsearch.optimizers.testfunctions import FUNCTIONS, SPHERE
 
-BUILTINS = ["naive", "pso", "pso-pyswarms", "cma", "random", "random-fixed"]
+BUILTINS = ["naive", "pso", "pso-pyswarms", "cma", "cma-ref", "random", "random-fixed"]
 PSO_OPTIONS = {"w": 0.7298, "c1": 1.49618, "c2": 1.49618}
 SWARM, OVERHEAD_DIM, VMAX = 30, 15, 1.0
 
@@ -114,6 +122,33 @@ def overhead(iters: int, repeat: int, batch: int) -> dict:
     }
 
 
+def cma_batched(batch: int, dim: int, budget: int, repeat: int) -> dict:
+    """Microseconds per problem outside the energy: batched ``cma`` against ``cma-ref``."""
+    initial = np.random.default_rng(0).normal(1.0, 1.0, (batch, 30, dim))
+
+    def run(name: str) -> tuple[float, float]:
+        energy = TimedEnergy(SPHERE)
+        problems = BatchProblem(energy=energy, initial=initial, scale=1.0)
+        start = time.perf_counter()
+        minimize_batch(name, problems, budget, rng=0)
+        return time.perf_counter() - start, energy.seconds
+
+    run("cma"), run("cma-ref")  # warm up imports (cma pulls in scipy.stats) and caches
+    ours = 1e6 * _best_of(repeat, lambda: run("cma")) / batch
+    ref = 1e6 * _best_of(repeat, lambda: run("cma-ref")) / batch
+    return {
+        "cma_us_per_problem": round(ours, 2),
+        "cma_ref_us_per_problem": round(ref, 2),
+        "cma_speedup": round(ref / ours, 1),
+        "cma_setup": {
+            "energy": f"sphere, d = {dim}",
+            "batch": batch,
+            "budget": budget,
+            "repeat": repeat,
+        },
+    }
+
+
 def test_functions(dim: int, budget: int, seeds: int) -> dict:
     """Mean final energy per test function and optimizer, ``seeds`` problems each."""
     table: dict[str, dict[str, float]] = {}
@@ -171,6 +206,10 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--iters", type=int, default=200, help="PSO iterations for the overhead")
     parser.add_argument("--repeat", type=int, default=5, help="overhead runs, best kept")
     parser.add_argument("--batch", type=int, default=100, help="problems in the batched run")
+    parser.add_argument("--cma-batch", type=int, default=400, help="problems, batched CMA-ES")
+    parser.add_argument("--cma-dim", type=int, default=3, help="dimension, batched CMA-ES")
+    parser.add_argument("--cma-budget", type=int, default=150, help="budget, batched CMA-ES")
+    parser.add_argument("--cma-repeat", type=int, default=3, help="CMA-ES runs, best kept")
     parser.add_argument("--dim", type=int, default=5, help="test-function dimension")
     parser.add_argument("--budget", type=int, default=300, help="test-function budget")
     parser.add_argument("--pose-budget", type=int, default=150, help="partial-pose budget (M)")
@@ -185,6 +224,7 @@ def main(argv: list[str] | None = None) -> int:
         "pyswarms": pyswarms.__version__,
     }
     report.update(overhead(args.iters, args.repeat, args.batch))
+    report.update(cma_batched(args.cma_batch, args.cma_dim, args.cma_budget, args.cma_repeat))
     final = test_functions(args.dim, args.budget, args.seeds)
     pose = partial_pose(args.frames, args.pose_budget, args.seeds)
     if isinstance(pose, str):
@@ -210,6 +250,12 @@ def main(argv: list[str] | None = None) -> int:
         f"pso overhead {report['pso_overhead_us_per_iter']:.1f} us/iter, pyswarms "
         f"{report['pyswarms_overhead_us_per_iter']:.1f} us/iter, ratio {report['ratio']:.3f}; "
         f"batched pso {report['pso_batched_us_per_problem_iter']:.2f} us per problem-iteration"
+    )
+    print(
+        f"cma {report['cma_us_per_problem']:.1f} us per problem, cma-ref "
+        f"{report['cma_ref_us_per_problem']:.1f} us per problem (batch of "
+        f"{args.cma_batch}, d {args.cma_dim}, budget {args.cma_budget}): "
+        f"{report['cma_speedup']:.1f}x"
     )
     for fn, row in final.items():
         cells = "  ".join(
