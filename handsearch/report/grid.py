@@ -72,7 +72,8 @@ def _curves(r: GridResult) -> SuccessCurves:
     return SuccessCurves(*(np.asarray(d[k], dtype=np.float64) for k in keys))
 
 
-_OPTIMIZERS = {"naive": "Naive", "pso": "PSO", "cma": "CMA-ES", "rl": "RL policy"}
+_OPTIMIZERS = {"naive": "Naive", "pso": "PSO", "cma": "CMA-ES", "cma-ref": "CMA-ES (cma package)",
+               "rl": "RL policy"}  # fmt: skip
 
 
 def _row(r: GridResult) -> dict[str, object]:

@@ -4,7 +4,8 @@
 deterministic baselines (no sampling: each layer's proposal mean, one chain);
 ``HS_FO_N`` / ``HS_FO_P`` / ``HS_CO_N`` / ``HS_CO_P`` are HSO with the forest (F) or
 CNN (C) regressor and naive (N) or PSO (P) search; ``HS_FO_C`` / ``HS_CO_C`` use CMA-ES
-and ``HS_FO_R`` / ``HS_CO_R`` the ``rl`` optimizer (the shipped PPO policy);
+(``cma``, natively batched) and ``HS_FO_R`` / ``HS_CO_R`` the ``rl`` optimizer (the
+shipped PPO policy);
 ``HS_MO_N`` / ``HS_MO_P`` take the occlusion-aware proposals of the HMDN (Chapter 6).
 ``Hybr_Hier_SA`` is Chapter 4's method: the CNN hierarchy with partial PSO in the
 bone-rotation space under kinematic constraints (one chain); ``HS_CO_PK`` is the same
