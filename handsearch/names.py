@@ -13,6 +13,7 @@ and :data:`handsearch.rl.train.ENVS` — and a test holds each equal to its regi
 from __future__ import annotations
 
 __all__ = [
+    "BACKENDS",
     "DEFAULT_CENTER",
     "EVAL_DATASETS",
     "RECIPES",
@@ -67,3 +68,6 @@ VARIANT_NAMES: tuple[str, ...] = (
 
 #: Environments ``handsearch train rl`` trains on.
 RL_ENVS: tuple[str, ...] = ("HierarchicalPose-v0",)
+
+#: Where ``--backend`` runs a command's tasks (:data:`handsearch.scale.BACKENDS`).
+BACKENDS: tuple[str, ...] = ("local", "ray")

@@ -17,7 +17,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
-from handsearch.names import DEFAULT_CENTER
+from handsearch.names import BACKENDS, DEFAULT_CENTER
 
 __all__ = [
     "MAX_FRAMES",
@@ -25,6 +25,7 @@ __all__ = [
     "MEMORY_LIMIT_BYTES",
     "CliParser",
     "UsageError",
+    "add_backend",
     "add_center",
     "add_int",
     "bounded_int",
@@ -90,6 +91,21 @@ def add_int(
     """Add an integer flag in ``low..high``; its help ends with the range."""
     parser.add_argument(flag, type=bounded_int(low, high), default=default, metavar=metavar,
                         help=f"{help}; {low} to {high}")  # fmt: skip
+
+
+def add_backend(parser: argparse.ArgumentParser | Any, what: str = "tasks") -> None:
+    """Add ``--backend local|ray`` and ``--address``: where a command's ``what`` run."""
+    parser.add_argument(
+        "--backend", choices=BACKENDS, default="local",
+        help=f"where the {what} run: local (this machine, --jobs processes) or ray (a Ray "
+             "cluster; pip install 'handsearch[ray]')",
+    )  # fmt: skip
+    parser.add_argument(
+        "--address", default=None, metavar="HOST:PORT|auto",
+        help="with --backend ray: the cluster's head (HOST:PORT, ray://HOST:PORT, or auto "
+             "for the cluster this machine is in); default: start a local Ray with --jobs "
+             "CPUs (all cores when --jobs is 1)",
+    )  # fmt: skip
 
 
 def add_center(parser: argparse.ArgumentParser | Any, default: str | None = DEFAULT_CENTER) -> None:

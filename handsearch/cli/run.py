@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from functools import partial
 from pathlib import Path
 
 from tqdm import tqdm
@@ -21,6 +22,7 @@ from handsearch.cli.parsers.run import DEFAULT_PAIR_SELECT, RUN_FRAMES
 from handsearch.data.sources import load_frames
 from handsearch.hand.skeleton import NUM_JOINTS
 from handsearch.report.grid import write_grid_report
+from handsearch.scale import Backend, make_backend
 from handsearch.search.grid import BATCH, grid_cells, run_grid
 from handsearch.search.run import run_pipeline, summarize_run, write_outputs
 from handsearch.search.variants import VARIANTS, build
@@ -184,6 +186,12 @@ def grid_command(args: argparse.Namespace) -> int:
     _search_memory("grid", BATCH, max(c.chains for c in cells), max(c.samples for c in cells),
                    args.frames or RUN_FRAMES)  # fmt: skip
     out = check_out_dir("grid", args.out)
+    with make_backend(args.backend, jobs=args.jobs, address=args.address) as backend:
+        return _grid(args, cells, out, backend)
+
+
+def _grid(args: argparse.Namespace, cells: list, out: Path, backend: Backend) -> int:
+    """The grid of ``grid_command`` on ``backend``, one progress bar over every cell."""
     count = len(load_frames(args.data, args.frames, default=RUN_FRAMES))
     resumes = (out / "cells").is_dir()
     note = (f" (resuming: finished cells in {out / 'cells'} with the same data, frames and "
@@ -191,23 +199,19 @@ def grid_command(args: argparse.Namespace) -> int:
     print(f"grid: {len(cells)} cells on {count} frames of {args.data} -> {out}{note}",
           file=sys.stderr)  # fmt: skip
 
-    def bar(cell):
-        handle = tqdm(total=count, desc=cell.key, unit="frame", leave=False,
-                      disable=args.quiet, file=sys.stderr)  # fmt: skip
-        bars.append(handle)
-        return handle.update
-
-    def done(result, reused):
-        while bars:
-            bars.pop().close()
+    def done(bar, result, reused):  # one bar over every cell's frames; a line per cell
+        if reused:
+            bar.update(count)
         m = result.metrics
         tag = "kept" if reused else "ran "
-        print(f"  {tag} {result.cell.key:<24} {m['mean_error_mm']:6.1f} mm  "
-              f"{m['ms_per_frame']:7.1f} ms/frame", file=sys.stderr)  # fmt: skip
+        bar.write(f"  {tag} {result.cell.key:<24} {m['mean_error_mm']:6.1f} mm  "
+                  f"{m['ms_per_frame']:7.1f} ms/frame", file=sys.stderr)  # fmt: skip
 
-    bars: list = []
-    results = run_grid(cells, args.data, count, out, seed=args.seed, jobs=args.jobs,
-                       on_cell=done, progress=bar, center=args.center)  # fmt: skip
+    with tqdm(total=count * len(cells), desc=f"grid ({backend.describe()})", unit="frame",
+              disable=args.quiet, file=sys.stderr) as bar:  # fmt: skip
+        results = run_grid(cells, args.data, count, out, seed=args.seed, backend=backend,
+                           on_cell=partial(done, bar), progress=lambda cell: bar.update,
+                           center=args.center)  # fmt: skip
     files = write_grid_report(results, out, args.data)
     print((out / "report.md").read_text())
     print(f"wrote {', '.join(str(f) for f in files)}")

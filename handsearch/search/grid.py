@@ -5,9 +5,10 @@ M, or a sweep point ``HS_CO_N@N10,M30`` of Figs. 5.9/5.10. Each finished cell is
 written to ``OUT/cells/<key>.json`` (its metrics and configuration) and
 ``OUT/cells/<key>.npz`` (per-frame joint errors and times), atomically; a rerun with
 the same data, frames and seed skips it, so an interrupted grid continues where it
-stopped. Frames are split over ``jobs`` worker processes (each with
-``cores / jobs`` threads). Every batch of frames draws from its own seeded
-generator, so results do not depend on ``jobs``.
+stopped. A cell's frames are split into tasks of ``BATCH`` frames that run on a
+backend (:mod:`handsearch.scale`: ``jobs`` local processes with ``cores / jobs``
+threads each, or Ray); the driver writes the cells. Every batch of frames draws from
+its own seeded generator, so results do not depend on the backend or on ``jobs``.
 
 ``ms_per_frame`` is the time one worker spends on a frame (batch time over its
 frames); ``fps`` is the grid's throughput over all workers.
@@ -22,9 +23,8 @@ import os
 import time
 import warnings
 from collections.abc import Callable, Sequence
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import asdict, dataclass
-from multiprocessing import get_context
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -40,6 +40,7 @@ from handsearch.metrics.selection import SELECTION_KEYS, selection_gap
 from handsearch.names import DEFAULT_CENTER
 from handsearch.regressors.zoo import default_model_path
 from handsearch.safe_load import load_npz
+from handsearch.scale import Backend, LocalBackend, Shared
 from handsearch.search.hso import Estimate
 from handsearch.search.run import summarize_run
 from handsearch.search.variants import VARIANTS, build
@@ -112,18 +113,14 @@ class GridResult:
 _WORKER: dict[str, Any] = {}
 
 
-def _init_worker(threads: int) -> None:
-    """Give each worker its share of the cores (torch and Numba both spin otherwise)."""
-    import numba
-    import torch
-
-    torch.set_num_threads(threads)
-    numba.set_num_threads(min(threads, numba.config.NUMBA_NUM_THREADS))
+def _frames_loader(data: str, count: int) -> Callable[[], list]:
+    """What a worker on the driver's machine runs to get the frames (picklable)."""
+    return partial(load_frames, data, count)
 
 
 def _estimate_batches(
     cell: Cell,
-    data: str,
+    frames: Shared,
     count: int,
     seed: int,
     starts: Sequence[int],
@@ -131,18 +128,18 @@ def _estimate_batches(
 ) -> list[tuple[int, np.ndarray, float, np.ndarray | None]]:
     """Each batch starting at ``starts``: (start, poses, seconds, selection gaps or None).
 
-    The gaps are :func:`handsearch.metrics.selection.selection_gap`'s numbers per frame
+    One task of a backend: ``frames`` is the backend's handle to the grid's frames
+    (fetched once per worker), the pipeline is built once per worker and cell. The
+    gaps are :func:`handsearch.metrics.selection.selection_gap`'s numbers per frame
     ``(n, 6)``, for pipelines with more than one chain.
 
     ``center`` is a ``center=`` name (a string, so that it reaches worker processes).
     """
-    if _WORKER.get("data") != (data, count):  # the frames are the same for every cell
-        _WORKER.update(data=(data, count), frames=load_frames(data, count))
     if _WORKER.get("cell") != (cell, center):
         pipeline, _ = build(cell.variant, chains=cell.chains, samples=cell.samples,
                             center=center)  # fmt: skip
         _WORKER.update(cell=(cell, center), pipeline=pipeline)
-    pipeline, frames = _WORKER["pipeline"], _WORKER["frames"]
+    pipeline, frames = _WORKER["pipeline"], frames.get()
     out = []
     for start in starts:
         indices = range(start, min(count, start + BATCH))
@@ -260,30 +257,33 @@ def run_cell(
     count: int,
     *,
     seed: int = 0,
-    pool: ProcessPoolExecutor | None = None,
-    jobs: int = 1,
+    backend: Backend | None = None,
+    shared: Shared | None = None,
     progress: Callable[[int], None] | None = None,
     center: str = DEFAULT_CENTER,
 ) -> GridResult:
-    """Run one cell on the first ``count`` frames (split over ``pool``'s workers if given).
+    """Run one cell on the first ``count`` frames, one task per batch of ``BATCH`` frames.
 
+    The tasks run on ``backend`` (default: in this process); ``shared`` is its handle to
+    ``frames`` (made here when not given). Every batch is seeded from its first frame's
+    index, so the numbers do not depend on the backend or its workers.
     ``center`` names where the crops go (:func:`handsearch.localize.resolve_center`).
     """
-    starts = list(range(0, count, BATCH))
-    chunks = [starts[i::jobs] for i in range(jobs)] if pool else [[s] for s in starts]
-    chunks = [c for c in chunks if c]
+    own = backend is None
+    backend = LocalBackend(1) if backend is None else backend
+    if shared is None:
+        shared = backend.share(frames, f"grid-frames:{data}:{count}", _frames_loader(data, count))
+    tasks = [(cell, shared, count, seed, [start], center) for start in range(0, count, BATCH)]
     wall = time.perf_counter()
-    if pool is None:
-        parts = (_estimate_batches(cell, data, count, seed, c, center) for c in chunks)
-    else:
-        futures = [pool.submit(_estimate_batches, cell, data, count, seed, c, center)
-                   for c in chunks]  # fmt: skip
-        parts = (f.result() for f in futures)
     done = []
-    for part in parts:
-        done.extend(part)
-        if progress:
-            progress(sum(len(b[1]) for b in part))
+    try:
+        for _, part in backend.map(_estimate_batches, tasks):
+            done.extend(part)
+            if progress:
+                progress(sum(len(b[1]) for b in part))
+    finally:
+        if own:
+            backend.close()
     wall = time.perf_counter() - wall
     done.sort(key=lambda b: b[0])
     poses = np.concatenate([b[1] for b in done])
@@ -292,7 +292,8 @@ def run_cell(
                           {"total": float(t)}) for p, t in zip(poses, seconds)]  # fmt: skip
     metrics = summarize_run(frames, estimates, wall, VARIANTS[cell.variant],
                             _config(cell, data, count, seed, center))  # fmt: skip
-    metrics.update(key=cell.key, jobs=jobs, ms_per_frame=1000 * float(seconds.mean()))
+    metrics.update(key=cell.key, backend=backend.name, jobs=backend.workers,
+                   ms_per_frame=1000 * float(seconds.mean()))  # fmt: skip
     metrics.pop("ms_per_frame_by_stage", None)
     if all(b[3] is not None for b in done):
         gaps = np.concatenate([b[3] for b in done]).mean(axis=0)
@@ -309,12 +310,17 @@ def run_grid(
     *,
     seed: int = 0,
     jobs: int = 1,
+    backend: Backend | None = None,
     on_cell: Callable[[GridResult, bool], None] | None = None,
     progress: Callable[[Cell], Callable[[int], None] | None] | None = None,
     center: str | os.PathLike[str] = DEFAULT_CENTER,
 ) -> list[GridResult]:
     """Run (or reuse) every cell; ``on_cell(result, reused)`` after each.
 
+    The cells' tasks run on ``backend`` (default: the local one with ``jobs``
+    processes, made here and closed at the end; a given backend is left open). The
+    driver alone writes ``out``, a cell as soon as its last task is back, so an
+    interrupted grid keeps its finished cells whichever backend ran them.
     ``center`` (``depth``, ``refined``, ``gt`` or a centre file) is checked against the
     data before any cell runs, and recorded in each cell's configuration.
     """
@@ -326,24 +332,26 @@ def run_grid(
     # a bad name, or a centre file of another length than the data, fails here, once
     resolve_center(center, count=lambda: len(open_source(data)))
     results: list[GridResult] = []
-    pool = None
+    own = backend is None
+    backend = LocalBackend(jobs) if backend is None else backend
+    shared = None
     try:
         for cell in cells:
             config = _config(cell, data, count, seed, center)
             result = load_cell(out, cell, config)
             reused = result is not None
             if result is None:
-                if jobs > 1 and pool is None:
-                    threads = max(1, (os.cpu_count() or 1) // jobs)
-                    pool = ProcessPoolExecutor(jobs, get_context("spawn"), _init_worker, (threads,))
+                if shared is None:  # the frames go to the workers once, for every cell
+                    shared = backend.share(frames, f"grid-frames:{data}:{count}",
+                                           _frames_loader(data, count))  # fmt: skip
                 bar = progress(cell) if progress else None
-                result = run_cell(cell, data, frames, count, seed=seed, pool=pool, jobs=jobs,
-                                  progress=bar, center=center)  # fmt: skip
+                result = run_cell(cell, data, frames, count, seed=seed, backend=backend,
+                                  shared=shared, progress=bar, center=center)  # fmt: skip
                 _save_cell(out, result)
             results.append(result)
             if on_cell:
                 on_cell(result, reused)
     finally:
-        if pool is not None:
-            pool.shutdown(cancel_futures=True)
+        if own:
+            backend.close()
     return results

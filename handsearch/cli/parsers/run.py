@@ -4,7 +4,15 @@ from __future__ import annotations
 
 import argparse
 
-from handsearch.cli.common import MAX_FRAMES, MAX_SEED, add_center, add_int, int_list, name_list
+from handsearch.cli.common import (
+    MAX_FRAMES,
+    MAX_SEED,
+    add_backend,
+    add_center,
+    add_int,
+    int_list,
+    name_list,
+)
 from handsearch.names import REGRESSOR_NAMES, VARIANT_NAMES
 
 __all__ = ["MAX_BATCH", "MAX_CHAINS", "MAX_SAMPLES", "RUN_FRAMES", "add_parsers"]
@@ -171,7 +179,9 @@ def _add_grid(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter
     grid.add_argument("--sweep-N", type=int_list(MAX_CHAINS), default=[1, 3, 10, 30, 100],
                       metavar="N1,N2,...", help="N values of the sweep")  # fmt: skip
     add_int(grid, "--jobs", default=1, high=256,
-            help="worker processes, frames split between them")  # fmt: skip
+            help="worker processes (local), or CPUs of a local Ray; batches of 4 frames "
+                 "are split between them")  # fmt: skip
+    add_backend(grid, "cells' batches of frames")
     add_int(grid, "--seed", default=0, low=0, high=MAX_SEED, help="random seed")
     grid.add_argument("--out", default="runs/grid", metavar="DIR", help="output directory")
     grid.add_argument("--quiet", action="store_true", help="no progress bars")
