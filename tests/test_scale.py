@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import sys
+import time
 
+import numpy as np
 import pytest
 
 from handsearch.cli import main
@@ -68,3 +70,17 @@ def test_unreachable_address_fails_fast_with_one_line(tmp_path, capsys):
     assert err[-1].startswith("handsearch: error: --address 127.0.0.1:1: no Ray cluster reachable")
     with pytest.raises(BackendError, match="expected HOST:PORT"):
         make_backend("ray", address="nonsense")
+
+
+def test_a_shard_depends_on_its_frames_only(third_frames, tmp_path):
+    from handsearch.data.shards import read_shard, shard_bytes, write_shard
+
+    first = shard_bytes(third_frames[:3])
+    time.sleep(2.1)  # a zip's clock stamp has 2 s steps: a stamp would differ now
+    assert shard_bytes(third_frames[:3]) == first
+    write_shard(tmp_path / "a.npz", third_frames[:3])
+    assert (tmp_path / "a.npz").read_bytes() == first
+    back = read_shard(tmp_path / "a.npz")
+    np.testing.assert_array_equal(back[2].depth, third_frames[2].depth.astype(np.float32))
+    with pytest.raises(ValueError, match="where-it-goes: cannot write a shard with no frames"):
+        shard_bytes([], "where-it-goes")

@@ -112,3 +112,16 @@ def test_a_task_whose_worker_dies_is_retried_with_the_same_result(tmp_path):
     assert killed, "no worker was caught running a task"
     assert not thread.is_alive() and results
     np.testing.assert_allclose(results[0].errors, expected.errors, atol=1e-9)
+
+
+def test_ray_synthesis_writes_the_local_shards_byte_for_byte(tmp_path, capsys):
+    argv = ["data", "synth", "--frames", "5", "--shard-size", "2", "--realistic", "--quiet"]
+    assert main([*argv, "--out", str(tmp_path / "local")]) == 0
+    assert main([*argv, "--out", str(tmp_path / "ray"), "--backend", "ray"]) == 0
+    names = sorted(p.name for p in (tmp_path / "local").iterdir())
+    assert names == ["dataset.json", "shard-00000.npz", "shard-00001.npz", "shard-00002.npz",
+                     "synth.json"]  # fmt: skip
+    assert sorted(p.name for p in (tmp_path / "ray").iterdir()) == names
+    for name in names:
+        local = (tmp_path / "local" / name).read_bytes()
+        assert (tmp_path / "ray" / name).read_bytes() == local, name

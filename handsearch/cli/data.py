@@ -25,6 +25,7 @@ from handsearch.data.synthetic import (
 )
 from handsearch.hand.skeleton import LAYERS
 from handsearch.report.frames import plot_frame, save_figure
+from handsearch.scale import make_backend
 
 __all__ = [
     "convert_command",
@@ -78,21 +79,26 @@ def synth_command(args: argparse.Namespace) -> int:
     """Render a synthetic data set to shards (resumable)."""
     check_out_dir("data synth", args.out)
     config = _synth_config(args)
-    with tqdm(
-        total=args.frames,
-        desc=f"synth {args.view}",
-        unit="frame",
-        disable=args.quiet,
-        file=sys.stderr,
-    ) as bar:
-        dataset = synthesize(
-            args.out,
-            args.frames,
-            config,
-            args.seed,
-            shard_size=args.shard_size,
-            progress=bar.update,
-        )
+    with make_backend(args.backend, jobs=args.jobs, address=args.address) as backend:
+        # in this process, frame by frame (a finer bar); elsewhere, a shard per task
+        serial = backend.name == "local" and backend.workers == 1
+        where = "" if serial else f" ({backend.describe()})"
+        with tqdm(
+            total=args.frames,
+            desc=f"synth {args.view}{where}",
+            unit="frame",
+            disable=args.quiet,
+            file=sys.stderr,
+        ) as bar:
+            dataset = synthesize(
+                args.out,
+                args.frames,
+                config,
+                args.seed,
+                shard_size=args.shard_size,
+                progress=bar.update,
+                backend=None if serial else backend,
+            )
     poses = f", real articulations from {args.poses}" if args.poses else ""
     if args.alternatives:
         poses += f", up to {args.alternatives} alternative labels per occluded finger"

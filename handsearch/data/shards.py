@@ -21,6 +21,7 @@ import io
 import json
 import os
 import tempfile
+import zipfile
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -33,6 +34,7 @@ from handsearch.hand.shape import SHAPE_VECTOR_SIZE, HandShape
 from handsearch.hand.skeleton import NUM_JOINTS
 from handsearch.hand.spheres import FOREARM_LABEL
 from handsearch.safe_load import ArrayHeader, load_npz
+from handsearch.scale import Backend
 
 __all__ = [
     "CONVERT_RECIPE",
@@ -42,6 +44,7 @@ __all__ = [
     "ShardError",
     "atomic_write_bytes",
     "read_shard",
+    "shard_bytes",
     "write_dataset_index",
     "write_resumable",
     "write_shard",
@@ -111,18 +114,41 @@ def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> None:
         raise
 
 
-def write_shard(path: str | os.PathLike[str], frames: Sequence[Frame]) -> None:
-    """Write labelled frames (same camera) to one compressed shard, atomically."""
+#: The time stamp of every member of a shard's zip: a shard's bytes depend on its frames
+#: only, not on when (or on which machine, through which backend) it was written.
+_ZIP_TIME = (1980, 1, 1, 0, 0, 0)
+
+
+def _npz_bytes(arrays: Mapping[str, np.ndarray]) -> bytes:
+    """``arrays`` as the bytes of a compressed ``.npz`` (what ``np.savez_compressed`` makes,
+    with a fixed time stamp instead of the clock's, so equal arrays give equal bytes)."""
+    buffer = io.BytesIO()
+    with zipfile.ZipFile(buffer, "w", compression=zipfile.ZIP_DEFLATED) as archive:
+        for key, value in arrays.items():
+            info = zipfile.ZipInfo(f"{key}.npy", date_time=_ZIP_TIME)
+            info.compress_type = zipfile.ZIP_DEFLATED
+            info.external_attr = 0o600 << 16
+            with archive.open(info, "w", force_zip64=True) as member:
+                np.lib.format.write_array(member, np.asanyarray(value), allow_pickle=False)
+    return buffer.getvalue()
+
+
+def shard_bytes(frames: Sequence[Frame], where: str | os.PathLike[str] = "shard") -> bytes:
+    """Labelled frames (same camera) as the bytes of one compressed shard.
+
+    The same frames give the same bytes, so a shard made by a worker and written by the
+    driver equals one written in place. ``where`` names the shard in errors.
+    """
     if not frames:
-        raise ValueError(f"{path}: cannot write a shard with no frames")
+        raise ValueError(f"{where}: cannot write a shard with no frames")
     camera = frames[0].camera
     arrays: dict[str, np.ndarray] = {"camera": camera.to_array()}
     for i, frame in enumerate(frames):
         if frame.camera != camera:
-            raise ValueError(f"{path}: frame {i} has a different camera than frame 0")
+            raise ValueError(f"{where}: frame {i} has a different camera than frame 0")
         for key in ("joints", "visible", "parts"):
             if getattr(frame, key) is None:
-                raise ValueError(f"{path}: frame {i} has no {key}; shards store labelled frames")
+                raise ValueError(f"{where}: frame {i} has no {key}; shards store labelled frames")
     arrays["depth"] = np.stack([f.depth for f in frames]).astype(np.float32)
     arrays["joints"] = np.stack([f.joints for f in frames]).astype(np.float32)
     arrays["visible"] = np.stack([f.visible for f in frames]).astype(bool)
@@ -137,9 +163,12 @@ def write_shard(path: str | os.PathLike[str], frames: Sequence[Frame]) -> None:
             [-1 if f.alt_joints is None else len(f.alt_joints) for f in frames], dtype=np.int32
         )
         arrays["alt_joints"] = np.concatenate(alts).astype(np.float32)
-    buffer = io.BytesIO()
-    np.savez_compressed(buffer, **arrays)
-    atomic_write_bytes(path, buffer.getvalue())
+    return _npz_bytes(arrays)
+
+
+def write_shard(path: str | os.PathLike[str], frames: Sequence[Frame]) -> None:
+    """Write labelled frames (same camera) to one compressed shard, atomically."""
+    atomic_write_bytes(path, shard_bytes(frames, path))
 
 
 def _check_layout(
@@ -486,6 +515,8 @@ def write_resumable(
     info: dict[str, Any],
     shard_size: int = 250,
     progress: Callable[[int], None] | None = None,
+    backend: Backend | None = None,
+    make_shard: Callable[[int, int], bytes] | None = None,
 ) -> ShardDataset:
     """Write ``total`` frames as shards in ``out_dir``, keeping the shards already written.
 
@@ -494,7 +525,14 @@ def write_resumable(
     a second run, which then keeps every whole shard with the right frame count and
     writes the rest (each shard is written atomically, so a shard on disk is whole).
     ``dataset.json`` is written last. ``progress(k)`` follows frames made or found.
+
+    With a ``backend``, the missing shards are tasks ``make_shard(start, count)`` (a
+    picklable function giving :func:`shard_bytes` of those frames) on its workers, and
+    this process writes each shard as it comes back: the same bytes as ``make_frames``
+    gives here, and no filesystem shared with the workers.
     """
+    if backend is not None and make_shard is None:
+        raise ValueError("write_resumable: a backend needs make_shard, the task that makes one")
     if shard_size < 1:
         raise ValueError(f"shard size must be >= 1, got {shard_size}")
     out = Path(out_dir)
@@ -514,26 +552,33 @@ def write_resumable(
             )
     else:
         atomic_write_bytes(recipe_path, (json.dumps(recipe, indent=2) + "\n").encode())
-    shards: list[tuple[str, int]] = []
-    for k, start in enumerate(range(0, total, shard_size)):
-        count = min(shard_size, total - start)
-        name = f"shard-{k:05d}.npz"
+    shards = [(f"shard-{k:05d}.npz", min(shard_size, total - start))
+              for k, start in enumerate(range(0, total, shard_size))]  # fmt: skip
+    missing = []  # (name, start, count) of the shards to make
+    for k, (name, count) in enumerate(shards):
         path = out / name
         if path.is_file():
             try:  # a shard of another count or image size fails on its headers, unread
                 if len(read_shard(path, frames=count, size=(camera.width, camera.height))) == count:
-                    shards.append((name, count))
                     if progress:
                         progress(count)
                     continue
             except ShardError:
                 pass  # corrupt or partial: write it again
-        batch = []
-        for frame in make_frames(start, count):
-            batch.append(frame)
+        missing.append((name, k * shard_size, count))
+    if backend is not None:
+        tasks = [(start, count) for _, start, count in missing]
+        for i, data in backend.map(make_shard, tasks):
+            atomic_write_bytes(out / missing[i][0], data)
             if progress:
-                progress(1)
-        write_shard(path, batch)
-        shards.append((name, count))
+                progress(missing[i][2])
+    else:
+        for name, start, count in missing:
+            batch = []
+            for frame in make_frames(start, count):
+                batch.append(frame)
+                if progress:
+                    progress(1)
+            write_shard(out / name, batch)
     write_dataset_index(out, shards, camera, info)
     return ShardDataset(out)

@@ -36,6 +36,7 @@ from __future__ import annotations
 import os
 from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
+from functools import partial
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -56,7 +57,7 @@ from handsearch.data.sensor import (
     sensor_name,
     sensor_preset,
 )
-from handsearch.data.shards import SYNTH_RECIPE, ShardDataset, write_resumable
+from handsearch.data.shards import SYNTH_RECIPE, ShardDataset, shard_bytes, write_resumable
 from handsearch.hand.kinematics import forward_kinematics, sample_articulations
 from handsearch.hand.shape import HandShape, ShapeModel
 from handsearch.hand.spheres import FOREARM_LABEL, build_spheres
@@ -64,6 +65,7 @@ from handsearch.names import VIEWS
 from handsearch.render.poses import hand_inside
 from handsearch.render.rasterize import render_spheres
 from handsearch.render.visibility import visibility_from_parts
+from handsearch.scale import Backend
 
 __all__ = [
     "VIEWS",
@@ -77,6 +79,7 @@ __all__ = [
     "generate_frames",
     "synthesis_recipe",
     "synthesize",
+    "synthetic_shard",
     "view_rotation",
 ]
 
@@ -416,6 +419,11 @@ def synthesis_recipe(config: SyntheticConfig, seed: int, shard_size: int = 250) 
     return info
 
 
+def synthetic_shard(config: SyntheticConfig, seed: int, start: int, count: int) -> bytes:
+    """The shard bytes of frames ``start .. start + count - 1`` (one task of a backend)."""
+    return shard_bytes(list(generate_frames(count, config, seed, start)), f"frames {start}+")
+
+
 def synthesize(
     out_dir: str | os.PathLike[str],
     frames: int,
@@ -424,13 +432,17 @@ def synthesize(
     *,
     shard_size: int = 250,
     progress: Callable[[int], None] | None = None,
+    backend: Backend | None = None,
 ) -> ShardDataset:
     """Write a synthetic data set of ``frames`` frames as shards in ``out_dir``.
 
     Resumable: shards already present with the right frame count are kept (the
     settings are recorded in ``synth.json`` and must match). The index
     ``dataset.json`` is written last. ``progress(k)`` is called after each
-    ``k`` frames made or found.
+    ``k`` frames made or found. With a ``backend`` (:mod:`handsearch.scale`) each
+    missing shard is one task on its workers and this process writes it: frame *i*
+    is drawn from ``default_rng([seed, i])`` wherever it is made, so the shards have
+    the same bytes as without one.
     """
     if frames < 1:
         raise ValueError(f"--frames must be >= 1, got {frames}")
@@ -438,7 +450,8 @@ def synthesize(
     return write_resumable(
         out_dir, frames, lambda start, count: generate_frames(count, config, seed, start),
         recipe=info, recipe_file=_RECIPE_FILE, camera=config.camera, info=info,
-        shard_size=shard_size, progress=progress,
+        shard_size=shard_size, progress=progress, backend=backend,
+        make_shard=partial(synthetic_shard, config, seed),
     )  # fmt: skip
 
 

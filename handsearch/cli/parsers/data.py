@@ -5,7 +5,15 @@ from __future__ import annotations
 import argparse
 
 from handsearch.camera import CAMERA_PRESETS
-from handsearch.cli.common import MAX_FRAMES, MAX_SEED, CliParser, add_int, fraction, mm_range
+from handsearch.cli.common import (
+    MAX_FRAMES,
+    MAX_SEED,
+    CliParser,
+    add_backend,
+    add_int,
+    fraction,
+    mm_range,
+)
 from handsearch.names import SENSOR_PRESETS, SPEC_HELP, VIEWS
 
 __all__ = ["MAX_ALTERNATIVES", "MAX_SHARD_SIZE", "add_parsers"]
@@ -116,6 +124,9 @@ def _add_synth(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatte
         "per-bone --sensor random --background 0.3; the other options override",
     )  # fmt: skip
     add_int(synth, "--shard-size", default=250, high=MAX_SHARD_SIZE, help="frames per shard")
+    add_int(synth, "--jobs", default=1, high=256,
+            help="worker processes (local) or CPUs of a local Ray, a shard per task")  # fmt: skip
+    add_backend(synth, "shards")
     synth.add_argument("--out", required=True, metavar="DIR", help="output directory")
     synth.add_argument("--quiet", action="store_true", help="no progress bar")
     synth.set_defaults(handler=f"{_HANDLERS}:synth_command")
