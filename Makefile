@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 TORCH   := torch==2.13.0
 
-.PHONY: run test bench robustness lint setup clean
+.PHONY: run test bench bench-backends robustness lint setup clean
 
 setup: $(STAMP)
 
@@ -30,6 +30,10 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_pipeline.py --json
 	$(BIN)/python benchmarks/bench_envs.py --json
 	$(BIN)/python benchmarks/bench_localizer.py --json
+
+# not part of bench: three 40-frame grids of four variants (--jobs 1, --jobs 2, Ray on 2 CPUs)
+bench-backends: $(STAMP)
+	$(BIN)/python benchmarks/bench_backends.py --json
 
 # not part of bench: about 10 minutes on 2 cores (16 sets of 100 frames, 3 variants)
 robustness: $(STAMP)
