@@ -33,12 +33,15 @@ CELLS = [Cell("HierForest", chains=1, samples=6), Cell("HS_FO_P", chains=3, samp
 
 @pytest.fixture(scope="module", autouse=True)
 def local_ray(tmp_path_factory):
-    cache = str(tmp_path_factory.mktemp("cache"))
-    os.environ["HANDSEARCH_CACHE"] = cache  # before ray.init: the workers inherit it
+    before = os.environ.get("HANDSEARCH_CACHE")
+    os.environ["HANDSEARCH_CACHE"] = str(tmp_path_factory.mktemp("cache"))  # workers inherit it
     ray.init(num_cpus=2, include_dashboard=False, log_to_driver=False, logging_level="WARNING")
     yield
     ray.shutdown()
-    os.environ.pop("HANDSEARCH_CACHE", None)
+    if before is None:
+        os.environ.pop("HANDSEARCH_CACHE", None)
+    else:
+        os.environ["HANDSEARCH_CACHE"] = before
 
 
 def _csv_without_timing(directory: Path) -> list[dict]:
