@@ -72,6 +72,7 @@ class LocalizerConfig:
     cube_mm: float = 250.0
     iterations: int = 6
     huber_mm: float = 5.0
+    lr_schedule: str = "cosine"
 
 
 @dataclass
@@ -279,6 +280,7 @@ def train_localizer(
         log=TrainLog(),
         on_improvement=None if checkpoint is None else (lambda: refiner.save(checkpoint)),
         progress=progress,
+        lr_schedule=cfg.lr_schedule,
     )
     depth_centers = np.stack([estimate_hand_center(d, c) for d, c in zip(val_depths, val_cameras)])
     return LocalizerTraining(

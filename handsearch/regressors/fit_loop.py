@@ -7,6 +7,11 @@ draws a permutation of the training frames from ``generator``, takes one Adam st
 minibatch, then scores the validation frames with the network in eval mode; the best
 weights so far are kept (and ``on_improvement`` called, e.g. to write a checkpoint),
 and the loop stops after ``patience`` epochs without a lower score.
+
+The learning rate follows ``lr_schedule``: ``constant`` (the optimizer's own), or
+``cosine`` — annealed per minibatch from the optimizer's rate to 1 % of it over the
+planned ``epochs`` (``torch.optim.lr_scheduler.CosineAnnealingLR``), so the last
+epochs take small steps and settle instead of jumping about the minimum.
 """
 
 from __future__ import annotations
@@ -19,7 +24,12 @@ import numpy as np
 import torch
 from torch import nn
 
-__all__ = ["TrainLog", "fit_epochs"]
+__all__ = ["LR_SCHEDULES", "TrainLog", "fit_epochs"]
+
+#: How the learning rate changes over a training run (:func:`fit_epochs`).
+LR_SCHEDULES: tuple[str, ...] = ("constant", "cosine")
+#: The cosine schedule's last rate, as a fraction of the first.
+COSINE_FLOOR = 0.01
 
 
 @dataclass
@@ -46,6 +56,7 @@ def fit_epochs(
     grad_clip: float | None = None,
     on_improvement: Callable[[], None] | None = None,
     progress: Callable[[int, float, np.ndarray], None] | None = None,
+    lr_schedule: str = "constant",
 ) -> TrainLog:
     """Train ``net`` in place for at most ``epochs`` epochs; leaves it at its best weights.
 
@@ -61,6 +72,13 @@ def fit_epochs(
     for name, value in (("frames", frames), ("epochs", epochs), ("batch_size", batch_size)):
         if value < 1:
             raise ValueError(f"training needs {name} >= 1, got {value}")
+    if lr_schedule not in LR_SCHEDULES:
+        raise ValueError(f"unknown lr_schedule {lr_schedule!r}; known: {', '.join(LR_SCHEDULES)}")
+    scheduler = None
+    if lr_schedule == "cosine":
+        steps = epochs * math.ceil(frames / batch_size)
+        floor = COSINE_FLOOR * optimizer.param_groups[0]["lr"]
+        scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, steps, eta_min=floor)
     best, best_state, stale = math.inf, None, 0
     for epoch in range(epochs):
         net.train()
@@ -74,6 +92,8 @@ def fit_epochs(
             if grad_clip is not None:
                 torch.nn.utils.clip_grad_norm_(net.parameters(), grad_clip)
             optimizer.step()
+            if scheduler is not None:
+                scheduler.step()
             total += float(loss.detach()) * len(idx)
             count += len(idx)
         net.eval()

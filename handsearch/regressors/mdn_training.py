@@ -194,7 +194,7 @@ def train_mdn(
         net, opt, batch_loss, validate, frames=len(images), epochs=cfg.epochs,
         batch_size=cfg.batch_size, patience=cfg.patience, generator=gen, log=log,
         grad_clip=clip, on_improvement=None if checkpoint is None else save_checkpoint,
-        progress=progress,
+        progress=progress, lr_schedule=cfg.lr_schedule,
     )  # fmt: skip
     if checkpoint is not None:
         model.save(checkpoint)

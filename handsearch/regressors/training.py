@@ -31,7 +31,7 @@ from handsearch.metrics import joint_errors
 from handsearch.regressors.augment import ROTATE_DEG, SCALE, TRANSLATE, augment
 from handsearch.regressors.base import Context
 from handsearch.regressors.cnn import HierCNN, HolisticCNN
-from handsearch.regressors.fit_loop import TrainLog, fit_epochs
+from handsearch.regressors.fit_loop import LR_SCHEDULES, TrainLog, fit_epochs
 from handsearch.regressors.inputs import CropBatch, in_plane_angle, rotation_2d
 from handsearch.regressors.transforms import to_patch
 
@@ -53,10 +53,15 @@ class TrainConfig:
     parent_noise: float = 0.03
     angle_noise: float = 0.1
     spread: str = "mad"
+    lr_schedule: str = "cosine"
 
     def __post_init__(self) -> None:
         if self.spread not in SPREADS:
             raise ValueError(f"unknown spread {self.spread!r}; known: {', '.join(SPREADS)}")
+        if self.lr_schedule not in LR_SCHEDULES:
+            raise ValueError(
+                f"unknown lr_schedule {self.lr_schedule!r}; known: {', '.join(LR_SCHEDULES)}"
+            )
 
 
 #: How the proposals' Gaussian spread is estimated from held-out residuals.
@@ -198,6 +203,7 @@ def train_cnn(
         net, opt, batch_loss, validate, frames=len(images), epochs=cfg.epochs,
         batch_size=cfg.batch_size, patience=cfg.patience, generator=gen, log=TrainLog(),
         on_improvement=None if checkpoint is None else save_checkpoint, progress=progress,
+        lr_schedule=cfg.lr_schedule,
     )  # fmt: skip
     model.std_ = residual_spread(_one_step_residuals(model, val), cfg.spread)
     if checkpoint is not None:
