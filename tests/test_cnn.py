@@ -78,7 +78,7 @@ def test_tiny_network_error_falls_and_proposals_have_the_right_shape(cls, crops)
     model = cls(width=4, seed=0)
     train = crops.subset(range(16))
     cfg = TrainConfig(epochs=12, batch_size=8, lr=3e-3, patience=20, rotate_deg=0, translate=0,
-                      scale=(1.0, 1.0))  # fmt: skip
+                      scale=(1.0, 1.0), lr_schedule="constant")  # fmt: skip
     log = train_cnn(model, train, val=train, config=cfg, seed=0)
     assert log.loss[-1] < 0.6 * log.loss[0]  # the training loss falls
     assert np.mean(log.val_mm[log.best_epoch]) < np.mean(log.val_mm[0])
