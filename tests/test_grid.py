@@ -103,3 +103,13 @@ def test_cli_grid_runs_and_rejects_bad_input(tmp_path, capsys):
     code = main(["grid", "--data", str(data), "--frames", "5", "--no-sweep", "--out", str(out)])
     assert code == 2
     assert "more than the 3 frames" in capsys.readouterr().err
+
+
+def test_a_cells_configuration_names_the_optimizer_class_behind_its_name():
+    """A cached cell is not reused once a name means another algorithm (cma was the
+    package's, now the batched one): the class is part of the configuration."""
+    from handsearch.search.grid import Cell, _config
+
+    config = _config(Cell("HS_CO_C", 100, 150), "synthetic:third:test", 4, 0)
+    assert config["optimizer_class"] == "handsearch.optimizers.cma_es.CMAES"
+    assert "optimizer_class" not in _config(Cell("HierCNN", 1, 1), "synthetic:third:test", 4, 0)

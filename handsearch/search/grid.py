@@ -38,6 +38,7 @@ from handsearch.localize.refiner import DEFAULT_LOCALIZER
 from handsearch.metrics import joint_errors
 from handsearch.metrics.selection import SELECTION_KEYS, selection_gap
 from handsearch.names import DEFAULT_CENTER
+from handsearch.optimizers.registry import describe
 from handsearch.regressors.zoo import default_model_path
 from handsearch.safe_load import load_npz
 from handsearch.scale import Backend, LocalBackend, Shared
@@ -173,7 +174,17 @@ def _config(
               "optimizer": spec.optimizer, "N": cell.chains, "M": cell.samples,
               "cell": asdict(cell), "center": center,
               "inputs": _input_digests(spec.regressor, data, center)}  # fmt: skip
+    if spec.optimizer is not None:  # a name can change what it means (cma: package -> batched)
+        config["optimizer_class"] = _optimizer_class(spec.optimizer)
     return config
+
+
+def _optimizer_class(name: str) -> str | None:
+    """``module.Class`` of the optimizer registered as ``name`` (None: not found)."""
+    for info in describe():
+        if info.name == name and info.cls is not None:
+            return f"{info.cls.__module__}.{info.cls.__qualname__}"
+    return None
 
 
 def _file_digest(path: Path) -> str | None:
