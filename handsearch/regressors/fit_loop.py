@@ -24,12 +24,18 @@ import numpy as np
 import torch
 from torch import nn
 
-__all__ = ["LR_SCHEDULES", "TrainLog", "fit_epochs"]
+__all__ = ["LR_SCHEDULES", "TrainLog", "check_lr_schedule", "fit_epochs"]
 
 #: How the learning rate changes over a training run (:func:`fit_epochs`).
 LR_SCHEDULES: tuple[str, ...] = ("constant", "cosine")
 #: The cosine schedule's last rate, as a fraction of the first.
 COSINE_FLOOR = 0.01
+
+
+def check_lr_schedule(name: str) -> None:
+    """Refuse a learning-rate schedule that is not one of :data:`LR_SCHEDULES`, by name."""
+    if name not in LR_SCHEDULES:
+        raise ValueError(f"unknown lr_schedule {name!r}; known: {', '.join(LR_SCHEDULES)}")
 
 
 @dataclass
@@ -72,8 +78,7 @@ def fit_epochs(
     for name, value in (("frames", frames), ("epochs", epochs), ("batch_size", batch_size)):
         if value < 1:
             raise ValueError(f"training needs {name} >= 1, got {value}")
-    if lr_schedule not in LR_SCHEDULES:
-        raise ValueError(f"unknown lr_schedule {lr_schedule!r}; known: {', '.join(LR_SCHEDULES)}")
+    check_lr_schedule(lr_schedule)
     scheduler = None
     if lr_schedule == "cosine":
         steps = epochs * math.ceil(frames / batch_size)

@@ -31,7 +31,7 @@ from handsearch.metrics import joint_errors
 from handsearch.regressors.augment import ROTATE_DEG, SCALE, TRANSLATE, augment
 from handsearch.regressors.base import Context
 from handsearch.regressors.cnn import HierCNN, HolisticCNN
-from handsearch.regressors.fit_loop import LR_SCHEDULES, TrainLog, fit_epochs
+from handsearch.regressors.fit_loop import TrainLog, check_lr_schedule, fit_epochs
 from handsearch.regressors.inputs import CropBatch, in_plane_angle, rotation_2d
 from handsearch.regressors.transforms import to_patch
 
@@ -58,10 +58,7 @@ class TrainConfig:
     def __post_init__(self) -> None:
         if self.spread not in SPREADS:
             raise ValueError(f"unknown spread {self.spread!r}; known: {', '.join(SPREADS)}")
-        if self.lr_schedule not in LR_SCHEDULES:
-            raise ValueError(
-                f"unknown lr_schedule {self.lr_schedule!r}; known: {', '.join(LR_SCHEDULES)}"
-            )
+        check_lr_schedule(self.lr_schedule)
 
 
 #: How the proposals' Gaussian spread is estimated from held-out residuals.
