@@ -1,4 +1,4 @@
-"""Finger-wise recombination of HSO's chains (issue 17): properties of the greedy form."""
+"""Finger-wise recombination of HSO's chains (issue 17): the greedy and consensus forms."""
 
 import numpy as np
 import pytest
@@ -10,7 +10,7 @@ from handsearch.metrics.selection import selection_gap
 from handsearch.regressors import HierForest
 from handsearch.regressors.inputs import CropBatch
 from handsearch.search import HSO
-from handsearch.search.recombine import recombine
+from handsearch.search.recombine import RECOMBINE_AVERAGE, recombine, recombine_mean
 from handsearch.search.variants import VARIANTS, build
 
 
@@ -64,7 +64,15 @@ def test_hso_recombination_lowers_the_golden_energy_of_the_pick(forest_and_frame
     model, frames = forest_and_frames
     kwargs = {"chains": 12, "samples": 8, "center": "depth"}
     picked = HSO(model, "naive", **kwargs).estimate(frames, rng=3)
-    mixed = HSO(model, "naive", select="recombine", **kwargs).estimate(frames, rng=3)
+    mixed = HSO(model, "naive", select="recombine", recombine_average=1, **kwargs).estimate(
+        frames, rng=3
+    )
+    consensus = HSO(model, "naive", select="recombine", **kwargs).estimate(frames, rng=3)
+    for a, c, frame in zip(picked, consensus, frames):  # the same chains, averaged
+        np.testing.assert_array_equal(a.chains, c.chains)
+        energy = GoldenEnergy(frame, crop=CropBatch.from_frames([frame]).crops[0])
+        expected, _ = recombine_mean(energy, a.chains, k=RECOMBINE_AVERAGE, passes=2)
+        np.testing.assert_allclose(c.pose, expected)
     for a, b, frame in zip(picked, mixed, frames):
         np.testing.assert_array_equal(a.chains, b.chains)  # the same search, another answer
         assert a.best == b.best
@@ -72,6 +80,61 @@ def test_hso_recombination_lowers_the_golden_energy_of_the_pick(forest_and_frame
         assert energy(b.pose[None])[0] <= energy(a.pose[None])[0] + 1e-9
     with pytest.raises(ValueError, match="unknown selection 'vote'"):
         HSO(model, "naive", select="vote")
+    with pytest.raises(ValueError, match="recombine_average must be an integer >= 1"):
+        HSO(model, "naive", select="recombine", recombine_average=0)
+
+
+def test_the_consensus_averages_the_best_chains_and_candidates_exactly():
+    """Chains in pairs ``target ± e`` (|e| growing): the two best of each average to the target."""
+    rng = np.random.default_rng(3)
+    target = rng.normal(0.0, 50.0, (21, 3))
+    offsets = [rng.normal(0.0, 1.0, (21, 3)) * s for s in (1.0, 4.0, 9.0, 16.0)]
+    chains = np.stack([target + sign * e for e in offsets for sign in (1, -1)])
+    pose, energy = recombine_mean(_distance_to(target), chains, k=2)
+    np.testing.assert_allclose(pose, target, atol=1e-9)
+    assert energy == pytest.approx(0.0, abs=1e-9)
+    # k = 1 and no fingers to improve: the best chain itself
+    alone, _ = recombine_mean(_distance_to(target), chains[:1], k=1)
+    np.testing.assert_array_equal(alone, chains[0])
+    # k larger than N averages all of them
+    everything, _ = recombine_mean(_distance_to(target), chains, k=100, passes=2)
+    np.testing.assert_allclose(everything, target, atol=1e-9)
+
+
+def test_the_consensus_beats_the_pick_when_the_energy_is_noisy():
+    """An energy that ranks well but picks poorly: the mean of its top k is closer."""
+    rng = np.random.default_rng(4)
+    target = rng.normal(0.0, 50.0, (21, 3))
+    err = _distance_to(target)
+
+    def noisy(poses):
+        return err(poses) + rng.normal(0.0, 2.0, len(poses))
+
+    gains = []
+    for _ in range(20):
+        chains = target + rng.normal(0.0, 10.0, (60, 21, 3))
+        energies = noisy(chains)
+        pick = chains[int(np.argmin(energies))]
+        pose, _ = recombine_mean(noisy, chains, k=10, energies=energies)
+        gains.append(err(pick[None])[0] - err(pose[None])[0])
+    assert np.mean(gains) > 5.0
+
+
+def test_the_consensus_refuses_bad_arguments():
+    chains = np.zeros((5, 21, 3))
+    golden = lambda poses: np.zeros(len(poses))  # noqa: E731
+    with pytest.raises(ValueError, match="k must be an integer >= 1"):
+        recombine_mean(golden, chains, k=0)
+    with pytest.raises(ValueError, match="passes must be >= 1"):
+        recombine_mean(golden, chains, passes=0)
+    with pytest.raises(ValueError, match=r"5 chains but energies of shape \(4,\)"):
+        recombine_mean(golden, chains, energies=np.zeros(4))
+    with pytest.raises(ValueError, match=r"chains must have shape \(N, 21, 3\)"):
+        recombine_mean(golden, chains[:, :20])
+    nan_first = np.array([np.nan, 3.0, 1.0, 2.0, 5.0])
+    pose, _ = recombine_mean(golden, np.arange(5.0)[:, None, None] * np.ones((5, 21, 3)),
+                             k=1, energies=nan_first)  # fmt: skip
+    np.testing.assert_array_equal(pose[:, 0][:1], [2.0])  # NaN energies rank last
 
 
 def test_the_recombining_variants_are_the_thesis_rows_plus_selection():
@@ -106,3 +169,6 @@ def test_the_command_line_selection_choices_are_the_pipeline_ones():
     from handsearch.search.recombine import SELECTIONS
 
     assert CLI_SELECTIONS == SELECTIONS and DEFAULT_PAIR_SELECT in SELECTIONS
+    from handsearch.cli.parsers.run import RECOMBINE_AVERAGE as CLI_AVERAGE
+
+    assert CLI_AVERAGE == RECOMBINE_AVERAGE

@@ -111,7 +111,8 @@ def run_command(args: argparse.Namespace) -> int:
                                   silver=not args.no_silver, options=options,
                                   model_path=args.model, center=center,
                                   silver_options=silver_options,
-                                  golden_options=golden_options, select=args.select)  # fmt: skip
+                                  golden_options=golden_options, select=args.select,
+                                  recombine_average=args.recombine_average)  # fmt: skip
     else:
         pipeline, variant = build(
             regressor=args.regressor or "cnn", optimizer=optimizer,
@@ -119,6 +120,7 @@ def run_command(args: argparse.Namespace) -> int:
             space=args.space, model_path=args.model, center=center,
             silver_options=silver_options, golden_options=golden_options,
             select=args.select or DEFAULT_PAIR_SELECT,
+            recombine_average=args.recombine_average,
         )  # fmt: skip
     out = check_out_dir("run", args.out, earlier=RUN_FILES, force=args.force)
     frames = load_frames(args.data, args.frames, default=RUN_FRAMES)
@@ -142,7 +144,8 @@ def run_command(args: argparse.Namespace) -> int:
               "N": pipeline.chains, "M": pipeline.samples, "silver": pipeline.silver,
               "space": pipeline.space, "options": options, "seed": args.seed,
               "center": args.center, "silver_options": silver_options,
-              "golden_options": golden_options, "select": pipeline.select}  # fmt: skip
+              "golden_options": golden_options, "select": pipeline.select,
+              "recombine_average": pipeline.recombine_average}  # fmt: skip
     metrics = summarize_run(frames, result.estimates, result.seconds, variant, config,
                             fps=result.fps, warmup_s=result.first_batch_seconds)  # fmt: skip
     write_outputs(out, metrics, frames, result.estimates, spec.kind)

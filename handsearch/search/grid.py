@@ -43,6 +43,7 @@ from handsearch.regressors.zoo import default_model_path
 from handsearch.safe_load import load_npz
 from handsearch.scale import Backend, LocalBackend, Shared
 from handsearch.search.hso import Estimate
+from handsearch.search.recombine import RECOMBINE_AVERAGE
 from handsearch.search.run import summarize_run
 from handsearch.search.variants import VARIANTS, build
 
@@ -176,6 +177,8 @@ def _config(
               "inputs": _input_digests(spec.regressor, data, center)}  # fmt: skip
     if spec.optimizer is not None:  # a name can change what it means (cma: package -> batched)
         config["optimizer_class"] = _optimizer_class(spec.optimizer)
+    if spec.select == "recombine":  # so can the recombination (greedy -> consensus)
+        config["recombine_average"] = RECOMBINE_AVERAGE
     return config
 
 

@@ -47,7 +47,7 @@ from handsearch.optimizers import BatchProblem, Optimizer, make, minimize_batch
 from handsearch.regressors.base import Context, Regressor, chained_mean
 from handsearch.regressors.inputs import CropBatch
 from handsearch.search.bone_space import BoneSpace
-from handsearch.search.recombine import SELECTIONS, recombine
+from handsearch.search.recombine import RECOMBINE_AVERAGE, SELECTIONS, recombine, recombine_mean
 
 __all__ = ["HSO", "Estimate"]
 
@@ -115,9 +115,12 @@ class HSO:
     ``occlusion``; unknown keys are refused here), ``golden_options`` to its
     :class:`~handsearch.energy.GoldenEnergy` (``arm``, ``arm_offset_mm``, ``tau_mm``).
     ``select`` is how the answer is chosen among the chains: ``"golden"`` (the
-    thesis: the chain of lowest golden energy) or ``"recombine"`` (from that chain,
-    each finger taken from whichever chain lowers the golden energy of the whole pose,
-    ``recombine_passes`` rounds; :mod:`handsearch.search.recombine`).
+    thesis: the chain of lowest golden energy) or ``"recombine"``: finger by finger from
+    the chains, ``recombine_passes`` rounds (:mod:`handsearch.search.recombine`). With
+    ``recombine_average`` k > 1 (the default 10) the consensus form: the mean of the k
+    chains of lowest golden energy, then each finger the mean of its k best candidates;
+    with 1 the greedy form: from the golden pick, each finger from whichever chain
+    lowers the golden energy of the whole pose.
     """
 
     def __init__(
@@ -138,12 +141,18 @@ class HSO:
         golden_options: dict[str, Any] | None = None,
         select: str = "golden",
         recombine_passes: int = 2,
+        recombine_average: int = RECOMBINE_AVERAGE,
     ) -> None:
         if select not in SELECTIONS:
             raise ValueError(f"unknown selection {select!r}; known: {', '.join(SELECTIONS)}")
         if not (isinstance(recombine_passes, int) and recombine_passes >= 1):
             raise ValueError(f"recombine_passes must be an integer >= 1, got {recombine_passes!r}")
+        if not (isinstance(recombine_average, int) and recombine_average >= 1):
+            raise ValueError(
+                f"recombine_average must be an integer >= 1, got {recombine_average!r}"
+            )
         self.select, self.recombine_passes = select, recombine_passes
+        self.recombine_average = recombine_average
         if chains < 1 or samples < 1:
             raise ValueError(f"chains and samples must be >= 1, got N={chains}, M={samples}")
         if space not in ("joints", "bones"):
@@ -233,7 +242,10 @@ class HSO:
                 golden = energy(poses[b])
             best = int(np.nanargmin(golden)) if chains > 1 else 0
             pose = poses[b, best]
-            if chains > 1 and self.select == "recombine":
+            if chains > 1 and self.select == "recombine" and self.recombine_average > 1:
+                pose, _ = recombine_mean(energy, poses[b], k=self.recombine_average,
+                                         passes=self.recombine_passes, energies=golden)  # fmt: skip
+            elif chains > 1 and self.select == "recombine":
                 pose, _ = recombine(energy, poses[b], best, passes=self.recombine_passes,
                                     energies=golden)  # fmt: skip
             results.append(Estimate(pose, poses[b], best_silver[b], golden, best))

@@ -25,6 +25,7 @@ from handsearch.names import DEFAULT_CENTER
 from handsearch.regressors.base import Regressor
 from handsearch.regressors.zoo import load_regressor
 from handsearch.search.hso import HSO
+from handsearch.search.recombine import RECOMBINE_AVERAGE
 
 __all__ = ["VARIANTS", "Variant", "build"]
 
@@ -96,6 +97,7 @@ def build(
     silver_options: dict[str, Any] | None = None,
     golden_options: dict[str, Any] | None = None,
     select: str | None = None,
+    recombine_average: int = RECOMBINE_AVERAGE,
 ) -> tuple[HSO, Variant]:
     """An HSO pipeline for a named variant, or for any regressor × optimizer pair.
 
@@ -105,7 +107,8 @@ def build(
     ``model_path`` loads the regressor from that file instead of the shipped model;
     ``center`` is where the crops go (:func:`handsearch.localize.resolve_center`);
     ``silver_options`` and ``golden_options`` go to the energies (:class:`HSO`);
-    ``select`` overrides the variant's selection (``golden`` or ``recombine``).
+    ``select`` overrides the variant's selection (``golden`` or ``recombine``);
+    ``recombine_average`` is the recombination's k (:class:`HSO`; 1: the greedy form).
     """
     if variant is not None:
         if regressor is not None or optimizer is not None:
@@ -127,5 +130,6 @@ def build(
                    silver=silver, optimizer_options=options, space=spec.space,
                    center=center, silver_options=silver_options,
                    golden_options=golden_options,
-                   select=select or spec.select)  # fmt: skip
+                   select=select or spec.select,
+                   recombine_average=recombine_average)  # fmt: skip
     return pipeline, spec

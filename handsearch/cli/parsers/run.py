@@ -25,6 +25,8 @@ MAX_CHAINS = MAX_SAMPLES = 1_000_000
 SILVER_OCCLUSION = ("cap", "aware")
 #: --select's choices (search.recombine.SELECTIONS, kept light to import).
 SELECTIONS = ("golden", "recombine")
+#: --recombine-average's default (search.recombine.RECOMBINE_AVERAGE, kept light to import).
+RECOMBINE_AVERAGE = 10
 #: The selection of a --regressor/--optimizer run without --select.
 DEFAULT_PAIR_SELECT = "recombine"
 #: --golden-arm's choices (energy.golden.ARM_MODES, kept light to import).
@@ -133,10 +135,15 @@ def _add_run(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter]
     run.add_argument(
         "--select", choices=list(SELECTIONS), default=None,
         help="how the answer is chosen among the N chains: golden (the chain of lowest golden "
-             "energy, the thesis) or recombine (from it, each finger from whichever chain "
-             "lowers the golden energy of the whole pose); default: the variant's own, "
-             f"{DEFAULT_PAIR_SELECT} for --regressor/--optimizer",
+             "energy, the thesis) or recombine (finger by finger from the chains, scored by "
+             "the golden energy of the whole pose; see --recombine-average); default: the "
+             f"variant's own, {DEFAULT_PAIR_SELECT} for --regressor/--optimizer",
     )  # fmt: skip
+    add_int(run, "--recombine-average", default=RECOMBINE_AVERAGE, low=1, high=MAX_CHAINS,
+            metavar="K",
+            help="recombine: start from the mean of the K chains of lowest golden energy and "
+                 "set each finger to the mean of its K best candidates; 1: the greedy form "
+                 "(from the golden pick, each finger from the single best chain)")  # fmt: skip
     run.add_argument(
         "--golden-arm", choices=list(GOLDEN_ARM), default="count",
         help="golden energy and the forearm: count (the default, the thesis' energy) charges "
