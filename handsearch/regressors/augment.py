@@ -19,7 +19,7 @@ import torch.nn.functional as F
 from handsearch._resources import check_fits
 from handsearch.regressors.transforms import rotation
 
-__all__ = ["ROTATE_DEG", "SCALE", "TRANSLATE", "augment", "augmented_copies"]
+__all__ = ["ROTATE_DEG", "SCALE", "TRANSLATE", "augment", "augmented_copies", "warp"]
 
 #: Default ranges: rotation ±30°, translation ±0.08 of the half-crop, scale 0.9-1.1.
 ROTATE_DEG = 30.0
@@ -49,7 +49,31 @@ def augment(
     lo, hi = scale
     factor = lo + torch.rand(n, generator=gen) * (hi - lo)
     shift = (torch.rand(n, 2, generator=gen) * 2 - 1) * translate
-    rot = rotation(angle)  # x' = s R x + t
+    return warp(images, joints, angle, factor, shift)
+
+
+def warp(
+    images: torch.Tensor,
+    joints: torch.Tensor,
+    angle: torch.Tensor,
+    factor: torch.Tensor | None = None,
+    shift: torch.Tensor | None = None,
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """Crops ``(n, 1, S, S)`` and joints ``(n, J, 3)`` under the similarity ``x' = s R x + t``.
+
+    ``angle`` ``(n,)`` rad turns image-up towards the direction of the in-plane angle
+    θ = ``angle`` (:func:`handsearch.regressors.transforms.rotation`), about the crop
+    centre; ``factor`` ``(n,)`` is ``s`` and ``shift`` ``(n, 2)`` is ``t`` (defaults 1
+    and 0: a pure rotation). The image is resampled nearest-neighbour, background 1
+    outside; depth is left as it is. :func:`augment` draws these, and Holi_Derot
+    turns its crops upright with them.
+    """
+    n = images.shape[0]
+    if factor is None:
+        factor = torch.ones(n, dtype=images.dtype)
+    if shift is None:
+        shift = torch.zeros(n, 2, dtype=images.dtype)
+    rot = rotation(angle)
     inv = rot.transpose(1, 2) / factor[:, None, None]
     affine = torch.cat([inv, -(inv @ shift[:, :, None])], dim=2)
     grid = F.affine_grid(affine, images.shape, align_corners=False)

@@ -46,7 +46,7 @@ from handsearch.regressors.transforms import from_patch, sample_multiscale, samp
 from handsearch.regressors.weights import loaded_state, stored_state
 from handsearch.safe_load import check_model_header, load_torch
 
-__all__ = ["HierCNN", "HolisticCNN", "MultiResTrunk"]
+__all__ = ["HierCNN", "HolisticCNN", "MultiResTrunk", "refine_by_attention", "theta_of"]
 
 FORMAT = "handsearch-cnn"
 VERSION = 1
@@ -130,6 +130,28 @@ def theta_of(joints: torch.Tensor) -> torch.Tensor:
     return torch.atan2(vec[:, 0], -vec[:, 1])
 
 
+def refine_by_attention(
+    refine: _PatchNet, first: torch.Tensor, estimate: torch.Tensor, theta: torch.Tensor,
+    b0: float,
+) -> torch.Tensor:  # fmt: skip
+    """One cascaded refinement stage through the spatial attention of eqs. 4.1-4.4.
+
+    For every joint ``j`` of ``estimate`` ``(n, k, 3)`` (crop uvd), a patch of half-width
+    ``b0`` is read from the feature map ``first`` ``(n, C, H, W)``, centred on the joint's
+    estimate and rotated by the frame's in-plane angle ``theta`` ``(n,)``; ``refine``
+    regresses the residual in that frame from the patch and the joint's one-hot id
+    ``j``, and it is mapped back by the inverse transform. Returns the refined joints
+    ``(n, k, 3)``. HierCNN's palm stage (k = 6) and Holi_SA's stage (k = 21) share it.
+    """
+    n, k = estimate.shape[:2]
+    theta = theta.repeat_interleave(k)
+    center = estimate.reshape(n * k, 3)
+    index = torch.arange(n).repeat_interleave(k)
+    patches = sample_patches(first, index, center[:, :2], theta, b0, PATCH)
+    residual = refine(patches, torch.arange(k).repeat(n))
+    return from_patch(residual, center, theta, b0).view(n, k, 3)
+
+
 class HierNet(nn.Module):
     """All networks of HierCNN: the palm stage, its refinement, one patch net per layer."""
 
@@ -145,17 +167,9 @@ class HierNet(nn.Module):
         """Initial and refined palm joints ``(B, 6, 3)``."""
         initial, first = self.palm(x)
         est = initial.detach()  # cascade: the refinement stage reads where stage 0 points
-        n, k = est.shape[:2]
-        pose = torch.zeros(n, NUM_JOINTS, 3, dtype=est.dtype)
+        pose = torch.zeros(est.shape[0], NUM_JOINTS, 3, dtype=est.dtype)
         pose[:, list(LAYERS[0])] = est
-        theta = theta_of(pose).repeat_interleave(k)
-        center = est.reshape(n * k, 3)
-        index = torch.arange(n).repeat_interleave(k)
-        patches = sample_patches(first, index, center[:, :2], theta, self.b0, PATCH)
-        ids = torch.arange(k).repeat(n)
-        residual = self.refine(patches, ids)
-        refined = from_patch(residual, center, theta, self.b0).view(n, k, 3)
-        return initial, refined
+        return initial, refine_by_attention(self.refine, first, est, theta_of(pose), self.b0)
 
     def finger_forward(
         self, x: torch.Tensor, index: torch.Tensor, parent: torch.Tensor, theta: torch.Tensor,
