@@ -19,7 +19,16 @@ import torch.nn.functional as F
 from handsearch._resources import check_fits
 from handsearch.regressors.transforms import rotation
 
-__all__ = ["ROTATE_DEG", "SCALE", "TRANSLATE", "augment", "augmented_copies", "warp"]
+__all__ = [
+    "ROTATE_DEG",
+    "SCALE",
+    "TRANSLATE",
+    "augment",
+    "augmented_copies",
+    "warp",
+    "warp_images",
+    "warp_joints",
+]
 
 #: Default ranges: rotation ±30°, translation ±0.08 of the half-crop, scale 0.9-1.1.
 ROTATE_DEG = 30.0
@@ -64,23 +73,50 @@ def warp(
     ``angle`` ``(n,)`` rad turns image-up towards the direction of the in-plane angle
     θ = ``angle`` (:func:`handsearch.regressors.transforms.rotation`), about the crop
     centre; ``factor`` ``(n,)`` is ``s`` and ``shift`` ``(n, 2)`` is ``t`` (defaults 1
-    and 0: a pure rotation). The image is resampled nearest-neighbour, background 1
-    outside; depth is left as it is. :func:`augment` draws these, and Holi_Derot
-    turns its crops upright with them.
+    and 0: a pure rotation). :func:`augment` draws these; Holi_Derot turns its crops
+    upright with them and its joints back with :func:`warp_joints`.
     """
-    n = images.shape[0]
+    return warp_images(images, angle, factor, shift), warp_joints(joints, angle, factor, shift)
+
+
+def _similarity(
+    angle: torch.Tensor, factor: torch.Tensor | None, shift: torch.Tensor | None
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """``R``, ``s`` and ``t`` of a similarity, the missing ``s`` as 1 and ``t`` as 0."""
+    n = angle.shape[0]
     if factor is None:
-        factor = torch.ones(n, dtype=images.dtype)
+        factor = torch.ones(n, dtype=angle.dtype)
     if shift is None:
-        shift = torch.zeros(n, 2, dtype=images.dtype)
-    rot = rotation(angle)
+        shift = torch.zeros(n, 2, dtype=angle.dtype)
+    return rotation(angle), factor, shift
+
+
+def warp_images(
+    images: torch.Tensor,
+    angle: torch.Tensor,
+    factor: torch.Tensor | None = None,
+    shift: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """The crops of :func:`warp`: nearest-neighbour (no depth is invented at the
+    silhouette), background 1 where the source lies outside the crop."""
+    rot, factor, shift = _similarity(angle, factor, shift)
     inv = rot.transpose(1, 2) / factor[:, None, None]
     affine = torch.cat([inv, -(inv @ shift[:, :, None])], dim=2)
     grid = F.affine_grid(affine, images.shape, align_corners=False)
-    warped = F.grid_sample(images - 1, grid, mode="nearest", padding_mode="zeros",
-                           align_corners=False) + 1  # fmt: skip
+    return F.grid_sample(images - 1, grid, mode="nearest", padding_mode="zeros",
+                         align_corners=False) + 1  # fmt: skip
+
+
+def warp_joints(
+    joints: torch.Tensor,
+    angle: torch.Tensor,
+    factor: torch.Tensor | None = None,
+    shift: torch.Tensor | None = None,
+) -> torch.Tensor:
+    """The joints of :func:`warp`: u, v moved by the similarity, depth left as it is."""
+    rot, factor, shift = _similarity(angle, factor, shift)
     uv = factor[:, None, None] * torch.einsum("nij,nkj->nki", rot, joints[..., :2])
-    return warped, torch.cat([uv + shift[:, None], joints[..., 2:]], dim=-1)
+    return torch.cat([uv + shift[:, None], joints[..., 2:]], dim=-1)
 
 
 def augmented_copies(
