@@ -4,7 +4,11 @@ Augmentation (Chapter 6.6.2, :mod:`handsearch.regressors.augment`): in-plane rot
 translation and scale of the crop, applied to the image (nearest-neighbour, so no depth
 is invented at the silhouette) and to the joints alike, every mini-batch anew.
 HierCNN's finger networks are trained on ground-truth parents and θ perturbed by
-noise, so that they tolerate imperfect earlier layers.
+noise, so that they tolerate imperfect earlier layers; HierCNN's palm and Holi_SA are
+trained on the sum of their initial and refinement stages' losses (the refinement
+reading where the initial stage points). Holi_Derot's two networks are trained one
+after the other by :mod:`handsearch.regressors.derot_training`, which uses this
+module's pieces.
 After training, the Gaussian spread of every joint coordinate is estimated from the
 one-step residuals on the held-out frames (earlier layers at the ground truth), i.e.
 the spread of the conditional distribution HSO samples from: by default robustly,
@@ -32,10 +36,11 @@ from handsearch.regressors.augment import ROTATE_DEG, SCALE, TRANSLATE, augment
 from handsearch.regressors.base import Context
 from handsearch.regressors.cnn import HierCNN, HolisticCNN
 from handsearch.regressors.fit_loop import TrainLog, check_lr_schedule, fit_epochs
+from handsearch.regressors.holistic_cascade import HoliDerot, HoliSA
 from handsearch.regressors.inputs import CropBatch, in_plane_angle, rotation_2d
 from handsearch.regressors.transforms import to_patch
 
-__all__ = ["TrainConfig", "TrainLog", "layer_errors_mm", "train_cnn"]
+__all__ = ["TrainConfig", "TrainLog", "holdout", "layer_errors_mm", "residual_spread", "train_cnn"]
 
 
 @dataclass
@@ -140,25 +145,15 @@ def _one_step_residuals(model, batch: CropBatch) -> np.ndarray:
     return res
 
 
-def train_cnn(
-    model: HolisticCNN | HierCNN,
-    batch: CropBatch,
-    *,
-    val: CropBatch | None = None,
-    config: TrainConfig | None = None,
-    seed: int | np.random.Generator = 0,
-    progress: Callable[[int, float, np.ndarray], None] | None = None,
-    checkpoint: str | Path | None = None,
-) -> TrainLog:
-    """Train a HolisticCNN or HierCNN in place on labelled crops; returns the log.
+def holdout(
+    batch: CropBatch, val: CropBatch | None, cfg: TrainConfig, seed: int | np.random.Generator
+) -> tuple[torch.Generator, CropBatch, CropBatch]:
+    """The minibatch generator of a training run and its training and validation crops.
 
-    Holds out ``val_fraction`` of ``batch`` unless ``val`` is given; stops early after
-    ``patience`` epochs without a better mean validation error and keeps the best
-    weights; writes the best model to ``checkpoint`` after each improvement (the
-    network in hand keeps its float32 weights; the file holds them as float16).
-    ``progress(epoch, loss, val_mm_per_layer)`` is called after every epoch.
+    Seeds torch's global generator (the networks' initial weights) and a minibatch
+    generator from ``seed``; holds out ``cfg.val_fraction`` of ``batch`` unless ``val``
+    is given. Refuses unlabelled crops.
     """
-    cfg = config or TrainConfig()
     if batch.joints is None:
         raise ValueError("training needs labelled crops (joints)")
     rng = np.random.default_rng(seed)
@@ -168,6 +163,32 @@ def train_cnn(
         order = rng.permutation(len(batch))
         n_val = max(1, round(cfg.val_fraction * len(batch)))
         val, batch = batch.subset(order[:n_val]), batch.subset(order[n_val:])
+    return gen, batch, val
+
+
+def train_cnn(
+    model: HolisticCNN | HierCNN | HoliSA,
+    batch: CropBatch,
+    *,
+    val: CropBatch | None = None,
+    config: TrainConfig | None = None,
+    seed: int | np.random.Generator = 0,
+    progress: Callable[[int, float, np.ndarray], None] | None = None,
+    checkpoint: str | Path | None = None,
+) -> TrainLog:
+    """Train a HolisticCNN, HierCNN or HoliSA in place on labelled crops; returns the log.
+
+    Holds out ``val_fraction`` of ``batch`` unless ``val`` is given; stops early after
+    ``patience`` epochs without a better mean validation error and keeps the best
+    weights; writes the best model to ``checkpoint`` after each improvement (the
+    network in hand keeps its float32 weights; the file holds them as float16).
+    ``progress(epoch, loss, val_mm_per_layer)`` is called after every epoch.
+    """
+    cfg = config or TrainConfig()
+    if isinstance(model, HoliDerot):
+        raise TypeError("a HoliDerot is two networks trained one after the other: train it "
+                        "with handsearch.regressors.derot_training.train_holi_derot")  # fmt: skip
+    gen, batch, val = holdout(batch, val, cfg, seed)
     hier = isinstance(model, HierCNN)
     if hier:
         model.b = _offset_ranges(batch.joints.astype(np.float64))
@@ -180,6 +201,9 @@ def train_cnn(
 
     def batch_loss(idx: torch.Tensor) -> torch.Tensor:
         x, y = _augment(images[idx], joints[idx], cfg, gen)
+        if isinstance(model, HoliSA):  # both stages, as HierCNN's palm
+            initial, refined = net(x)
+            return F.mse_loss(initial, y) + F.mse_loss(refined, y)
         if not hier:
             out, _ = net(x)
             return F.mse_loss(out, y)
