@@ -59,6 +59,7 @@ EVAL_DATASETS: tuple[str, ...] = ("icvl", "nyu", "msra", "bighand")
 #: Registered regressor names, in registry order.
 REGRESSOR_NAMES: tuple[str, ...] = (
     "cnn", "cnn-holistic", "forest", "forest-holistic", "sgn", "mdn", "hmdn", "cnn-ego",
+    "cnn-holi-sa", "cnn-holi-derot",
 )  # fmt: skip
 
 #: Regressors whose shipped model is egocentric: trained on ``synthetic:ego:train`` by
@@ -75,7 +76,7 @@ def training_view(regressor: str) -> str:
 VARIANT_NAMES: tuple[str, ...] = (
     "HolisticForest", "HierForest", "HolisticCNN", "HierCNN", "HS_FO_N", "HS_FO_P",
     "HS_CO_N", "HS_CO_P", "HS_FO_C", "HS_CO_C", "HS_FO_R", "HS_CO_R", "HS_MO_N", "HS_MO_P",
-    "Hybr_Hier_SA", "HS_CO_PK", "HS_CO_P+R", "HS_FO_P+R",
+    "Hybr_Hier_SA", "HS_CO_PK", "HS_CO_P+R", "HS_FO_P+R", "Holi_Derot", "Holi_SA",
 )  # fmt: skip
 
 #: Environments ``handsearch train rl`` trains on.

@@ -1,7 +1,8 @@
 """A training job as the ``handsearch train`` command runs it: data, fit, figure, model card.
 
 The model file is written atomically (CNNs after every improvement on the
-validation frames); next to it go ``FILE.val.png`` (validation error per layer per
+validation frames; Holi_Derot's after the rotation classifier is trained); next to it
+go ``FILE.val.png`` (validation error per layer per
 epoch) and ``FILE.card.json`` (training data, options, the command, validation
 error per layer) — the model card the README quotes; its options are the training
 run's (CNNs) or the regressor's (forests: with ``augment`` copies, their transform
@@ -29,6 +30,8 @@ from handsearch.localize.blob import NoHandError
 from handsearch.localize.centers import CenterSource, DepthCenters, center_name, resolve_center
 from handsearch.names import training_view
 from handsearch.regressors.augment import ROTATE_DEG, SCALE, TRANSLATE
+from handsearch.regressors.derot_training import train_holi_derot
+from handsearch.regressors.holistic_cascade import HoliDerot
 from handsearch.regressors.inputs import CropBatch
 from handsearch.regressors.mdn_training import MDNTrainConfig, crops_and_visibility, train_mdn
 from handsearch.regressors.training import TrainConfig, layer_errors_mm, train_cnn
@@ -188,6 +191,19 @@ def run_training(
                                                 "val_visible": visible[order[:n_val]]}  # fmt: skip
             log = train_mdn(model, train, val=val, config=config, seed=rng, progress=progress,
                             checkpoint=out, **split)  # fmt: skip
+        elif isinstance(model, HoliDerot):  # the rotation classifier first, then the net
+            angle_bar = tqdm(total=epochs, desc=f"train {name} rotation classifier",
+                             unit="epoch", disable=quiet)  # fmt: skip
+
+            def angle_progress(epoch: int, loss: float, error_deg: np.ndarray) -> None:
+                angle_bar.set_postfix(loss=f"{loss:.4f}", val_deg=f"{error_deg[0]:.1f}")
+                angle_bar.update(1)
+
+            log = train_holi_derot(model, train, val=val, config=config, seed=rng,
+                                   progress=progress, angle_progress=angle_progress,
+                                   checkpoint=out)  # fmt: skip
+            angle_bar.close()
+            options["angle_error_deg"] = round(model.angle_error_deg, 2)
         else:
             log = train_cnn(model, train, val=val, config=config, seed=rng, progress=progress,
                             checkpoint=out)  # fmt: skip

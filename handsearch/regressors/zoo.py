@@ -9,6 +9,7 @@ import numpy as np
 from handsearch.regressors.base import Regressor
 from handsearch.regressors.cnn import HierCNN, HolisticCNN
 from handsearch.regressors.forest import HierForest, HolisticForest
+from handsearch.regressors.holistic_cascade import HoliDerot, HoliSA
 from handsearch.regressors.mdn import HMDN, MDN, SGN
 
 __all__ = [
@@ -31,12 +32,15 @@ REGRESSORS: dict[str, type] = {
     "mdn": MDN,
     "hmdn": HMDN,
     "cnn-ego": HierCNN,  # the hierarchical CNN trained on egocentric frames
+    "cnn-holi-sa": HoliSA,  # Chapter 4's baselines Holi_SA and Holi_Derot
+    "cnn-holi-derot": HoliDerot,
 }
 
 #: Where the shipped default models live.
 MODEL_DIR = Path(__file__).resolve().parent.parent / "models"
 _SUFFIX = {"cnn": ".pt", "cnn-holistic": ".pt", "forest": ".npz", "forest-holistic": ".npz",
-           "sgn": ".pt", "mdn": ".pt", "hmdn": ".pt", "cnn-ego": ".pt"}  # fmt: skip
+           "sgn": ".pt", "mdn": ".pt", "hmdn": ".pt", "cnn-ego": ".pt",
+           "cnn-holi-sa": ".pt", "cnn-holi-derot": ".pt"}  # fmt: skip
 
 
 def _known() -> str:

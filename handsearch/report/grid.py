@@ -52,6 +52,10 @@ CLAIMS = (
     ("PSO at least as good as naive at equal budget (forest)", "HS_FO_P", "HS_FO_N"),
     ("partial PSO with kinematic constraints beats the plain hierarchy (Ch. 4)",
      "Hybr_Hier_SA", "HierCNN"),
+    ("Hier_SA beats the baseline Holi_SA (Ch. 4)", "HierCNN", "Holi_SA"),
+    ("Hier_SA beats the baseline Holi_Derot (Ch. 4)", "HierCNN", "Holi_Derot"),
+    ("spatial attention helps: Holi_SA beats Holi (Ch. 4)", "Holi_SA", "HolisticCNN"),
+    ("spatial attention helps: Holi_SA beats Holi_Derot (Ch. 4)", "Holi_SA", "Holi_Derot"),
 )  # fmt: skip
 
 

@@ -11,7 +11,10 @@ shipped PPO policy);
 bone-rotation space under kinematic constraints (one chain); ``HS_CO_PK`` is the same
 search inside HSO with N chains and golden selection. ``HS_CO_P+R`` and ``HS_FO_P+R``
 are HS_CO_P and HS_FO_P whose answer is recombined finger by finger from the chains
-(:mod:`handsearch.search.recombine`; not in the thesis).
+(:mod:`handsearch.search.recombine`; not in the thesis). ``Holi_Derot`` and ``Holi_SA``
+are Chapter 4's other two holistic baselines (:mod:`handsearch.regressors.holistic_cascade`),
+deterministic like ``HolisticCNN``: with ``HierCNN`` (Hier_SA) and ``Hybr_Hier_SA``
+they make Chapter 4's comparison.
 Any other pair composes through :func:`build` with a regressor and an optimizer name.
 """
 
@@ -51,8 +54,13 @@ class Variant:
         return "CNN" if self.regressor.startswith("cnn") else "Random forest"
 
 
+#: Regressors the grid's table calls holistic: all joints at once, no kinematic hierarchy.
+HOLISTIC = ("cnn-holistic", "forest-holistic", "cnn-holi-sa", "cnn-holi-derot", "sgn", "mdn",
+            "hmdn")  # fmt: skip
+
+
 def _variant(name: str, regressor: str, optimizer: str | None, **kwargs: Any) -> Variant:
-    holistic = regressor.endswith("holistic") or regressor in ("sgn", "mdn", "hmdn")
+    holistic = regressor in HOLISTIC
     return Variant(name, regressor, optimizer, "Holistic" if holistic else "Hierarchical",
                    optimizer is not None, **kwargs)  # fmt: skip
 
@@ -78,6 +86,8 @@ VARIANTS: dict[str, Variant] = {
         _variant("HS_CO_PK", "cnn", "pso", space="bones"),
         _variant("HS_CO_P+R", "cnn", "pso", select="recombine"),
         _variant("HS_FO_P+R", "forest", "pso", select="recombine"),
+        _variant("Holi_Derot", "cnn-holi-derot", None),
+        _variant("Holi_SA", "cnn-holi-sa", None),
     )
 }
 
