@@ -23,7 +23,8 @@ def shipped(name):
 @pytest.mark.parametrize("variant", ["HolisticForest", "HierForest", "HS_FO_N", "HS_FO_P",
                                      "HS_FO_C", "HolisticCNN", "HierCNN", "HS_CO_N", "HS_CO_P",
                                      "HS_CO_C", "Hybr_Hier_SA", "HS_CO_PK", "HS_MO_N",
-                                     "HS_MO_P", "HS_FO_R", "HS_CO_R"])  # fmt: skip
+                                     "HS_MO_P", "HS_FO_R", "HS_CO_R", "Holi_Derot",
+                                     "Holi_SA"])  # fmt: skip
 def test_every_named_variant_runs_end_to_end(variant, tmp_path, capsys):
     from handsearch.search import VARIANTS
 

@@ -5,6 +5,7 @@ import pytest
 import torch
 
 from handsearch.data.synthetic import SyntheticConfig, generate_frames
+from handsearch.regressors.derot_training import train_holi_derot
 from handsearch.regressors.mdn_training import MDNTrainConfig, crops_and_visibility, train_mdn
 from handsearch.regressors.training import TrainConfig, train_cnn
 from handsearch.regressors.weights import rounded_state
@@ -16,6 +17,8 @@ TINY = {"width": 4, "hidden": 32}
 OPTIONS = {
     "cnn": {"width": 4},
     "cnn-holistic": {"width": 4},
+    "cnn-holi-sa": {"width": 4},
+    "cnn-holi-derot": {"width": 4},
     "sgn": TINY,
     "mdn": {**TINY, "components": 2},
     "hmdn": {**TINY, "components": 2},
@@ -36,7 +39,8 @@ def _train(name, ego, checkpoint=None):
     train, val = crops.subset(range(6)), crops.subset(range(6, 8))
     if name.startswith("cnn"):
         cfg = TrainConfig(epochs=2, batch_size=3, patience=5)
-        log = train_cnn(model, train, val=val, config=cfg, seed=4, checkpoint=checkpoint)
+        trainer = train_holi_derot if name == "cnn-holi-derot" else train_cnn
+        log = trainer(model, train, val=val, config=cfg, seed=4, checkpoint=checkpoint)
     else:
         labels = {"visible": visible[:6], "val_visible": visible[6:]} if name == "hmdn" else {}
         cfg = MDNTrainConfig(epochs=2, batch_size=3, patience=5)
