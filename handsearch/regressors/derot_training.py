@@ -41,10 +41,10 @@ from handsearch.regressors.inputs import CropBatch
 from handsearch.regressors.training import (
     TrainConfig,
     _augment,
-    _one_step_residuals,
     holdout,
-    layer_errors_mm,
-    residual_spread,
+    pose_validation,
+    set_spread,
+    spread_checkpoint,
 )
 
 __all__ = ["angle_errors", "train_holi_derot"]
@@ -127,23 +127,13 @@ def train_holi_derot(
         out, _ = net.pose(x)
         return F.mse_loss(out, y)
 
-    def validate() -> tuple[float, np.ndarray]:
-        val_mm = layer_errors_mm(model.predict(val), val)
-        return float(val_mm.mean()), val_mm
-
-    def save_checkpoint() -> None:
-        model.std_ = residual_spread(_one_step_residuals(model, val), cfg.spread)
-        model.save(checkpoint)
-
     log = fit_epochs(
-        net.pose, torch.optim.Adam(net.pose.parameters(), lr=cfg.lr), pose_loss, validate,
-        frames=len(images), epochs=cfg.epochs, batch_size=cfg.batch_size,
-        patience=cfg.patience, generator=gen, log=TrainLog(),
-        on_improvement=None if checkpoint is None else save_checkpoint, progress=progress,
-        lr_schedule=cfg.lr_schedule,
+        net.pose, torch.optim.Adam(net.pose.parameters(), lr=cfg.lr), pose_loss,
+        pose_validation(model, val), frames=len(images), epochs=cfg.epochs,
+        batch_size=cfg.batch_size, patience=cfg.patience, generator=gen, log=TrainLog(),
+        on_improvement=spread_checkpoint(model, val, cfg.spread, checkpoint),
+        progress=progress, lr_schedule=cfg.lr_schedule,
     )  # fmt: skip
     net.eval()
-    model.std_ = residual_spread(_one_step_residuals(model, val), cfg.spread)
-    if checkpoint is not None:
-        model.save(checkpoint)
+    set_spread(model, val, cfg.spread, checkpoint)
     return log

@@ -145,6 +145,33 @@ def _one_step_residuals(model, batch: CropBatch) -> np.ndarray:
     return res
 
 
+def pose_validation(model, val: CropBatch) -> Callable[[], tuple[float, np.ndarray]]:
+    """An epoch's validation of a pose regressor: its mean and per-layer error (mm) on ``val``."""
+
+    def validate() -> tuple[float, np.ndarray]:
+        val_mm = layer_errors_mm(model.predict(val), val)
+        return float(val_mm.mean()), val_mm
+
+    return validate
+
+
+def set_spread(model, val: CropBatch, spread: str, checkpoint: str | Path | None) -> None:
+    """Set ``model``'s proposal spread from its one-step residuals on ``val``; write the
+    model to ``checkpoint`` if one is given."""
+    model.std_ = residual_spread(_one_step_residuals(model, val), spread)
+    if checkpoint is not None:
+        model.save(checkpoint)
+
+
+def spread_checkpoint(
+    model, val: CropBatch, spread: str, checkpoint: str | Path | None
+) -> Callable[[], None] | None:
+    """What a training run does after each improvement: :func:`set_spread` (None: no file)."""
+    if checkpoint is None:
+        return None
+    return lambda: set_spread(model, val, spread, checkpoint)
+
+
 def holdout(
     batch: CropBatch, val: CropBatch | None, cfg: TrainConfig, seed: int | np.random.Generator
 ) -> tuple[torch.Generator, CropBatch, CropBatch]:
@@ -212,21 +239,11 @@ def train_cnn(
         loss = F.mse_loss(initial, palm) + F.mse_loss(refined, palm)
         return loss + _finger_loss(net, x, y, cfg, gen)
 
-    def validate() -> tuple[float, np.ndarray]:
-        val_mm = layer_errors_mm(model.predict(val), val)
-        return float(val_mm.mean()), val_mm
-
-    def save_checkpoint() -> None:
-        model.std_ = residual_spread(_one_step_residuals(model, val), cfg.spread)
-        model.save(checkpoint)
-
     log = fit_epochs(
-        net, opt, batch_loss, validate, frames=len(images), epochs=cfg.epochs,
-        batch_size=cfg.batch_size, patience=cfg.patience, generator=gen, log=TrainLog(),
-        on_improvement=None if checkpoint is None else save_checkpoint, progress=progress,
-        lr_schedule=cfg.lr_schedule,
+        net, opt, batch_loss, pose_validation(model, val), frames=len(images),
+        epochs=cfg.epochs, batch_size=cfg.batch_size, patience=cfg.patience, generator=gen,
+        log=TrainLog(), on_improvement=spread_checkpoint(model, val, cfg.spread, checkpoint),
+        progress=progress, lr_schedule=cfg.lr_schedule,
     )  # fmt: skip
-    model.std_ = residual_spread(_one_step_residuals(model, val), cfg.spread)
-    if checkpoint is not None:
-        model.save(checkpoint)
+    set_spread(model, val, cfg.spread, checkpoint)
     return log
