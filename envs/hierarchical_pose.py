@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -36,14 +36,15 @@ from handsearch.regressors.forest import Forest, HierForest, sample_parts_serial
 from handsearch.regressors.inputs import CropBatch, in_plane_angle, rotation_2d
 from handsearch.regressors.proposals import Proposal
 from handsearch.report.canvas import figure_rgb, new_figure
+from handsearch.rl.actions import ACTIONS, proposal_spread, residual_to_joints, reward_weights
 
 __all__ = ["HierarchicalPoseEnv"]
 
 MAX_JOINTS = 6  # layer 0 has 6 joints, layers 1-3 have 5
 WIDTH = 3 * MAX_JOINTS  # the action and each proposal: u, v, d of up to 6 joints
 BOUND = 1.0  # joints live in the crop box: normalised crop coordinates in [-1, 1]
-REWARDS = ("silver", "golden", "both")
 CROP_SIZE = 64
+SPLITS = ("train", "test")
 _LAYER_IDS = [list(ids) for ids in LAYERS]
 
 
@@ -66,10 +67,15 @@ class HierarchicalPoseEnv(gym.Env):
 
     ## Action Space
 
-    ``Box(-1, 1, (18,), float32)``: the current layer's joints in normalised crop
-    coordinates (u, v, d per joint, joints in the order of ``LAYERS[layer]``; the crop
-    cube spans [-1, 1]). Layers 1-3 have 5 joints: the last 3 numbers are then
-    ignored (padding). Values outside [-1, 1] are clipped.
+    ``Box(-1, 1, (18,), float32)``. With ``action="absolute"`` (default): the current
+    layer's joints in normalised crop coordinates (u, v, d per joint, joints in the
+    order of ``LAYERS[layer]``; the crop cube spans [-1, 1]). With
+    ``action="residual"``: an offset from the proposal, coordinate ``c`` answered as
+    ``proposal_mean[c] + 3 · a[c] · proposal_std[c]`` (so ±1 is ±3σ; a = 0 takes the
+    regressor's word; see :mod:`handsearch.rl.actions`). Layers 1-3 have 5 joints: the
+    last 3 numbers are then ignored (padding). Values outside [-1, 1] are clipped. The
+    pick-one-of-M form is the :class:`~handsearch.envs.wrappers.DiscreteProposals`
+    wrapper.
 
     | index | meaning | min | max |
     |---|---|---|---|
@@ -86,6 +92,8 @@ class HierarchicalPoseEnv(gym.Env):
     | ``fixed`` | ``MultiBinary(21)`` | which joints are fixed |
     | ``layer`` | ``Discrete(4)`` | the layer to fix now |
     | ``proposals`` | ``Box(-1, 1, (M, 18))`` | M samples of the layer's proposal |
+    | ``proposal_mean`` | ``Box(-1, 1, (18,))`` | their mean per coordinate |
+    | ``proposal_std`` | ``Box(0, 1, (18,))`` | their standard deviation (at least 0.01) |
 
     Boxes are float32 in normalised crop coordinates; proposals are clipped to the
     crop and padded like the action. After the last step ``layer`` stays 3 and the
@@ -93,16 +101,24 @@ class HierarchicalPoseEnv(gym.Env):
 
     ## Rewards
 
-    ``reward="silver"`` (default): minus the silver energy of the layer's joints (mm)
-    times ``reward_scale`` (0.01), every step. ``"golden"``: 0 until the last step, then
-    minus the golden energy of the full pose (mm) times ``reward_scale``. ``"both"``:
-    the silver reward every step plus the golden one at the end.
+    Every term in mm, times ``reward_scale`` (0.01). ``reward="silver"`` (default):
+    minus the silver energy of the layer's joints, every step. ``"golden"``: 0 until
+    the last step, then minus the golden energy of the full pose. ``"both"``: the
+    silver reward every step plus the golden one at the end. ``"error"``
+    (privileged: for training in simulation, never at test time; frames without labels
+    are refused): how much lower the mean error of the layer's joints against the
+    labels is than that of the proposals' mean, every step — the return is the
+    improvement over taking the regressor's word. A mapping combines the terms with
+    weights: ``reward={"error": 1.0, "silver": 0.1}`` pays
+    ``error_decrease − 0.1 · silver`` (see :func:`handsearch.rl.actions.reward_weights`).
 
     ## Starting State
 
     A frame drawn with ``self.np_random`` from the first ``frames`` frames of the
     data (default: the built-in synthetic third-person test set, cached on first
-    use), or the frame ``options={"frame": i}`` names; nothing fixed; layer 0.
+    use; ``split="train"``: the built-in training frames, seeded apart from the test
+    set so that they never overlap it), or the frame ``options={"frame": i}`` names;
+    nothing fixed; layer 0.
 
     ## Episode End
 
@@ -113,12 +129,15 @@ class HierarchicalPoseEnv(gym.Env):
 
     ## Arguments
 
-    ``data`` (a ``--data`` spec, default ``synthetic:third:test``), ``frames`` (how many
-    frames of it; default all, up to 200), ``regressor`` (the name of a shipped regressor, default
+    ``data`` (a ``--data`` spec, default ``synthetic:third:test``) or ``split``
+    (``train`` or ``test``: the built-in third-person frames), ``frames`` (how many
+    frames of it; default all, up to 200), ``action`` (``absolute`` or ``residual``),
+    ``regressor`` (the name of a shipped regressor, default
     ``forest``; a model file written by a regressor's ``save``, ``.npz`` or ``.pt``,
     whose header says its kind; or a :class:`~handsearch.regressors.base.Regressor`
-    instance), ``samples`` (M, 16), ``reward`` (``silver``/``golden``/``both``),
-    ``reward_scale`` (finite, 0.01), ``render_mode`` (``rgb_array`` or None), ``center``
+    instance), ``samples`` (M, 16), ``reward`` (``silver``/``golden``/``both``/``error``
+    or weights), ``reward_scale`` (finite, 0.01), ``render_mode`` (``rgb_array`` or None),
+    ``center``
     (where each frame's crop goes: ``refined``, the default, the shipped centre refiner
     the shipped regressors were trained on; ``depth``, the depth-only estimate; ``gt``,
     the labels' reference point; or a centre file, see :mod:`handsearch.localize`). Each is
@@ -141,30 +160,37 @@ class HierarchicalPoseEnv(gym.Env):
 
     def __init__(
         self,
-        data: str = "synthetic:third:test",
+        data: str | None = None,
         frames: int | None = None,
         regressor: str | os.PathLike[str] | Regressor = "forest",
         samples: int = 16,
-        reward: str = "silver",
+        reward: str | Mapping[str, float] = "silver",
         reward_scale: float = 0.01,
         render_mode: str | None = None,
         center: str | os.PathLike[str] | CenterSource = DEFAULT_CENTER,
+        action: str = "absolute",
+        split: str | None = None,
     ) -> None:
-        options = check_options(data, frames, samples, reward, reward_scale, render_mode,
-                                self.metadata["render_modes"])  # fmt: skip
-        frames, samples, reward_scale = options
+        checked = check_options(data, split, frames, samples, reward, reward_scale, action,
+                                render_mode, self.metadata["render_modes"])  # fmt: skip
+        data, frames, samples, reward_scale = checked.data, checked.frames, checked.samples, \
+            checked.reward_scale  # fmt: skip
+        self.data, self.action_form, self.weights = data, checked.action, checked.weights
         self.center = check_center(center, data)
         self.regressor = resolve_regressor(regressor)
         self.frames = load_frames(data, frames, default=DEFAULT_FRAMES)
         self.count = len(self.frames)
         self.samples, self.reward_mode, self.reward_scale = samples, reward, reward_scale
         self.render_mode = render_mode
-        self._cache = FrameCache(self.frames, self.count, self.center)
+        self._cache = FrameCache(
+            self.frames,
+            self.count,
+            self.center,
+            labels_for="reward 'error'" if self.weights["error"] else None,
+        )
         self._proposer = make_proposer(self.regressor, self._cache, samples)
         self.action_space = spaces.Box(-BOUND, BOUND, (WIDTH,), np.float32)
         self.observation_space = observation_space(samples)
-        self._silver_reward = reward in ("silver", "both")
-        self._golden_reward = reward in ("golden", "both")
         self._layer = 4  # no episode yet: step() before reset() is refused
 
     # --- gymnasium API ----------------------------------------------------------------
@@ -190,7 +216,9 @@ class HierarchicalPoseEnv(gym.Env):
         action = as_actions(action, (WIDTH,))
         record, layer = self._record, self._layer
         ids = _LAYER_IDS[layer]
-        joints = np.clip(action[: 3 * len(ids)], -BOUND, BOUND).reshape(len(ids), 3)
+        joints, reference = answer_joints(action[None], self._proposals[None], len(ids),
+                                          self.action_form)  # fmt: skip
+        joints = joints[0]
         self._pose[ids] = joints
         self._fixed[ids] = 1
         silver = float(record.silver.from_crop(joints[None], ids)[0])
@@ -198,15 +226,19 @@ class HierarchicalPoseEnv(gym.Env):
         self._xyz[ids] = xyz
         self._errors[ids] = np.sqrt(((xyz - record.truth[ids]) ** 2).sum(axis=1))
         info: dict[str, Any] = {"layer": layer, "silver": silver}
-        reward = -silver if self._silver_reward else 0.0
+        weights = self.weights
+        reward = -weights["silver"] * silver
+        if weights["error"]:
+            ref = self._cache.to_xyz(self._index, reference[0])
+            ref_error = np.sqrt(((ref - record.truth[ids]) ** 2).sum(axis=1)).mean()
+            reward += weights["error"] * float(ref_error - self._errors[ids].mean())
         self._layer += 1
         terminated = self._layer == 4
         if terminated:
             with single_thread():
                 golden = float(record.golden(self._xyz[None])[0])
             info["golden"] = golden
-            if self._golden_reward:
-                reward -= golden
+            reward -= weights["golden"] * golden
         else:
             self._proposals = self._propose()
         info["joint_error_mm"] = self._errors[self._fixed.astype(bool)]
@@ -224,12 +256,15 @@ class HierarchicalPoseEnv(gym.Env):
         return self._proposer.sample(index, self._layer, self._pose[None], self.np_random)[0]
 
     def _obs(self) -> dict[str, np.ndarray]:
+        mean, std = proposal_spread(self._proposals)
         return {
             "depth": self._record.image.copy(),
             "pose": self._pose.astype(np.float32),
             "fixed": self._fixed.copy(),
             "layer": min(self._layer, 3),
             "proposals": self._proposals.copy(),
+            "proposal_mean": mean,
+            "proposal_std": std,
         }
 
 
@@ -241,21 +276,41 @@ SAMPLE_BYTES = 640
 FRAME_BYTES = 2**15
 
 
+@dataclass(frozen=True)
+class Options:
+    """The constructor options of HierarchicalPose-v0 after checking (see :func:`check_options`)."""
+
+    data: str
+    frames: int | None
+    samples: int
+    reward_scale: float
+    weights: dict[str, float]  # silver, golden, error
+    action: str
+
+
 def check_options(
     data: Any,
+    split: Any,
     frames: Any,
     samples: Any,
     reward: Any,
     reward_scale: Any,
+    action: Any,
     render_mode: Any,
     render_modes: Sequence[str],
-) -> tuple[int | None, int, float]:
-    """Refuse bad constructor options, naming the option; ``(frames, samples, reward_scale)``.
+) -> Options:
+    """Refuse bad constructor options, naming the option.
 
-    Sizes that cannot fit in memory are refused here, before anything is allocated.
+    ``split`` (``train``/``test``) names the built-in third-person frames and excludes
+    ``data``; neither gives the test frames. Sizes that cannot fit in memory are
+    refused here, before anything is allocated.
     """
-    check_data(data)
-    check_choice("reward", reward, REWARDS, "known rewards")
+    check_choice("split", split, [None, *SPLITS], "known splits")
+    if data is not None and split is not None:
+        raise ValueError(f"give data or split, not both (data={data!r}, split={split!r})")
+    data = check_data(data if data is not None else f"synthetic:third:{split or 'test'}")
+    weights = reward_weights(reward)
+    check_choice("action", action, ACTIONS, "known action forms")
     samples = check_int("samples", samples)
     check_fits("samples", samples, samples * SAMPLE_BYTES)
     if frames is not None:
@@ -263,7 +318,26 @@ def check_options(
         check_fits("frames", frames, frames * FRAME_BYTES)
     reward_scale = check_real("reward_scale", reward_scale)
     check_choice("render_mode", render_mode, [None, *render_modes])
-    return frames, samples, reward_scale
+    return Options(data, frames, samples, reward_scale, weights, action)
+
+
+def answer_joints(
+    actions: np.ndarray, proposals: np.ndarray, joints: int, form: str
+) -> tuple[np.ndarray, np.ndarray]:
+    """The layer's joints ``(B, K, 3)`` that actions ``(B, 18)`` stand for, and the reference.
+
+    ``form`` ``absolute``: the actions clipped to the box; ``residual``: offsets from the
+    mean of the proposals ``(B, M, 18)`` in units of their spread
+    (:func:`handsearch.rl.actions.residual_to_joints`). The reference ``(B, K, 3)`` is the
+    proposals' mean, against which the ``error`` reward is measured.
+    """
+    mean, std = proposal_spread(proposals)
+    if form == "residual":
+        answer = residual_to_joints(actions, mean, std)
+    else:
+        answer = np.clip(actions, -BOUND, BOUND)
+    b, width = len(actions), 3 * joints
+    return answer[:, :width].reshape(b, joints, 3), mean[:, :width].reshape(b, joints, 3)
 
 
 def observation_space(samples: int) -> spaces.Dict:
@@ -275,6 +349,8 @@ def observation_space(samples: int) -> spaces.Dict:
             "fixed": spaces.MultiBinary(NUM_JOINTS),
             "layer": spaces.Discrete(4),
             "proposals": spaces.Box(-BOUND, BOUND, (samples, WIDTH), np.float32),
+            "proposal_mean": spaces.Box(-BOUND, BOUND, (WIDTH,), np.float32),
+            "proposal_std": spaces.Box(0.0, BOUND, (WIDTH,), np.float32),
         }
     )
 
@@ -326,10 +402,15 @@ class FrameCache:
     """
 
     def __init__(
-        self, frames: Sequence[Frame], count: int, center: CenterSource | None = None
+        self,
+        frames: Sequence[Frame],
+        count: int,
+        center: CenterSource | None = None,
+        labels_for: str | None = None,
     ) -> None:
         self.frames, self.count = frames, count
         self.center = center
+        self.labels_for = labels_for  # what needs labels: a frame without them is refused
         self.images = np.ones((count, CROP_SIZE, CROP_SIZE), dtype=np.float32)
         self.truth = np.full((count, NUM_JOINTS, 3), np.nan)  # mm; NaN without labels
         self._xyz = np.zeros((count, 6))  # a_u, a_v, b_u, b_v, s, c of each crop
@@ -343,6 +424,9 @@ class FrameCache:
 
     def _build(self, index: int) -> FrameRecord:
         frame = self.frames[index]
+        if self.labels_for and frame.joints is None:
+            raise ValueError(f"{self.labels_for} needs labelled frames; frame {index} has no "
+                             "joints (use another reward on unlabelled data)")  # fmt: skip
         centers = None  # the depth-only estimate, inside CropBatch as always
         if self.center is not None and type(self.center) is not DepthCenters:
             centers = self.center.centers([frame], [index])

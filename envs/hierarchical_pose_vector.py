@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from typing import Any, ClassVar
 
 import numpy as np
@@ -26,6 +27,7 @@ from handsearch.envs.hierarchical_pose import (
     SAMPLE_BYTES,
     WIDTH,
     FrameCache,
+    answer_joints,
     check_options,
     make_proposer,
     observation_space,
@@ -35,6 +37,7 @@ from handsearch.hand.skeleton import NUM_JOINTS
 from handsearch.localize.centers import CenterSource
 from handsearch.names import DEFAULT_CENTER
 from handsearch.regressors.base import Regressor
+from handsearch.rl.actions import proposal_spread
 
 __all__ = ["HierarchicalPoseVectorEnv"]
 
@@ -77,7 +80,8 @@ class HierarchicalPoseVectorEnv(VectorEnv):
 
     The single environment's ``Dict`` with every entry batched along a first axis of
     ``num_envs``: ``depth (n, 64, 64)``, ``pose (n, 21, 3)``, ``fixed (n, 21)``,
-    ``layer (n,)`` (a ``MultiDiscrete``), ``proposals (n, M, 18)``.
+    ``layer (n,)`` (a ``MultiDiscrete``), ``proposals (n, M, 18)``, ``proposal_mean``
+    and ``proposal_std`` ``(n, 18)``.
 
     ## Rewards
 
@@ -105,11 +109,13 @@ class HierarchicalPoseVectorEnv(VectorEnv):
     ## Arguments
 
     ``num_envs`` (>= 1) and ``max_episode_steps`` (None: no limit), then the single
-    environment's ``data``, ``frames``, ``regressor`` (a name, a model file or a
-    ``Regressor``), ``samples``, ``reward``, ``reward_scale``, ``render_mode``
+    environment's ``data`` or ``split``, ``frames``, ``regressor`` (a name, a model file
+    or a ``Regressor``), ``samples``, ``reward``, ``action``, ``reward_scale``,
+    ``render_mode``
     (``rgb_array``: ``render()`` returns one image per copy) and ``center``, checked as
     there.
-    ``reset`` takes one option, ``reset_mask``; other keys are refused.
+    ``reset`` takes two options, ``reset_mask`` and ``frame`` (one frame index per copy
+    reset, instead of drawn ones: evaluation on fixed frames); other keys are refused.
 
     ``info`` follows Gymnasium's vector convention, each key with a boolean mask
     ``_key`` of the copies that have it: ``layer``, ``silver`` and ``joint_error_mm``
@@ -136,34 +142,40 @@ class HierarchicalPoseVectorEnv(VectorEnv):
     def __init__(
         self,
         num_envs: int = 1,
-        data: str = "synthetic:third:test",
+        data: str | None = None,
         frames: int | None = None,
         regressor: str | os.PathLike[str] | Regressor = "forest",
         samples: int = 16,
-        reward: str = "silver",
+        reward: str | Mapping[str, float] = "silver",
         reward_scale: float = 0.01,
         render_mode: str | None = None,
         max_episode_steps: int | None = None,
         center: str | os.PathLike[str] | CenterSource = DEFAULT_CENTER,
+        action: str = "absolute",
+        split: str | None = None,
     ) -> None:
         n = check_int("num_envs", num_envs)
         if max_episode_steps is not None:
             max_episode_steps = check_int("max_episode_steps", max_episode_steps)
-        options = check_options(data, frames, samples, reward, reward_scale, render_mode,
-                                self.metadata["render_modes"])  # fmt: skip
-        frames, samples, reward_scale = options
+        checked = check_options(data, split, frames, samples, reward, reward_scale, action,
+                                render_mode, self.metadata["render_modes"])  # fmt: skip
+        data, frames, samples = checked.data, checked.frames, checked.samples
         check_fits("num_envs", n, n * (samples * SAMPLE_BYTES + COPY_BYTES))
         self.num_envs = n
         self.max_episode_steps = max_episode_steps
+        self.data, self.action_form, self.weights = data, checked.action, checked.weights
         self.center = check_center(center, data)
         self.regressor = resolve_regressor(regressor)
         self.frames = load_frames(data, frames, default=DEFAULT_FRAMES)
         self.count = len(self.frames)
-        self.samples, self.reward_mode, self.reward_scale = samples, reward, reward_scale
+        self.samples, self.reward_mode, self.reward_scale = samples, reward, checked.reward_scale
         self.render_mode = render_mode
-        self._silver_reward = reward in ("silver", "both")
-        self._golden_reward = reward in ("golden", "both")
-        self._cache = FrameCache(self.frames, self.count, self.center)
+        self._cache = FrameCache(
+            self.frames,
+            self.count,
+            self.center,
+            labels_for="reward 'error'" if self.weights["error"] else None,
+        )
         self._proposer = make_proposer(self.regressor, self._cache, samples)
         self.single_action_space = spaces.Box(-BOUND, BOUND, (WIDTH,), np.float32)
         self.action_space = batch_space(self.single_action_space, n)
@@ -183,11 +195,11 @@ class HierarchicalPoseVectorEnv(VectorEnv):
     # --- gymnasium API ----------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        options = check_reset_options(options, ("reset_mask",))
+        options = check_reset_options(options, ("reset_mask", "frame"))
         mask = np.ones(self.num_envs, dtype=bool)
         if options.get("reset_mask") is not None:
             mask = self._check_mask(options["reset_mask"])
-        self._begin(mask)
+        self._begin(mask, self._check_frames(options.get("frame"), int(mask.sum())))
         self._autoreset[mask] = False
         self._started = True
         return self._obs(), {"frame": self._index.copy(), "_frame": mask}
@@ -200,12 +212,13 @@ class HierarchicalPoseVectorEnv(VectorEnv):
         restart = self._autoreset
         active = ~restart
         silver = np.zeros(n)
+        gain = np.zeros(n)  # the error reward: reference's mean joint error minus the answer's
         fixed_layer = self._layer.copy()
         for layer in np.unique(self._layer[active]):
             rows = np.flatnonzero(active & (self._layer == layer))
             ids = _LAYER_IDS[layer]
-            k = len(ids)
-            joints = np.clip(actions[rows, : 3 * k], -BOUND, BOUND).reshape(len(rows), k, 3)
+            joints, reference = answer_joints(actions[rows], self._proposals[rows], len(ids),
+                                              self.action_form)  # fmt: skip
             self._pose[rows[:, None], ids] = joints
             self._fixed[rows[:, None], ids] = 1
             # SilverEnergy is one frame's: one call per copy (each has its own frame)
@@ -214,7 +227,12 @@ class HierarchicalPoseVectorEnv(VectorEnv):
             xyz = self._cache.to_xyz(self._index[rows], joints)
             self._xyz[rows[:, None], ids] = xyz
             truth = self._cache.truth[self._index[rows][:, None], ids]
-            self._errors[rows[:, None], ids] = np.sqrt(((xyz - truth) ** 2).sum(axis=-1))
+            errors = np.sqrt(((xyz - truth) ** 2).sum(axis=-1))
+            self._errors[rows[:, None], ids] = errors
+            if self.weights["error"]:
+                ref = self._cache.to_xyz(self._index[rows], reference)
+                ref_errors = np.sqrt(((ref - truth) ** 2).sum(axis=-1))
+                gain[rows] = ref_errors.mean(axis=1) - errors.mean(axis=1)
         self._layer[active] += 1
         self._steps[active] += 1
         terminated = active & (self._layer == 4)
@@ -226,11 +244,8 @@ class HierarchicalPoseVectorEnv(VectorEnv):
             for row in np.flatnonzero(terminated):
                 record = self._cache[self._index[row]]
                 golden[row] = record.golden(self._xyz[row][None])[0]
-        rewards = np.zeros(n)
-        if self._silver_reward:
-            rewards -= silver
-        if self._golden_reward:
-            rewards -= golden
+        weights = self.weights
+        rewards = weights["error"] * gain - weights["silver"] * silver - weights["golden"] * golden
         rewards *= self.reward_scale
         self._propose(active & ~terminated)
         if restart.any():
@@ -272,10 +287,25 @@ class HierarchicalPoseVectorEnv(VectorEnv):
             raise ValueError("the first reset() must reset every copy (no reset_mask)")
         return mask.copy()
 
-    def _begin(self, mask: np.ndarray) -> None:
-        """Start new episodes in the copies of ``mask``: draw frames, clear, propose layer 0."""
+    def _check_frames(self, frames: Any, count: int) -> np.ndarray | None:
+        """``options["frame"]``: one frame index per copy reset, checked (None: draw them)."""
+        if frames is None:
+            return None
+        array = np.asarray(frames)
+        if array.shape != (count,) or not np.issubdtype(array.dtype, np.integer):
+            raise ValueError(f"options['frame'] must be {count} integer frame indices (one per "
+                             f"copy reset), got {frames!r}")  # fmt: skip
+        if array.min() < 0 or array.max() >= self.count:
+            raise ValueError(f"options['frame'] must be in 0..{self.count - 1}, got {frames!r}")
+        return array.astype(np.int64)
+
+    def _begin(self, mask: np.ndarray, frames: np.ndarray | None = None) -> None:
+        """Start new episodes in the copies of ``mask``: draw frames (or take ``frames``),
+        clear, propose layer 0."""
         rows = np.flatnonzero(mask)
-        self._index[rows] = self.np_random.integers(self.count, size=len(rows))
+        if frames is None:
+            frames = self.np_random.integers(self.count, size=len(rows))
+        self._index[rows] = frames
         self._pose[rows] = 0.0
         self._xyz[rows] = 0.0
         self._errors[rows] = np.nan
@@ -293,10 +323,13 @@ class HierarchicalPoseVectorEnv(VectorEnv):
             )
 
     def _obs(self) -> dict[str, np.ndarray]:
+        mean, std = proposal_spread(self._proposals)
         return {
             "depth": self._cache.images[self._index],
             "pose": self._pose.astype(np.float32),
             "fixed": self._fixed.copy(),
             "layer": np.minimum(self._layer, 3),
             "proposals": self._proposals.copy(),
+            "proposal_mean": mean,
+            "proposal_std": std,
         }

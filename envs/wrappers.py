@@ -95,7 +95,9 @@ class SB3Observation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
     and ``state`` ``Box(-1, 1, (88 + 18M,), float32)``; the ``MultiInputPolicy``'s
     ``CombinedExtractor`` runs ``NatureCNN`` (``CnnPolicy``'s extractor) on the
     image and flattens ``state``. ``"flat"``: the depth crop as floats, then
-    ``state``, one vector for an MLP.
+    ``state``, one vector for an MLP. ``spread=True`` appends the proposals' mean and
+    standard deviation (36 numbers) to ``state``: what a residual-action policy is
+    measured against.
 
     The depth is quantised as ``round((d + 1) · 127.5)``: background (1) is 255,
     the cube's near face (-1) is 0, a step of 1 mm is about half a grey level for
@@ -111,23 +113,24 @@ class SB3Observation(gym.ObservationWrapper, gym.utils.RecordConstructorArgs):
 
     FORMS = FORMS
 
-    def __init__(self, env: gym.Env, form: str = "image") -> None:
-        gym.utils.RecordConstructorArgs.__init__(self, form=form)
+    def __init__(self, env: gym.Env, form: str = "image", spread: bool = False) -> None:
+        gym.utils.RecordConstructorArgs.__init__(self, form=form, spread=spread)
         gym.ObservationWrapper.__init__(self, env)
         if form not in self.FORMS:
             raise ValueError(f"unknown form {form!r}; known forms: {', '.join(self.FORMS)}")
         source = _dict_space(env, ("depth", "pose", "fixed", "layer", "proposals"),
                              "SB3Observation")  # fmt: skip
-        self.form = form
+        self.form, self.spread = form, bool(spread)
         samples = int(source["proposals"].shape[0])
-        self.observation_space = observation_space(samples, form, source["depth"].shape[0])
+        self.observation_space = observation_space(samples, form, source["depth"].shape[0],
+                                                   self.spread)  # fmt: skip
 
     def observation(self, observation: dict[str, Any]) -> Any:
         """One observation encoded as :func:`handsearch.rl.encode_observations` does."""
         encoded = encode_observations(
             np.asarray(observation["depth"])[None], np.asarray(observation["pose"])[None],
             np.asarray(observation["fixed"])[None], int(observation["layer"]),
-            np.asarray(observation["proposals"])[None], self.form,
+            np.asarray(observation["proposals"])[None], self.form, self.spread,
         )  # fmt: skip
         if self.form == "flat":
             return encoded[0]

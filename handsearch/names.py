@@ -19,6 +19,8 @@ __all__ = [
     "EVAL_DATASETS",
     "RECIPES",
     "REGRESSOR_NAMES",
+    "RL_ACTIONS",
+    "RL_ALGOS",
     "RL_ENVS",
     "SENSOR_PRESETS",
     "SPEC_HELP",
@@ -81,6 +83,10 @@ VARIANT_NAMES: tuple[str, ...] = (
 
 #: Environments ``handsearch train rl`` trains on.
 RL_ENVS: tuple[str, ...] = ("HierarchicalPose-v0",)
+#: Algorithms ``handsearch train rl --algo`` knows (:data:`handsearch.rl.train.ALGOS`).
+RL_ALGOS: tuple[str, ...] = ("ppo", "a2c")
+#: Action forms of HierarchicalPose-v0 (:data:`handsearch.rl.actions.ACTIONS`).
+RL_ACTIONS: tuple[str, ...] = ("absolute", "residual")
 
 #: Where ``--backend`` runs a command's tasks (:data:`handsearch.scale.BACKENDS`).
 BACKENDS: tuple[str, ...] = ("local", "ray")

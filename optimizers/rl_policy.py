@@ -4,8 +4,10 @@ Inside HSO each layer's problem carries, as its context, what HierarchicalPose-v
 observes (the depth crop, the joints fixed so far and their mask, the layer); the
 problem's first M initial samples are the observation's proposals (M as the policy was
 trained). The policy then answers every chain at once: a continuous policy with its
-deterministic action and samples of its action distribution, a pick-a-proposal policy
-with the proposals it ranks highest. The candidates, as many as the budget, are scored
+deterministic action and samples of its action distribution (joints, or for a
+``residual`` policy offsets from the proposals' mean in units of their spread, read as
+the environment reads them), a pick-a-proposal policy with the proposals it ranks
+highest. The candidates, as many as the budget, are scored
 in one round and the best is kept (the budget is spent like naive sampling's).
 
 ``policy`` is a policy file from ``handsearch train rl`` or the name of a shipped one
@@ -78,6 +80,7 @@ class RLPolicy(Optimizer):
         self._budget = budget or batch.initial.shape[1]
 
     def _ask_batch(self) -> np.ndarray:
+        from handsearch.rl.actions import proposal_spread, residual_to_joints
         from handsearch.rl.observations import encode_observations
 
         policy, batch = self._policy(), self.batch_
@@ -91,11 +94,14 @@ class RLPolicy(Optimizer):
         observations = encode_observations(
             np.stack([c["depth"] for c in ctx]), np.stack([c["pose"] for c in ctx]),
             np.stack([c["fixed"] for c in ctx]), np.array([c["layer"] for c in ctx]),
-            proposals, policy.form,
+            proposals, policy.form, policy.spread,
         )  # fmt: skip
         picks = policy.candidates(observations, self._budget, self.rng_)
         if policy.discrete:
             return np.take_along_axis(proposals[:, :, :d], picks[..., None], axis=1)
+        if policy.action == "residual":  # offsets from the proposals' mean, as in training
+            mean, std = proposal_spread(np.clip(proposals, -1.0, 1.0))  # the env's are clipped
+            picks = residual_to_joints(picks, mean[:, None], std[:, None])
         return picks[:, :, :d]
 
     def _tell_batch(self, X: np.ndarray, F: np.ndarray) -> None:

@@ -67,7 +67,7 @@ COMMON = [
     ("data", 3, TypeError),
     ("data", None, TypeError),
 ]
-HIER_ARGS = COMMON + [
+HIER_ARGS = [arg for arg in COMMON if arg[:2] != ("data", None)] + [  # None: the default data
     ("samples", math.nan, TypeError),
     ("samples", "16", TypeError),
     ("samples", 16.0, TypeError),
@@ -75,7 +75,14 @@ HIER_ARGS = COMMON + [
     ("samples", -1, ValueError),
     ("samples", HUGE, ValueError),  # 16 TiB of proposals: refused before allocating
     ("reward", "bronze", ValueError),
-    ("reward", 3, ValueError),
+    ("reward", 3, TypeError),
+    ("reward", {"bronze": 1.0}, ValueError),
+    ("reward", {}, ValueError),
+    ("reward", {"error": math.nan}, ValueError),
+    ("reward", {"silver": "1"}, ValueError),
+    ("action", "relative", ValueError),
+    ("action", None, ValueError),
+    ("split", "val", ValueError),
 ]
 REFINE_ARGS = COMMON + [
     ("action_space", "bones", ValueError),
@@ -198,7 +205,10 @@ def test_single_envs_refuse_bad_reset_options_by_name(envs, env, options, error,
 
 VECTOR_OPTIONS = [
     ("hier_vec", "abc", TypeError, ("options",)),
-    ("hier_vec", {"frame": 1}, ValueError, ("'frame'", "reset_mask")),
+    ("hier_vec", {"frame": 1}, ValueError, ("'frame'", "one per copy reset")),
+    ("hier_vec", {"frame": [0, 1.5]}, ValueError, ("'frame'", "integer")),
+    ("hier_vec", {"frame": [0, 99]}, ValueError, ("'frame'", "0..")),
+    ("hier_vec", {"seed": 1}, ValueError, ("'seed'", "reset_mask")),
     ("hier_vec", {"reset_mask": [True, True]}, ValueError, ("reset_mask",)),
     ("refine_vec", "abc", TypeError, ("options",)),
     ("refine_vec", {"frame": 1}, ValueError, ("'frame'", "accepted: none")),

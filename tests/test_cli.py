@@ -127,15 +127,25 @@ def test_help_imports_none_of_the_numerical_stack(argv):
 
 def test_the_parsers_choices_are_the_registries_names():
     from handsearch.data.predictions import FORMATS
-    from handsearch.names import EVAL_DATASETS, REGRESSOR_NAMES, RL_ENVS, VARIANT_NAMES
+    from handsearch.names import (
+        EVAL_DATASETS,
+        REGRESSOR_NAMES,
+        RL_ACTIONS,
+        RL_ALGOS,
+        RL_ENVS,
+        VARIANT_NAMES,
+    )
     from handsearch.regressors.zoo import REGRESSORS
-    from handsearch.rl.train import ENVS
+    from handsearch.rl.actions import ACTIONS
+    from handsearch.rl.train import ALGOS, ENVS
     from handsearch.search.variants import VARIANTS
 
     assert tuple(FORMATS) == EVAL_DATASETS
     assert tuple(REGRESSORS) == REGRESSOR_NAMES
     assert tuple(VARIANTS) == VARIANT_NAMES
     assert tuple(ENVS) == RL_ENVS
+    assert tuple(ALGOS) == RL_ALGOS
+    assert tuple(ACTIONS) == RL_ACTIONS
 
 
 def test_egocentric_regressors_train_on_egocentric_frames_by_default():

@@ -27,7 +27,7 @@ def policies(tmp_path_factory):
     trained = {}
     for discrete in (False, True):
         path = out / f"policy-{discrete}.pt"
-        trained[discrete] = (train_ppo(path, timesteps=256, samples=8, frames=6, n_envs=1,
+        trained[discrete] = (train_ppo(path, timesteps=256, samples=8, frames=6, n_envs=1, eval_frames=4,
                                        discrete=discrete, progress=False), path)  # fmt: skip
     return trained
 
@@ -139,3 +139,71 @@ def test_example_compares_rl_with_naive_and_pso(policies):
             if line.split()[:1] and line.split()[0] in ("naive", "pso", "rl")}  # fmt: skip
     assert set(rows) == {"naive", "pso", "rl"}
     assert all(len(v) == 2 and np.all(np.isfinite(v)) and v[0] > 0 for v in rows.values())
+
+
+def test_the_native_vec_env_adapter_resets_finished_copies_in_the_same_step():
+    import gymnasium as gym
+
+    import handsearch.envs  # noqa: F401
+    from handsearch.rl.vec_env import NativeVecEnv
+
+    envs = gym.make_vec("handsearch/HierarchicalPose-v0", num_envs=3, frames=6, samples=4)
+    venv = NativeVecEnv(envs, form="flat", spread=True)
+    venv.seed(3)
+    obs = venv.reset()
+    assert obs.shape == (3, 64 * 64 + 88 + 4 * 18 + 36) and venv.observation_space.contains(obs[0])
+    for step in range(4):
+        actions = np.zeros((3, 18), dtype=np.float32)
+        obs, rewards, dones, infos = venv.step(actions)
+        assert rewards.shape == (3,) and np.all(np.isfinite(rewards))
+        assert dones.all() == (step == 3)
+    onehot = slice(64 * 64 + 63 + 21, 64 * 64 + 63 + 21 + 4)
+    assert np.all(obs[:, onehot] == [1, 0, 0, 0])  # the next episodes have begun
+    for info in infos:
+        assert info["terminal_observation"].shape == obs.shape[1:]
+        assert info["terminal_observation"][onehot].tolist() == [0, 0, 0, 1]
+        assert info["joint_error_mm"] > 0 and "golden" in info
+    picks = NativeVecEnv(envs, form="image", discrete=True)
+    picks.reset()
+    _, rewards, *_ = picks.step(np.array([0, 1, 3]))
+    assert np.all(np.isfinite(rewards))
+
+
+def test_a_residual_policy_trained_on_the_error_reward_writes_its_curves(tmp_path):
+    import csv
+
+    from handsearch.data.synthetic import SyntheticConfig, generate_frames
+    from handsearch.regressors.zoo import load_regressor
+    from handsearch.rl.train import train_ppo
+    from handsearch.search import HSO
+
+    path = tmp_path / "residual.pt"
+    trained = train_ppo(path, timesteps=64, samples=6, frames=4, n_envs=4, action="residual",
+                        reward="error", form="flat", eval_frames=4, eval_every=32,
+                        progress=False)  # fmt: skip
+    steps = [row[0] for row in trained.curve]
+    assert steps[0] == 0 and steps[-1] >= 64 and len(steps) >= 3
+    assert set(trained.references) == {"mean"}
+    rows = list(csv.reader(path.with_suffix(".curve.csv").open()))
+    assert rows[0] == ["timesteps", "eval_return", "eval_error_mm"]
+    assert rows[-1][0] == "reference:mean" and float(rows[-1][2]) == pytest.approx(
+        trained.references["mean"].error_mm, abs=1e-3)  # fmt: skip
+    policy = load_policy(path)
+    assert policy.action == "residual" and policy.spread
+    frames = list(generate_frames(2, SyntheticConfig(view="third"), seed=11))
+    hso = HSO(load_regressor("forest"), "rl", chains=3, samples=10,
+              optimizer_options={"policy": str(path)})  # fmt: skip
+    for e, f in zip(hso.estimate(frames, rng=0), frames):
+        assert np.linalg.norm(e.pose - f.joints, axis=1).mean() < 100
+
+
+def test_a_zero_residual_policy_answers_with_the_proposals_mean():
+    """The rl optimizer reads a residual action as the environment does."""
+    from handsearch.rl.actions import proposal_spread, residual_to_joints
+
+    rng = np.random.default_rng(0)
+    proposals = rng.uniform(-0.5, 0.5, (2, 6, 18))
+    mean, std = proposal_spread(proposals)
+    np.testing.assert_allclose(residual_to_joints(np.zeros((2, 18)), mean, std), mean)
+    top = residual_to_joints(np.ones((2, 18)), mean, std)
+    np.testing.assert_allclose(top, np.clip(mean + 3 * std, -1, 1), atol=1e-6)

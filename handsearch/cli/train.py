@@ -23,6 +23,7 @@ from handsearch.data.sources import load_frames
 from handsearch.localize.training import run_localizer_training
 from handsearch.names import DEFAULT_CENTER, training_view
 from handsearch.regressors.train_job import run_training
+from handsearch.rl.actions import reward_weights
 from handsearch.rl.train import train_ppo
 
 __all__ = ["train_command"]
@@ -43,16 +44,44 @@ def _train_rl(args: argparse.Namespace) -> int:
         raise UsageError("handsearch train rl: --frames must be >= 1")
     frames = _data_frames(args, RL_FRAMES)
     data = args.data or "synthetic:third:train"
+    reward = _reward_option(args.reward)
+    if args.discrete and args.action != "absolute":
+        raise UsageError("handsearch train rl: --discrete picks a proposal; it has no --action "
+                         "residual")  # fmt: skip
     result = train_ppo(
         args.out, env=args.env, timesteps=args.timesteps, regressor=args.proposals,
         samples=args.samples, discrete=args.discrete, data=data, frames=frames,
-        seed=args.seed, progress=not args.quiet,
+        seed=args.seed, progress=not args.quiet, algo=args.algo, action=args.action,
+        reward=reward, n_envs=args.envs, eval_frames=args.eval_frames,
+        eval_every=args.eval_every,
     )  # fmt: skip
     last = np.mean(result.returns[-50:]) if result.returns else float("nan")
     curve = Path(args.out).with_suffix(".curve.png")
-    print(f"wrote {args.out} and {curve}; {len(result.returns)} episodes, mean return of the "
-          f"last 50: {last:.3f}")  # fmt: skip
+    refs = ", ".join(f"{k} {v.error_mm:.1f}" for k, v in result.references.items())
+    print(f"wrote {args.out}, {curve} and its .csv; {len(result.returns)} episodes, mean return "
+          f"of the last 50: {last:.3f}; held-out error {result.curve[0][2]:.1f} -> "
+          f"{result.curve[-1][2]:.1f} mm ({refs})")  # fmt: skip
     return 0
+
+
+def _reward_option(text: str) -> str | dict[str, float]:
+    """``--reward``: a name, or ``term=weight`` pairs; refused with the term named."""
+    if "=" not in text:
+        value: str | dict[str, float] = text
+    else:
+        value = {}
+        for part in text.split(","):
+            term, _, weight = part.partition("=")
+            try:
+                value[term.strip()] = float(weight)
+            except ValueError:
+                raise UsageError(f"--reward: weight of {term.strip()!r} is not a number: "
+                                 f"{weight!r}") from None  # fmt: skip
+    try:
+        reward_weights(value)
+    except (TypeError, ValueError) as exc:
+        raise UsageError(f"--reward: {exc}") from None
+    return value
 
 
 def _default_data(regressor: str) -> str:

@@ -3,7 +3,8 @@
 The environment observes a ``Dict`` (depth crop, pose fixed so far, mask, layer, M
 proposal samples). SB3 accepts images only as ``uint8`` and other ``Dict`` entries only
 as flat vectors, so the depth is quantised and the rest flattened into ``state``:
-``pose`` (63), ``fixed`` (21), the ``layer`` one-hot (4), ``proposals`` (M × 18).
+``pose`` (63), ``fixed`` (21), the ``layer`` one-hot (4), ``proposals`` (M × 18) and,
+with ``spread=True``, the proposals' per-coordinate mean and standard deviation (2 × 18).
 ``form="image"`` gives ``Dict(depth=(1, 64, 64) uint8, state)`` for
 ``"MultiInputPolicy"``; ``form="flat"`` one float vector for ``"MlpPolicy"``.
 
@@ -19,6 +20,7 @@ import numpy as np
 from gymnasium import spaces
 
 from handsearch.hand.skeleton import NUM_JOINTS
+from handsearch.rl.actions import proposal_spread
 
 __all__ = ["FORMS", "MAX_JOINTS", "encode_observations", "observation_space", "state_width"]
 
@@ -27,9 +29,10 @@ LAYERS_N = 4
 FORMS = ("image", "flat")
 
 
-def state_width(samples: int) -> int:
-    """Length of the flat ``state`` vector for M proposal samples."""
-    return NUM_JOINTS * 3 + NUM_JOINTS + LAYERS_N + samples * MAX_JOINTS * 3
+def state_width(samples: int, spread: bool = False) -> int:
+    """Length of the flat ``state`` vector for M proposal samples (and their spread)."""
+    width = NUM_JOINTS * 3 + NUM_JOINTS + LAYERS_N + samples * MAX_JOINTS * 3
+    return width + (2 * MAX_JOINTS * 3 if spread else 0)
 
 
 def _check_form(form: str) -> str:
@@ -38,9 +41,11 @@ def _check_form(form: str) -> str:
     return form
 
 
-def observation_space(samples: int, form: str = "image", size: int = 64) -> spaces.Space:
+def observation_space(
+    samples: int, form: str = "image", size: int = 64, spread: bool = False
+) -> spaces.Space:
     """The SB3-ready observation space for M proposal samples and ``size``² depth crops."""
-    width = state_width(samples)
+    width = state_width(samples, spread)
     if _check_form(form) == "image":
         return spaces.Dict(
             {
@@ -58,10 +63,13 @@ def encode_observations(
     layer: np.ndarray | int,
     proposals: np.ndarray,
     form: str = "image",
+    spread: bool = False,
 ) -> Any:
     """Batched encoding: ``depth (B, H, W)``, ``pose (B, 21, 3)``, ``fixed (B, 21)``,
     ``layer`` ``(B,)`` or one int, ``proposals (B, M, 18)`` -> SB3 observations with a
     leading batch axis (a dict of arrays for ``"image"``, an array for ``"flat"``).
+    ``spread`` appends the proposals' mean and standard deviation
+    (:func:`handsearch.rl.actions.proposal_spread`) to ``state``.
 
     The depth is quantised as ``round((d + 1) · 127.5)``: background (1) is 255, the
     cube's near face (-1) is 0.
@@ -71,15 +79,16 @@ def encode_observations(
     b = depth.shape[0]
     onehot = np.zeros((b, LAYERS_N), dtype=np.float32)
     onehot[np.arange(b), np.broadcast_to(np.asarray(layer, dtype=int), (b,))] = 1.0
-    state = np.concatenate(
-        [
-            np.clip(np.asarray(pose, dtype=np.float32).reshape(b, -1), -1, 1),
-            np.asarray(fixed, dtype=np.float32).reshape(b, -1),
-            onehot,
-            np.clip(np.asarray(proposals, dtype=np.float32).reshape(b, -1), -1, 1),
-        ],
-        axis=1,
-    )
+    proposals = np.clip(np.asarray(proposals, dtype=np.float32), -1, 1)
+    parts = [
+        np.clip(np.asarray(pose, dtype=np.float32).reshape(b, -1), -1, 1),
+        np.asarray(fixed, dtype=np.float32).reshape(b, -1),
+        onehot,
+        proposals.reshape(b, -1),
+    ]
+    if spread:
+        parts.extend(proposal_spread(proposals))
+    state = np.concatenate(parts, axis=1)
     if form == "flat":
         return np.concatenate([depth.reshape(b, -1), state], axis=1)
     grey = np.rint((np.clip(depth, -1.0, 1.0) + 1.0) * 127.5).astype(np.uint8)

@@ -22,6 +22,7 @@ import numpy as np
 from gymnasium import spaces
 
 from handsearch.data.shards import atomic_write_bytes
+from handsearch.rl.actions import ACTIONS
 from handsearch.rl.observations import MAX_JOINTS, _check_form, observation_space
 from handsearch.safe_load import check_model_header, load_torch
 
@@ -50,7 +51,8 @@ def policy_kwargs(meta: dict[str, Any]) -> dict[str, Any]:
 
 def build_policy(meta: dict[str, Any]):
     """A fresh SB3 actor-critic policy network for a header (see :class:`PolicyFile`)."""
-    obs_space = observation_space(int(meta["samples"]), meta["form"])
+    obs_space = observation_space(int(meta["samples"]), meta["form"],
+                                  spread=bool(meta.get("spread", False)))  # fmt: skip
     action_space = (spaces.Discrete(int(meta["samples"])) if meta["discrete"]
                     else spaces.Box(-1.0, 1.0, (MAX_JOINTS * 3,), np.float32))  # fmt: skip
     return policy_class(meta["form"])(obs_space, action_space, lambda _: 0.0,
@@ -73,6 +75,16 @@ class PolicyFile:
     def discrete(self) -> bool:
         """True for a pick-a-proposal policy, False for one that answers with joints."""
         return bool(self.meta["discrete"])
+
+    @property
+    def action(self) -> str:
+        """How a continuous policy's action is read: ``absolute`` joints or ``residual``."""
+        return str(self.meta.get("action", "absolute"))
+
+    @property
+    def spread(self) -> bool:
+        """Whether the policy observes the proposals' mean and spread."""
+        return bool(self.meta.get("spread", False))
 
     @property
     def form(self) -> str:
@@ -119,6 +131,8 @@ def load_policy(path: str | Path) -> PolicyFile:
     check_model_header(meta, str(path), FORMAT, VERSION, "ppo")
     try:
         _check_form(str(meta["form"]))
+        if meta.get("action", "absolute") not in ACTIONS:
+            raise ValueError(f"unknown action form {meta.get('action')!r}")
         policy = build_policy(meta)
         policy.load_state_dict(blob["state"])
     except (KeyError, TypeError, RuntimeError, ValueError) as exc:

@@ -1,17 +1,22 @@
-"""Train a PPO policy (Stable-Baselines3) on HierarchicalPose-v0 and save it as a policy file.
+"""Train a policy (Stable-Baselines3 PPO or A2C) on HierarchicalPose-v0 and save it.
 
 This is an application on top of the environments (like the command line), so it
-imports :mod:`handsearch.envs`; nothing below it does. ``train_ppo`` builds
-``n_envs`` copies of the environment (optionally with the pick-a-proposal wrapper),
-wraps their observations for SB3, trains PPO with a progress bar and writes the
-policy file (loadable without pickle, see :mod:`handsearch.rl.policy`) and
-``<out>.curve.png``, the learning curve (episode return against timesteps, and its
-running mean).
+imports :mod:`handsearch.envs`; nothing below it does. ``train_ppo`` builds the native
+vector environment with ``n_envs`` copies on the training frames (through the
+:class:`~handsearch.rl.vec_env.NativeVecEnv` adapter; a pick-a-proposal policy picks
+one of the M proposals), trains with a progress bar and, every ``eval_every`` steps,
+runs the deterministic policy on ``eval_frames`` held-out frames (the built-in test
+set by default) for the mean return and the mean joint error of its final poses. It
+writes the policy file (loadable without pickle, see :mod:`handsearch.rl.policy`),
+``<out>.curve.png`` (training return and held-out error against steps, with the
+proposals' mean and naive sampling as references) and ``<out>.curve.csv``.
 """
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import csv
+import io
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -20,23 +25,36 @@ import gymnasium as gym
 import numpy as np
 
 import handsearch.envs  # noqa: F401  (registers the environments)
-from handsearch.envs.wrappers import DiscreteProposals, SB3Observation
+from handsearch.data.shards import atomic_write_bytes
 from handsearch.report.canvas import new_figure
 from handsearch.report.frames import save_figure
+from handsearch.rl.actions import ACTIONS, reward_weights
+from handsearch.rl.evaluate import Evaluation, evaluate_answers, mean_answers, naive_answers
+from handsearch.rl.observations import encode_observations
 from handsearch.rl.policy import PolicyFile, policy_class, policy_kwargs
 
-__all__ = ["TrainedPolicy", "train_ppo"]
+__all__ = ["ALGOS", "TrainedPolicy", "train_ppo"]
 
 ENVS = ("HierarchicalPose-v0",)
+#: The SB3 algorithms whose actor-critic policy a policy file holds.
+ALGOS = ("ppo", "a2c")
 
 
 @dataclass
 class TrainedPolicy:
-    """The policy file written, and the learning curve: (timestep, episode return) pairs."""
+    """The policy file written, its training returns and its held-out evaluations.
+
+    ``timesteps``/``returns``: one (step, episode return) pair per training episode;
+    ``curve``: ``(step, held-out mean return, held-out mean error mm)`` rows, the first
+    at step 0 (the untrained policy); ``references``: the same evaluation of the
+    proposals' mean and of naive sampling.
+    """
 
     policy: PolicyFile
     timesteps: list[int] = field(default_factory=list)
     returns: list[float] = field(default_factory=list)
+    curve: list[tuple[int, float, float]] = field(default_factory=list)
+    references: dict[str, Evaluation] = field(default_factory=dict)
 
 
 def _require_sb3():
@@ -49,18 +67,11 @@ def _require_sb3():
     return stable_baselines3
 
 
-def _make_env(env: str, regressor: str, samples: int, frames: int, discrete: bool, form: str,
-              data: str) -> Callable[[], Any]:  # fmt: skip
-    def make():
-        from stable_baselines3.common.monitor import Monitor
-
-        e = gym.make(f"handsearch/{env}", data=data, regressor=regressor, samples=samples,
-                     frames=frames)  # fmt: skip
-        if discrete:
-            e = DiscreteProposals(e)
-        return Monitor(SB3Observation(e, form=form))
-
-    return make
+def _vector_env(n: int, data: str, frames: int, regressor: str, samples: int, reward: Any,
+                action: str) -> Any:  # fmt: skip
+    return gym.make_vec("handsearch/HierarchicalPose-v0", num_envs=n, data=data, frames=frames,
+                        regressor=regressor, samples=samples, reward=reward,
+                        action=action)  # fmt: skip
 
 
 def train_ppo(
@@ -72,79 +83,159 @@ def train_ppo(
     samples: int = 16,
     discrete: bool = False,
     form: str = "image",
-    data: str = "synthetic:third:test",
+    data: str = "synthetic:third:train",
     frames: int = 200,
-    n_envs: int = 4,
+    n_envs: int = 8,
     seed: int = 0,
     progress: bool = True,
+    algo: str = "ppo",
+    action: str = "absolute",
+    reward: str | Mapping[str, float] = "silver",
+    eval_data: str = "synthetic:third:test",
+    eval_frames: int = 50,
+    eval_every: int | None = None,
+    log_std_init: float = -2.0,
 ) -> TrainedPolicy:
-    """Train PPO for ``timesteps`` environment steps and write the policy file ``out``."""
+    """Train for ``timesteps`` environment steps and write the policy file ``out``.
+
+    ``eval_every`` (default: a tenth of ``timesteps``) sets how often the policy is
+    evaluated on ``eval_frames`` frames of ``eval_data``; 0 evaluates only at the start
+    and the end. The residual form observes the proposals' spread.
+    """
     if env not in ENVS:
         raise ValueError(f"train rl supports {', '.join(ENVS)}, got {env!r}")
-    if timesteps < 1 or samples < 1 or n_envs < 1:
-        raise ValueError("timesteps, samples and n_envs must be >= 1")
+    if algo not in ALGOS:
+        raise ValueError(f"unknown algorithm {algo!r}; known: {', '.join(ALGOS)}")
+    if action not in ACTIONS:
+        raise ValueError(f"unknown action form {action!r}; known: {', '.join(ACTIONS)}")
+    if discrete and action != "absolute":
+        raise ValueError("a pick-a-proposal (discrete) policy has no residual form")
+    if timesteps < 1 or samples < 1 or n_envs < 1 or eval_frames < 1:
+        raise ValueError("timesteps, samples, n_envs and eval_frames must be >= 1")
+    reward_weights(reward)  # refused here, by name, before anything is built
     _require_sb3()
     import torch
-    from stable_baselines3 import PPO
+    from stable_baselines3 import A2C, PPO
     from stable_baselines3.common.callbacks import BaseCallback
-    from stable_baselines3.common.vec_env import DummyVecEnv
+    from stable_baselines3.common.vec_env import VecMonitor
     from tqdm import tqdm
 
+    from handsearch.rl.vec_env import NativeVecEnv
+
     torch.manual_seed(seed)
-    venv = DummyVecEnv([_make_env(env, regressor, samples, frames, discrete, form, data)
-                        for _ in range(n_envs)])  # fmt: skip
+    spread = action == "residual"
+    train_env = _vector_env(n_envs, data, frames, regressor, samples, reward, action)
+    venv = VecMonitor(NativeVecEnv(train_env, form, spread, discrete))
     venv.seed(seed)
-    # exploration starts local (σ = e^-2 ≈ 0.14 crop units ≈ 17 mm), not over the whole box
+    eval_env = _vector_env(min(eval_frames, 25), eval_data, eval_frames, regressor, samples,
+                           reward, action)  # fmt: skip
+    # exploration starts local (σ = e^-2 ≈ 0.14 of the action range), not over the whole box
     meta = {"form": form, "samples": samples, "discrete": discrete, "net_arch": [64, 64],
-            "log_std_init": -2.0,
-            "features_dim": 128, "env": env, "regressor": regressor, "timesteps": timesteps,
-            "seed": seed, "data": data, "frames": frames}  # fmt: skip
-    model = PPO(
-        policy_class(form), venv, n_steps=128, batch_size=128, n_epochs=4, learning_rate=3e-4,
-        gamma=0.99, ent_coef=0.0, seed=seed, device="cpu", verbose=0,
-        policy_kwargs=policy_kwargs(meta),
-    )  # fmt: skip
-    curve = TrainedPolicy(PolicyFile(model.policy, meta))
+            "log_std_init": log_std_init, "features_dim": 128, "env": env,
+            "regressor": regressor, "timesteps": timesteps, "seed": seed, "data": data,
+            "frames": frames, "algo": algo, "action": action, "spread": spread,
+            "reward": reward if isinstance(reward, str) else dict(reward),
+            "eval_data": eval_data, "eval_frames": eval_frames}  # fmt: skip
+    common = {"policy": policy_class(form), "env": venv, "learning_rate": 3e-4, "gamma": 0.99,
+              "ent_coef": 0.0, "seed": seed, "device": "cpu", "verbose": 0,
+              "policy_kwargs": policy_kwargs(meta)}  # fmt: skip
+    if algo == "ppo":
+        n_steps = max(8, min(1024 // n_envs, -(-timesteps // n_envs)))  # no rollout past the end
+        model = PPO(n_steps=n_steps, batch_size=min(256, n_steps * n_envs), n_epochs=4, **common)
+    else:
+        model = A2C(n_steps=8, **common)
+    trained = TrainedPolicy(PolicyFile(model.policy, meta))
+    every = max(1, timesteps // 10) if eval_every is None else eval_every
+
+    def policy_answers(obs: dict[str, np.ndarray]) -> np.ndarray:
+        encoded = encode_observations(obs["depth"], obs["pose"], obs["fixed"], obs["layer"],
+                                      obs["proposals"], form, spread)  # fmt: skip
+        picks = trained.policy.candidates(encoded, 1, np.random.default_rng(0))
+        if discrete:
+            return obs["proposals"][np.arange(len(picks)), picks[:, 0]]
+        return picks[:, 0].astype(np.float32)
+
+    def evaluate(step: int) -> None:
+        result = evaluate_answers(eval_env, policy_answers, eval_frames, seed=seed)
+        trained.curve.append((step, result.mean_return, result.error_mm))
+
+    trained.references["mean"] = evaluate_answers(eval_env, mean_answers(eval_env), eval_frames,
+                                                   seed=seed)  # fmt: skip
+    if action == "absolute":
+        trained.references["naive"] = evaluate_answers(eval_env, naive_answers(eval_env),
+                                                       eval_frames, seed=seed)  # fmt: skip
+    evaluate(0)
 
     class Progress(BaseCallback):
         def _on_training_start(self) -> None:
-            self.bar = tqdm(total=timesteps, unit="step", desc="PPO", disable=not progress)
+            self.bar = tqdm(total=timesteps, unit="step", desc=algo.upper(), disable=not progress)
+            self.next_eval = every if every else None
 
         def _on_step(self) -> bool:
             self.bar.update(self.training_env.num_envs)
             for info in self.locals.get("infos", []):
                 if "episode" in info:
-                    curve.timesteps.append(int(self.num_timesteps))
-                    curve.returns.append(float(info["episode"]["r"]))
-            if curve.returns:
-                self.bar.set_postfix(ret=f"{np.mean(curve.returns[-50:]):.3f}")
+                    trained.timesteps.append(int(self.num_timesteps))
+                    trained.returns.append(float(info["episode"]["r"]))
+            if self.next_eval is not None and self.num_timesteps >= self.next_eval:
+                evaluate(int(self.num_timesteps))
+                self.next_eval += every
+            if trained.returns:
+                self.bar.set_postfix(ret=f"{np.mean(trained.returns[-50:]):.3f}",
+                                     err=f"{trained.curve[-1][2]:.1f}mm")  # fmt: skip
             return True
 
         def _on_training_end(self) -> None:
             self.bar.close()
 
     model.learn(total_timesteps=timesteps, callback=Progress())
+    if trained.curve[-1][0] != model.num_timesteps:
+        evaluate(int(model.num_timesteps))
     venv.close()
     out = Path(out)
-    curve.policy.save(out)
-    _plot_curve(curve, out.with_suffix(".curve.png"), meta)
-    return curve
+    trained.policy.meta["eval_error_mm"] = round(trained.curve[-1][2], 2)
+    references = {k: round(v.error_mm, 2) for k, v in trained.references.items()}
+    trained.policy.meta["reference_error_mm"] = references
+    trained.policy.save(out)
+    _write_curve(trained, out.with_suffix(".curve.csv"))
+    _plot_curve(trained, out.with_suffix(".curve.png"), meta)
+    return trained
 
 
-def _plot_curve(curve: TrainedPolicy, path: Path, meta: dict[str, Any]) -> None:
-    fig = new_figure(figsize=(6.5, 4))
-    ax = fig.subplots()
-    if curve.returns:
-        ret = np.asarray(curve.returns)
-        window = max(1, min(50, len(ret) // 5))
+def _write_curve(trained: TrainedPolicy, path: Path) -> None:
+    text = io.StringIO()
+    writer = csv.writer(text)
+    writer.writerow(["timesteps", "eval_return", "eval_error_mm"])
+    writer.writerows((t, f"{r:.4f}", f"{e:.3f}") for t, r, e in trained.curve)
+    for name, ref in trained.references.items():
+        writer.writerow([f"reference:{name}", f"{ref.mean_return:.4f}", f"{ref.error_mm:.3f}"])
+    atomic_write_bytes(path, text.getvalue().encode())
+
+
+def _plot_curve(trained: TrainedPolicy, path: Path, meta: dict[str, Any]) -> None:
+    fig = new_figure(figsize=(10, 4))
+    left, right = fig.subplots(1, 2)
+    if trained.returns:
+        ret = np.asarray(trained.returns)
+        window = max(1, min(200, len(ret) // 5))
         smooth = np.convolve(ret, np.ones(window) / window, mode="valid")
-        ax.plot(curve.timesteps, ret, ".", ms=2, alpha=0.3, label="episode return")
-        ax.plot(curve.timesteps[window - 1 :], smooth, lw=2, label=f"mean of {window}")
-    kind = "pick-a-proposal" if meta["discrete"] else "continuous"
-    title = f"PPO on {meta['env']} ({kind}, {meta['regressor']} proposals, M={meta['samples']})"
-    ax.set_title(title, fontsize=9)
-    ax.set_xlabel("timesteps")
-    ax.set_ylabel("episode return (−0.01 × silver energy, mm)")
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
+        left.plot(trained.timesteps, ret, ".", ms=2, alpha=0.2, label="episode return")
+        left.plot(trained.timesteps[window - 1 :], smooth, lw=2, label=f"mean of {window}")
+    left.set_xlabel("timesteps")
+    left.set_ylabel(f"training return ({meta['reward']} reward)")
+    left.grid(alpha=0.3)
+    left.legend(fontsize=8)
+    steps, _, errors = zip(*trained.curve)
+    right.plot(steps, errors, "o-", label="policy (deterministic)")
+    styles = {"mean": ("--", "proposals' mean"), "naive": (":", "naive (least silver of M)")}
+    for name, ref in trained.references.items():
+        style, label = styles[name]
+        right.axhline(ref.error_mm, ls=style, c="grey", label=f"{label}: {ref.error_mm:.1f}")
+    right.set_xlabel("timesteps")
+    right.set_ylabel(f"mean joint error on {meta['eval_frames']} held-out frames (mm)")
+    right.grid(alpha=0.3)
+    right.legend(fontsize=8)
+    kind = "pick-a-proposal" if meta["discrete"] else meta["action"]
+    fig.suptitle(f"{meta['algo'].upper()} on {meta['env']} ({kind}, {meta['regressor']} "
+                 f"proposals, M={meta['samples']})", fontsize=9)  # fmt: skip
     save_figure(fig, path)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import argparse
 
 from handsearch.cli.common import MAX_SEED, add_center, add_int
-from handsearch.names import REGRESSOR_NAMES, RL_ENVS
+from handsearch.names import REGRESSOR_NAMES, RL_ACTIONS, RL_ALGOS, RL_ENVS
 
 __all__ = [
     "FORESTS",
@@ -81,7 +81,8 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
     add_center(train, default=None)  # None: refined for a regressor, refused for rl or localizer
     train.add_argument("--out", required=True, metavar="FILE", help="model file to write")
     train.add_argument("--quiet", action="store_true", help="no progress bars")
-    rl = train.add_argument_group("rl (PPO on an environment; needs the rl extra)")
+    rl = train.add_argument_group("rl (PPO or A2C on an environment; needs the rl extra)")
+    rl.add_argument("--algo", default="ppo", choices=RL_ALGOS, help="SB3 algorithm")
     rl.add_argument("--env", default="HierarchicalPose-v0", choices=RL_ENVS,
                     help="environment to train on")  # fmt: skip
     add_int(rl, "--timesteps", default=20000, high=10**9, help="environment steps")
@@ -91,4 +92,17 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
             help="M, proposal samples per observation")  # fmt: skip
     rl.add_argument("--discrete", action="store_true",
                     help="pick-a-proposal actions instead of joint positions")  # fmt: skip
+    rl.add_argument("--action", default="absolute", choices=RL_ACTIONS,
+                    help="continuous actions as joints (absolute) or as offsets from the "
+                         "proposals' mean in units of their spread, ±3σ (residual)")  # fmt: skip
+    rl.add_argument("--reward", default="silver", metavar="NAME|TERM=W,...",
+                    help="silver, golden, both, error (privileged: decrease of the joint "
+                         "error against the labels, over the proposals' mean) or weights "
+                         "such as error=1,silver=0.1")  # fmt: skip
+    add_int(rl, "--envs", default=8, high=4096, help="copies of the native vector environment")
+    add_int(rl, "--eval-frames", default=50, high=1000,
+            help="held-out frames (built-in test set) the policy is evaluated on")  # fmt: skip
+    add_int(rl, "--eval-every", default=None, low=0, high=10**9,
+            help="evaluate every this many steps (default: a tenth of --timesteps; 0: at the "
+                 "start and the end only)")  # fmt: skip
     train.set_defaults(handler="handsearch.cli.train:train_command")

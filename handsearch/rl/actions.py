@@ -1,0 +1,101 @@
+"""HierarchicalPose-v0's action forms and rewards, shared by its environments and ``rl``.
+
+An agent answers a layer either with the joints themselves (``absolute``: normalised
+crop uvd) or with an offset from the proposal (``residual``): joint coordinate
+``c = mean_c + RESIDUAL_SIGMAS · a_c · std_c`` for an action ``a`` in [-1, 1], where
+``mean`` and ``std`` are the per-coordinate mean and standard deviation of the M
+proposal samples the observation shows. The samples define the reference (not the
+regressor's closed form) so that every proposal kind — Gaussian, mixture, leaf samples —
+gives one, and the ``rl`` optimizer inside HSO, which sees only the samples, maps an
+action exactly as the environment did in training.
+
+Rewards are a weighted sum of three terms (mm, times the environment's ``reward_scale``):
+``silver`` (minus the layer's silver energy, every step), ``golden`` (minus the full
+pose's golden energy, at the last step) and ``error`` (privileged, labels needed: how
+much closer to the truth the layer's joints are than the proposal's mean, in mean joint
+error, every step — so an episode's return is the improvement over taking the
+regressor's word). A name picks one set of weights; a mapping gives them.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Mapping
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "ACTIONS",
+    "RESIDUAL_SIGMAS",
+    "REWARDS",
+    "REWARD_TERMS",
+    "SPREAD_FLOOR",
+    "proposal_spread",
+    "residual_to_joints",
+    "reward_weights",
+]
+
+ACTIONS = ("absolute", "residual")
+#: The residual action's bound in standard deviations of the proposal (a = ±1 is ±3σ).
+RESIDUAL_SIGMAS = 3.0
+#: The smallest standard deviation a residual action is scaled by (normalised crop units;
+#: about 1.25 mm for the 250 mm cube), so that a collapsed proposal can still be corrected.
+SPREAD_FLOOR = 0.01
+REWARD_TERMS = ("silver", "golden", "error")
+#: The named rewards and the weights each stands for.
+REWARDS: dict[str, dict[str, float]] = {
+    "silver": {"silver": 1.0},
+    "golden": {"golden": 1.0},
+    "both": {"silver": 1.0, "golden": 1.0},
+    "error": {"error": 1.0},
+}
+
+
+def reward_weights(reward: Any) -> dict[str, float]:
+    """The weights of ``silver``, ``golden`` and ``error`` a ``reward`` option stands for.
+
+    ``reward`` is a name of :data:`REWARDS` or a mapping from terms to finite weights
+    (e.g. ``{"error": 1.0, "silver": 0.1}``); anything else is refused by name.
+    """
+    if isinstance(reward, str):
+        if reward not in REWARDS:
+            raise ValueError(f"unknown reward {reward!r}; known rewards: {', '.join(REWARDS)} "
+                             f"(or a mapping of {', '.join(REWARD_TERMS)} to weights)")  # fmt: skip
+        weights = dict(REWARDS[reward])
+    elif isinstance(reward, Mapping):
+        unknown = [k for k in reward if k not in REWARD_TERMS]
+        if unknown or not reward:
+            raise ValueError(f"reward weights must name some of {', '.join(REWARD_TERMS)}, "
+                             f"got {dict(reward)!r}")  # fmt: skip
+        weights = {}
+        for key, value in reward.items():
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)) \
+                    or not np.isfinite(value):  # fmt: skip
+                raise ValueError(f"reward weight {key!r} must be a finite number, got {value!r}")
+            weights[key] = float(value)
+    else:
+        raise TypeError(f"reward must be a name or a mapping of weights, got {reward!r} "
+                        f"({type(reward).__name__})")  # fmt: skip
+    return {term: weights.get(term, 0.0) for term in REWARD_TERMS}
+
+
+def proposal_spread(proposals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Per-coordinate mean and standard deviation over the samples axis (-2).
+
+    ``proposals (..., M, 18)`` -> two ``(..., 18)`` float32 arrays; the standard
+    deviation is floored at :data:`SPREAD_FLOOR`.
+    """
+    proposals = np.asarray(proposals, dtype=np.float64)
+    mean = proposals.mean(axis=-2)
+    std = np.maximum(proposals.std(axis=-2), SPREAD_FLOOR)
+    return mean.astype(np.float32), std.astype(np.float32)
+
+
+def residual_to_joints(action: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
+    """Joints of residual actions: ``mean + RESIDUAL_SIGMAS · clip(a, -1, 1) · std``, in the box.
+
+    Shapes broadcast (``(..., 18)`` each, or candidates ``(B, k, 18)`` against
+    ``(B, 1, 18)``); the result is clipped to the crop box [-1, 1].
+    """
+    a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+    return np.clip(mean + RESIDUAL_SIGMAS * a * std, -1.0, 1.0)

@@ -1,0 +1,85 @@
+"""Held-out evaluation of an answer rule on HierarchicalPose-v0: return and joint error.
+
+An *answer rule* maps a vector observation (the native vector environment's ``Dict``)
+to actions, one row per copy. :func:`evaluate_answers` runs one episode on each of a
+fixed set of frames and reports the mean return and the mean joint error of the final
+poses, so a learning curve can show both, and so a policy can be set against the two
+non-learning references of the RL protocol:
+
+- :func:`mean_answers` — take the regressor's word: the proposals' mean;
+- :func:`naive_answers` — naive sampling at M silver evaluations per layer: the
+  proposal of least silver energy (what HSO's ``naive`` optimizer does in one chain).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from handsearch.hand.skeleton import LAYERS
+
+__all__ = ["Evaluation", "evaluate_answers", "mean_answers", "naive_answers"]
+
+Answers = Callable[[dict[str, np.ndarray]], np.ndarray]
+
+
+@dataclass(frozen=True)
+class Evaluation:
+    """Mean episode return and mean joint error (mm) of the final poses over the frames."""
+
+    mean_return: float
+    error_mm: float
+    frames: int
+
+
+def evaluate_answers(env: Any, answers: Answers, frames: int, seed: int = 0) -> Evaluation:
+    """One episode per frame ``0..frames-1`` of a ``HierarchicalPoseVectorEnv``, ``answers``
+    giving the actions; ``env.num_envs`` frames run at a time."""
+    n = env.num_envs
+    returns, errors = [], []
+    for start in range(0, frames, n):
+        index = np.arange(start, start + n) % env.count
+        obs, _ = env.reset(seed=seed + start, options={"frame": index})
+        total = np.zeros(n)
+        for _ in LAYERS:
+            obs, rewards, _, _, info = env.step(answers(obs))
+            total += rewards
+        keep = min(n, frames - start)
+        returns.extend(total[:keep])
+        errors.extend(np.nanmean(info["joint_error_mm"], axis=1)[:keep])
+    return Evaluation(float(np.mean(returns)), float(np.mean(errors)), frames)
+
+
+def mean_answers(env: Any) -> Answers:
+    """The proposals' mean as the answer (an action of 0 for a residual environment)."""
+
+    def answer(obs: dict[str, np.ndarray]) -> np.ndarray:
+        if env.action_form == "residual":
+            return np.zeros((env.num_envs, obs["proposals"].shape[2]), dtype=np.float32)
+        return obs["proposal_mean"]
+
+    return answer
+
+
+def naive_answers(env: Any) -> Answers:
+    """The proposal of least silver energy (absolute-action environments only)."""
+    if env.action_form != "absolute":
+        raise ValueError("naive_answers needs an environment with action='absolute'")
+
+    def answer(obs: dict[str, np.ndarray]) -> np.ndarray:
+        layer = int(obs["layer"][0])
+        ids = list(LAYERS[layer])
+        k = len(ids)
+        out = np.empty((env.num_envs, obs["proposals"].shape[2]), dtype=np.float32)
+        for row in range(env.num_envs):
+            props = obs["proposals"][row]
+            silver = env._cache[env._index[row]].silver.from_crop(
+                props[:, : 3 * k].reshape(len(props), k, 3).astype(np.float64), ids
+            )
+            out[row] = props[int(np.argmin(silver))]
+        return out
+
+    return answer
