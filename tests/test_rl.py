@@ -27,8 +27,9 @@ def policies(tmp_path_factory):
     trained = {}
     for discrete in (False, True):
         path = out / f"policy-{discrete}.pt"
-        trained[discrete] = (train_ppo(path, timesteps=256, samples=8, frames=6, n_envs=1, eval_frames=4,
-                                       discrete=discrete, progress=False), path)  # fmt: skip
+        trained[discrete] = (train_ppo(path, timesteps=256, samples=8, frames=6, n_envs=1,
+                                       eval_frames=4, discrete=discrete, progress=False),
+                             path)  # fmt: skip
     return trained
 
 
@@ -207,3 +208,19 @@ def test_a_zero_residual_policy_answers_with_the_proposals_mean():
     np.testing.assert_allclose(residual_to_joints(np.zeros((2, 18)), mean, std), mean)
     top = residual_to_joints(np.ones((2, 18)), mean, std)
     np.testing.assert_allclose(top, np.clip(mean + 3 * std, -1, 1), atol=1e-6)
+
+
+def test_the_single_file_ppo_example_trains_and_evaluates():
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).parents[1] / "examples" / "cleanrl_ppo.py"
+    out = subprocess.run([sys.executable, str(script), "--total-timesteps", "128", "--num-envs",
+                          "4", "--num-steps", "8", "--frames", "4", "--eval-frames", "4",
+                          "--proposals", "forest"], capture_output=True, text=True, timeout=300,
+                         check=True).stdout.splitlines()  # fmt: skip
+    assert sum(line.startswith("iteration ") for line in out) == 4
+    words = out[-1].split()
+    assert words[0] == "heldout_error_mm" and words[2] == "reference_error_mm"
+    assert 0 < float(words[1]) < 200 and 0 < float(words[3]) < 200
