@@ -11,7 +11,8 @@ highest. The candidates, as many as the budget, are scored
 in one round and the best is kept (the budget is spent like naive sampling's).
 
 ``policy`` is a policy file from ``handsearch train rl`` or the name of a shipped one
-(``rl``: trained with the forest regressor; see the README's model card).
+(``rl``: residual actions on the forest's proposals, the default; ``rl-cnn``: on the
+CNN's; see their cards beside them and the README's RL section).
 """
 
 from __future__ import annotations

@@ -224,3 +224,22 @@ def test_the_single_file_ppo_example_trains_and_evaluates():
     words = out[-1].split()
     assert words[0] == "heldout_error_mm" and words[2] == "reference_error_mm"
     assert 0 < float(words[1]) < 200 and 0 < float(words[3]) < 200
+
+
+def test_the_rl_variants_use_one_shipped_residual_policy_per_regressor(tmp_path):
+    from handsearch.search.grid import Cell, _config
+    from handsearch.search.variants import build
+
+    for variant, policy in (("HS_FO_R", "rl"), ("HS_CO_R", "rl-cnn")):
+        hso, spec = build(variant, chains=2, samples=4)
+        assert hso.optimizer_options.get("policy", "rl") == policy
+        shipped = load_policy(default_model_path("cnn").parent / f"{policy}.pt")
+        assert shipped.action == "residual" and shipped.spread
+        assert shipped.meta["regressor"] == spec.regressor
+    import shutil
+
+    shutil.copyfile(default_model_path("cnn").parent / "rl-cnn.pt", tmp_path / "mine.pt")
+    hso, _ = build("HS_CO_R", chains=2, samples=4, options={"policy": str(tmp_path / "mine.pt")})
+    assert hso.optimizer_options["policy"] == str(tmp_path / "mine.pt")  # the user's wins
+    config = _config(Cell("HS_CO_R", 100, 150), "synthetic:third:test", 10, 0)
+    assert config["inputs"]["policy"] is not None  # a retrained policy reruns the cell

@@ -45,6 +45,8 @@ def _train_rl(args: argparse.Namespace) -> int:
     frames = _data_frames(args, RL_FRAMES)
     data = args.data or "synthetic:third:train"
     reward = _reward_option(args.reward)
+    if not np.isfinite(args.log_std) or not -20 <= args.log_std <= 2:
+        raise UsageError(f"handsearch train rl: --log-std must be in -20..2, got {args.log_std}")
     if args.discrete and args.action != "absolute":
         raise UsageError("handsearch train rl: --discrete picks a proposal; it has no --action "
                          "residual")  # fmt: skip
@@ -53,7 +55,7 @@ def _train_rl(args: argparse.Namespace) -> int:
         samples=args.samples, discrete=args.discrete, data=data, frames=frames,
         seed=args.seed, progress=not args.quiet, algo=args.algo, action=args.action,
         reward=reward, n_envs=args.envs, eval_frames=args.eval_frames,
-        eval_every=args.eval_every,
+        eval_every=args.eval_every, log_std_init=args.log_std,
     )  # fmt: skip
     last = np.mean(result.returns[-50:]) if result.returns else float("nan")
     curve = Path(args.out).with_suffix(".curve.png")

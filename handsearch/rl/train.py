@@ -213,7 +213,7 @@ def _write_curve(trained: TrainedPolicy, path: Path) -> None:
 
 
 def _plot_curve(trained: TrainedPolicy, path: Path, meta: dict[str, Any]) -> None:
-    fig = new_figure(figsize=(10, 4))
+    fig = new_figure(figsize=(10, 4), layout="constrained")
     left, right = fig.subplots(1, 2)
     if trained.returns:
         ret = np.asarray(trained.returns)

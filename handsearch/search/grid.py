@@ -39,7 +39,7 @@ from handsearch.metrics import joint_errors
 from handsearch.metrics.selection import SELECTION_KEYS, selection_gap
 from handsearch.names import DEFAULT_CENTER
 from handsearch.optimizers.registry import describe
-from handsearch.regressors.zoo import default_model_path
+from handsearch.regressors.zoo import MODEL_DIR, default_model_path
 from handsearch.safe_load import load_npz
 from handsearch.scale import Backend, LocalBackend, Shared
 from handsearch.search.hso import Estimate
@@ -179,6 +179,11 @@ def _config(
         config["optimizer_class"] = _optimizer_class(spec.optimizer)
     if spec.select == "recombine":  # so can the recombination (greedy -> consensus)
         config["recombine_average"] = RECOMBINE_AVERAGE
+    if spec.options:
+        config["options"] = {key: str(value) for key, value in spec.options}
+    if spec.optimizer == "rl":  # a retrained policy reruns the cell
+        policy = dict(spec.options).get("policy", "rl")
+        config["inputs"]["policy"] = _file_digest(MODEL_DIR / f"{policy}.pt")
     return config
 
 

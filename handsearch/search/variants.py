@@ -5,7 +5,7 @@ deterministic baselines (no sampling: each layer's proposal mean, one chain);
 ``HS_FO_N`` / ``HS_FO_P`` / ``HS_CO_N`` / ``HS_CO_P`` are HSO with the forest (F) or
 CNN (C) regressor and naive (N) or PSO (P) search; ``HS_FO_C`` / ``HS_CO_C`` use CMA-ES
 (``cma``, natively batched) and ``HS_FO_R`` / ``HS_CO_R`` the ``rl`` optimizer (the
-shipped PPO policy);
+shipped residual PPO policies ``rl`` and ``rl-cnn``, one per regressor);
 ``HS_MO_N`` / ``HS_MO_P`` take the occlusion-aware proposals of the HMDN (Chapter 6).
 ``Hybr_Hier_SA`` is Chapter 4's method: the CNN hierarchy with partial PSO in the
 bone-rotation space under kinematic constraints (one chain); ``HS_CO_PK`` is the same
@@ -45,6 +45,7 @@ class Variant:
     space: str = "joints"
     chains: int | None = None  # fixed chain count (None: the caller's N)
     select: str = "golden"  # how the answer is chosen among the chains (HSO(select=))
+    options: tuple[tuple[str, Any], ...] = ()  # the optimizer's options (a user's override)
 
     @property
     def regressor_kind(self) -> str:
@@ -79,7 +80,7 @@ VARIANTS: dict[str, Variant] = {
         _variant("HS_FO_C", "forest", "cma"),
         _variant("HS_CO_C", "cnn", "cma"),
         _variant("HS_FO_R", "forest", "rl"),
-        _variant("HS_CO_R", "cnn", "rl"),
+        _variant("HS_CO_R", "cnn", "rl", options=(("policy", "rl-cnn"),)),
         _variant("HS_MO_N", "hmdn", "naive"),
         _variant("HS_MO_P", "hmdn", "pso"),
         _variant("Hybr_Hier_SA", "cnn", "pso", space="bones", chains=1),
@@ -136,6 +137,7 @@ def build(
         model = regressor
     else:
         model = load_regressor(spec.regressor, model_path)
+    options = {**dict(spec.options), **(options or {})} or None
     pipeline = HSO(model, spec.optimizer, chains=spec.chains or chains, samples=samples,
                    silver=silver, optimizer_options=options, space=spec.space,
                    center=center, silver_options=silver_options,

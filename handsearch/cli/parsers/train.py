@@ -100,6 +100,10 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
                          "error against the labels, over the proposals' mean) or weights "
                          "such as error=1,silver=0.1")  # fmt: skip
     add_int(rl, "--envs", default=8, high=4096, help="copies of the native vector environment")
+    rl.add_argument("--log-std", type=float, default=-2.0, metavar="S",
+                    help="initial log standard deviation of a continuous policy's actions "
+                         "(-2: e^-2 = 0.14 of the action range; residual: 0.4σ of the "
+                         "proposals)")  # fmt: skip
     add_int(rl, "--eval-frames", default=50, high=1000,
             help="held-out frames (built-in test set) the policy is evaluated on")  # fmt: skip
     add_int(rl, "--eval-every", default=None, low=0, high=10**9,
