@@ -216,9 +216,8 @@ class HierarchicalPoseEnv(gym.Env):
         action = as_actions(action, (WIDTH,))
         record, layer = self._record, self._layer
         ids = _LAYER_IDS[layer]
-        joints, reference = answer_joints(action[None], self._proposals[None], len(ids),
-                                          self.action_form)  # fmt: skip
-        joints = joints[0]
+        mean, std = self._spread
+        joints = answer_joints(action[None], mean[None], std[None], len(ids), self.action_form)[0]
         self._pose[ids] = joints
         self._fixed[ids] = 1
         silver = float(record.silver.from_crop(joints[None], ids)[0])
@@ -228,8 +227,8 @@ class HierarchicalPoseEnv(gym.Env):
         info: dict[str, Any] = {"layer": layer, "silver": silver}
         weights = self.weights
         reward = -weights["silver"] * silver
-        if weights["error"]:
-            ref = self._cache.to_xyz(self._index, reference[0])
+        if weights["error"]:  # against the proposals' mean: the regressor's word
+            ref = self._cache.to_xyz(self._index, mean[: 3 * len(ids)].reshape(-1, 3))
             ref_error = np.sqrt(((ref - record.truth[ids]) ** 2).sum(axis=1)).mean()
             reward += weights["error"] * float(ref_error - self._errors[ids].mean())
         self._layer += 1
@@ -252,19 +251,22 @@ class HierarchicalPoseEnv(gym.Env):
 
     # --- helpers ------------------------------------------------------------------------
     def _propose(self) -> np.ndarray:
+        """The layer's proposal samples; their mean and spread are kept beside them."""
         index = np.array([self._index])
-        return self._proposer.sample(index, self._layer, self._pose[None], self.np_random)[0]
+        drawn = self._proposer.sample(index, self._layer, self._pose[None], self.np_random)[0]
+        self._spread = proposal_spread(drawn)
+        return drawn
 
     def _obs(self) -> dict[str, np.ndarray]:
-        mean, std = proposal_spread(self._proposals)
+        mean, std = self._spread
         return {
             "depth": self._record.image.copy(),
             "pose": self._pose.astype(np.float32),
             "fixed": self._fixed.copy(),
             "layer": min(self._layer, 3),
             "proposals": self._proposals.copy(),
-            "proposal_mean": mean,
-            "proposal_std": std,
+            "proposal_mean": mean.copy(),
+            "proposal_std": std.copy(),
         }
 
 
@@ -322,22 +324,19 @@ def check_options(
 
 
 def answer_joints(
-    actions: np.ndarray, proposals: np.ndarray, joints: int, form: str
-) -> tuple[np.ndarray, np.ndarray]:
-    """The layer's joints ``(B, K, 3)`` that actions ``(B, 18)`` stand for, and the reference.
+    actions: np.ndarray, mean: np.ndarray, std: np.ndarray, joints: int, form: str
+) -> np.ndarray:
+    """The layer's joints ``(B, K, 3)`` that actions ``(B, 18)`` stand for.
 
-    ``form`` ``absolute``: the actions clipped to the box; ``residual``: offsets from the
-    mean of the proposals ``(B, M, 18)`` in units of their spread
-    (:func:`handsearch.rl.actions.residual_to_joints`). The reference ``(B, K, 3)`` is the
-    proposals' mean, against which the ``error`` reward is measured.
+    ``form`` ``absolute``: the actions clipped to the box; ``residual``: offsets from
+    the proposals' ``mean`` ``(B, 18)`` in units of their spread ``std``
+    (:func:`handsearch.rl.actions.residual_to_joints`).
     """
-    mean, std = proposal_spread(proposals)
     if form == "residual":
         answer = residual_to_joints(actions, mean, std)
     else:
         answer = np.clip(actions, -BOUND, BOUND)
-    b, width = len(actions), 3 * joints
-    return answer[:, :width].reshape(b, joints, 3), mean[:, :width].reshape(b, joints, 3)
+    return answer[:, : 3 * joints].reshape(len(actions), joints, 3)
 
 
 def observation_space(samples: int) -> spaces.Dict:

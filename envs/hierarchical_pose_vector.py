@@ -189,6 +189,8 @@ class HierarchicalPoseVectorEnv(VectorEnv):
         self._layer = np.zeros(n, dtype=np.int64)
         self._steps = np.zeros(n, dtype=np.int64)
         self._proposals = np.zeros((n, samples, WIDTH), dtype=np.float32)
+        self._mean = np.zeros((n, WIDTH), dtype=np.float32)  # the proposals' mean and spread
+        self._std = np.ones((n, WIDTH), dtype=np.float32)
         self._autoreset = np.zeros(n, dtype=bool)
         self._started = False
 
@@ -217,8 +219,9 @@ class HierarchicalPoseVectorEnv(VectorEnv):
         for layer in np.unique(self._layer[active]):
             rows = np.flatnonzero(active & (self._layer == layer))
             ids = _LAYER_IDS[layer]
-            joints, reference = answer_joints(actions[rows], self._proposals[rows], len(ids),
-                                              self.action_form)  # fmt: skip
+            mean = self._mean[rows]
+            joints = answer_joints(actions[rows], mean, self._std[rows], len(ids),
+                                   self.action_form)  # fmt: skip
             self._pose[rows[:, None], ids] = joints
             self._fixed[rows[:, None], ids] = 1
             # SilverEnergy is one frame's: one call per copy (each has its own frame)
@@ -230,6 +233,7 @@ class HierarchicalPoseVectorEnv(VectorEnv):
             errors = np.sqrt(((xyz - truth) ** 2).sum(axis=-1))
             self._errors[rows[:, None], ids] = errors
             if self.weights["error"]:
+                reference = mean[:, : 3 * len(ids)].reshape(len(rows), len(ids), 3)
                 ref = self._cache.to_xyz(self._index[rows], reference)
                 ref_errors = np.sqrt(((ref - truth) ** 2).sum(axis=-1))
                 gain[rows] = ref_errors.mean(axis=1) - errors.mean(axis=1)
@@ -321,15 +325,15 @@ class HierarchicalPoseVectorEnv(VectorEnv):
             self._proposals[rows] = self._proposer.sample(
                 self._index[rows], int(layer), self._pose[rows], self.np_random
             )
+            self._mean[rows], self._std[rows] = proposal_spread(self._proposals[rows])
 
     def _obs(self) -> dict[str, np.ndarray]:
-        mean, std = proposal_spread(self._proposals)
         return {
             "depth": self._cache.images[self._index],
             "pose": self._pose.astype(np.float32),
             "fixed": self._fixed.copy(),
             "layer": np.minimum(self._layer, 3),
             "proposals": self._proposals.copy(),
-            "proposal_mean": mean,
-            "proposal_std": std,
+            "proposal_mean": self._mean.copy(),
+            "proposal_std": self._std.copy(),
         }

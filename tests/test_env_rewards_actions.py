@@ -132,6 +132,7 @@ def test_the_vector_env_pays_the_error_reward_as_the_single_one():
     for copy in range(4):  # the same answer to the same proposals earns the same in both
         single.reset(options={"frame": copy})
         single._proposals = obs["proposals"][copy].copy()
+        single._spread = proposal_spread(single._proposals)
         _, expected, *_ = single.step(pad(truth[copy][ids]))
         assert r[copy] == pytest.approx(expected, rel=1e-9) and expected > 0
 

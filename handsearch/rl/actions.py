@@ -83,12 +83,15 @@ def proposal_spread(proposals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Per-coordinate mean and standard deviation over the samples axis (-2).
 
     ``proposals (..., M, 18)`` -> two ``(..., 18)`` float32 arrays; the standard
-    deviation is floored at :data:`SPREAD_FLOOR`.
+    deviation is floored at :data:`SPREAD_FLOOR`. (Computed in float32 without
+    ``np.std``'s overhead: the environments call it at every step.)
     """
-    proposals = np.asarray(proposals, dtype=np.float64)
-    mean = proposals.mean(axis=-2)
-    std = np.maximum(proposals.std(axis=-2), SPREAD_FLOOR)
-    return mean.astype(np.float32), std.astype(np.float32)
+    proposals = np.asarray(proposals, dtype=np.float32)
+    m = proposals.shape[-2]
+    mean = proposals.sum(axis=-2) / np.float32(m)
+    std = np.sqrt(np.square(proposals - mean[..., None, :]).sum(axis=-2) / np.float32(m))
+    np.maximum(std, np.float32(SPREAD_FLOOR), out=std)
+    return mean, std
 
 
 def residual_to_joints(action: np.ndarray, mean: np.ndarray, std: np.ndarray) -> np.ndarray:
