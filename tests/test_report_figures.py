@@ -42,9 +42,13 @@ success = {{"thresholds_mm": t, "visible": {{"sample": [0.1, 0.5, 0.9], "min_of_
            "occluded": {{"sample": None, "min_of_5": None}}}}
 save_figure(plot_dist_success(success), out / "dist.png")
 plot_validation([[10.0, 12, 14, 16], [8, 9, 11, 12]], out / "val.png", "val")
-curve = type("Curve", (), {{"timesteps": [1, 2, 3], "returns": [-1.0, -0.5, -0.2]}})()
+from handsearch.rl.evaluate import Evaluation
+curve = type("Curve", (), {{"timesteps": [1, 2, 3], "returns": [-1.0, -0.5, -0.2],
+                            "curve": [(0, -1.0, 20.0), (3, -0.2, 18.0)],
+                            "references": {{"mean": Evaluation(0.0, 19.0, 2)}}}})()
 _plot_curve(curve, out / "rl.png", {{"discrete": True, "env": "e", "regressor": "forest",
-                                     "samples": 4}})
+                                     "samples": 4, "reward": "error", "eval_frames": 2,
+                                     "algo": "ppo"}})
 if {envs}:
     import gymnasium as gym
     import handsearch.envs

@@ -32,6 +32,7 @@ from handsearch.rl.actions import ACTIONS, reward_weights
 from handsearch.rl.evaluate import Evaluation, evaluate_answers, mean_answers, naive_answers
 from handsearch.rl.observations import encode_observations
 from handsearch.rl.policy import PolicyFile, policy_class, policy_kwargs
+from handsearch.rl.vec_env import NativeVecEnv
 
 __all__ = ["ALGOS", "TrainedPolicy", "train_ppo"]
 
@@ -119,8 +120,6 @@ def train_ppo(
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import VecMonitor
     from tqdm import tqdm
-
-    from handsearch.rl.vec_env import NativeVecEnv
 
     torch.manual_seed(seed)
     spread = action == "residual"
@@ -222,20 +221,21 @@ def _plot_curve(trained: TrainedPolicy, path: Path, meta: dict[str, Any]) -> Non
         left.plot(trained.timesteps, ret, ".", ms=2, alpha=0.2, label="episode return")
         left.plot(trained.timesteps[window - 1 :], smooth, lw=2, label=f"mean of {window}")
     left.set_xlabel("timesteps")
-    left.set_ylabel(f"training return ({meta['reward']} reward)")
+    left.set_ylabel(f"training return ({meta.get('reward', 'silver')} reward)")
     left.grid(alpha=0.3)
     left.legend(fontsize=8)
-    steps, _, errors = zip(*trained.curve)
-    right.plot(steps, errors, "o-", label="policy (deterministic)")
+    if trained.curve:
+        steps, _, errors = zip(*trained.curve)
+        right.plot(steps, errors, "o-", label="policy (deterministic)")
     styles = {"mean": ("--", "proposals' mean"), "naive": (":", "naive (least silver of M)")}
     for name, ref in trained.references.items():
         style, label = styles[name]
         right.axhline(ref.error_mm, ls=style, c="grey", label=f"{label}: {ref.error_mm:.1f}")
     right.set_xlabel("timesteps")
-    right.set_ylabel(f"mean joint error on {meta['eval_frames']} held-out frames (mm)")
+    right.set_ylabel(f"mean joint error on {meta.get('eval_frames', '?')} held-out frames (mm)")
     right.grid(alpha=0.3)
     right.legend(fontsize=8)
-    kind = "pick-a-proposal" if meta["discrete"] else meta["action"]
-    fig.suptitle(f"{meta['algo'].upper()} on {meta['env']} ({kind}, {meta['regressor']} "
+    kind = "pick-a-proposal" if meta["discrete"] else meta.get("action", "absolute")
+    fig.suptitle(f"{meta.get('algo', 'ppo').upper()} on {meta['env']} ({kind}, {meta['regressor']} "
                  f"proposals, M={meta['samples']})", fontsize=9)  # fmt: skip
     save_figure(fig, path)

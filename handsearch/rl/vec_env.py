@@ -19,7 +19,11 @@ from typing import Any
 
 import numpy as np
 from gymnasium import spaces
-from stable_baselines3.common.vec_env import VecEnv
+
+try:  # Stable-Baselines3 is the optional ``rl`` extra; the class refuses to start without it
+    from stable_baselines3.common.vec_env import VecEnv
+except ImportError:  # pragma: no cover - exercised only where SB3 is not installed
+    VecEnv = object  # type: ignore[assignment,misc]
 
 from handsearch.rl.observations import encode_observations, observation_space
 
@@ -31,6 +35,8 @@ class NativeVecEnv(VecEnv):
 
     def __init__(self, env: Any, form: str = "image", spread: bool = False,
                  discrete: bool = False) -> None:  # fmt: skip
+        if VecEnv is object:
+            raise RuntimeError("NativeVecEnv needs Stable-Baselines3: pip install 'handsearch[rl]'")
         self.env, self.form, self.spread, self.discrete = env, form, bool(spread), discrete
         samples = int(env.single_observation_space["proposals"].shape[0])
         size = int(env.single_observation_space["depth"].shape[0])
