@@ -122,7 +122,7 @@ def main() -> None:
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
-            total += float(loss) * len(idx)
+            total += float(loss.detach()) * len(idx)
         print(f"epoch {epoch + 1}: loss {total / (f * n):.3f}", flush=True)
     train_seconds = time.time() - t1
 
@@ -132,6 +132,9 @@ def main() -> None:
     per_hypothesis_us = (time.time() - t2) / score.size * 1e6
     rows = np.arange(len(err))
     ranked = np.argsort(score, axis=1)
+    both = np.argsort(np.argsort(score, axis=1), axis=1) + np.argsort(np.argsort(golden, axis=1),
+                                                                       axis=1)  # fmt: skip
+    combined = np.argsort(both, axis=1, kind="stable")  # the sum of the two within-frame ranks
     result = {
         "train_frames": args.train, "test_frames": args.test, "chains": n,
         "epochs": args.epochs,
@@ -145,6 +148,11 @@ def main() -> None:
             k: float(np.linalg.norm(np.take_along_axis(
                 test["chains"], np.argsort(golden, axis=1)[:, :k, None, None], axis=1
             ).mean(axis=1) - test["truth"], axis=-1).mean()) for k in (5, 10, 20)},
+        "combined_pick_mm": float(err[rows, combined[:, 0]].mean()),
+        "combined_top_k_mean_mm": {
+            k: float(np.linalg.norm(np.take_along_axis(test["chains"], combined[:, :k, None, None],
+                                                       axis=1).mean(axis=1) - test["truth"],
+                                    axis=-1).mean()) for k in (5, 10, 20)},
         "best_chain_mm": float(err.min(axis=1).mean()),
         "median_chain_mm": float(np.median(err, axis=1).mean()),
         "rank_correlation_within_frame": float(np.mean([

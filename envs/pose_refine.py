@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import os
-from collections.abc import Sequence
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, ClassVar
 
@@ -40,6 +40,7 @@ from handsearch.regressors.base import Regressor, chained_mean
 from handsearch.regressors.inputs import CropBatch
 from handsearch.render import render_poses
 from handsearch.report.canvas import figure_rgb, new_figure
+from handsearch.rl.actions import REFINE_REWARDS, REFINE_TERMS, reward_weights
 
 __all__ = ["ACTION_SPACES", "PoseRefineEnv", "RefineSetup", "RefineSource"]
 
@@ -211,6 +212,19 @@ def rendered_image(joints: np.ndarray, setup: RefineSetup) -> np.ndarray:
     return setup.crop.normalize_depth(depth[0])
 
 
+def mean_error(joints: np.ndarray, setup: RefineSetup, weight: float, index: int) -> float:
+    """Mean joint error (mm) of ``joints`` when the ``error`` reward needs it (else NaN).
+
+    A frame without labels is refused when the error reward has a weight.
+    """
+    if not weight:
+        return float("nan")
+    if setup.truth is None:
+        raise ValueError(f"reward 'error' needs labelled frames; frame {index} has no joints "
+                         "(use reward='golden' on unlabelled data)")  # fmt: skip
+    return float(np.linalg.norm(joints - setup.truth, axis=-1).mean())
+
+
 def check_options(
     action_space: Any, max_steps: Any, reward_scale: Any, render_mode: Any, **steps: Any
 ) -> tuple[int, float, dict[str, float]]:
@@ -311,6 +325,10 @@ class PoseRefineEnv(gym.Env):
     The decrease of the golden energy (mm) of the hypothesis, previous minus current,
     times ``reward_scale`` (0.01): positive when a step brings the rendered hand
     closer to the observed one. The rewards of an episode sum to the total decrease.
+    ``reward="error"`` (privileged: for training in simulation; frames without labels
+    are refused) pays the decrease of the mean joint error against the labels instead,
+    ``"both"`` the sum, and a mapping weighs the two terms
+    (``{"golden": 1.0, "error": 0.5}``).
 
     ## Starting State
 
@@ -331,7 +349,8 @@ class PoseRefineEnv(gym.Env):
     ``data`` (a ``--data`` spec, default ``synthetic:third:test``), ``frames`` (how many
     frames of it; default all, up to 200), ``regressor`` (the name of a shipped regressor, default
     ``forest``; a model file, ``.npz`` or ``.pt``; or a ``Regressor`` instance),
-    ``action_space`` (``params`` or ``joints``), ``max_steps`` (10), ``reward_scale``
+    ``action_space`` (``params`` or ``joints``), ``max_steps`` (10), ``reward``
+    (``golden``, ``error``, ``both`` or weights), ``reward_scale``
     (finite, 0.01), ``rotation_step`` (rad, 0.05), ``translation_step`` (mm, 5.0),
     ``angle_step`` (rad, 0.1), ``joint_step`` (mm, 5.0; the steps finite and > 0),
     ``render_mode`` (``rgb_array`` or None: the observed crop with the pose beside the
@@ -368,7 +387,9 @@ class PoseRefineEnv(gym.Env):
         joint_step: float = 5.0,
         render_mode: str | None = None,
         center: str | os.PathLike[str] | CenterSource = DEFAULT_CENTER,
+        reward: str | Mapping[str, float] = "golden",
     ) -> None:
+        self.weights = reward_weights(reward, REFINE_REWARDS, REFINE_TERMS)
         max_steps, reward_scale, steps = check_options(
             action_space, max_steps, reward_scale, render_mode, rotation_step=rotation_step,
             translation_step=translation_step, angle_step=angle_step, joint_step=joint_step,
@@ -402,6 +423,7 @@ class PoseRefineEnv(gym.Env):
         with single_thread():
             self._golden = float(setup.golden(self._joints[None])[0])
             self._rendered = rendered_image(self._joints, setup)
+        self._error = mean_error(self._joints, setup, self.weights["error"], index)
         return self._obs(), self._info()
 
     def step(self, action):
@@ -423,8 +445,12 @@ class PoseRefineEnv(gym.Env):
         with single_thread():
             golden = float(setup.golden(self._joints[None])[0])
             self._rendered = rendered_image(self._joints, setup)
-        reward = (self._golden - golden) * self.reward_scale
-        self._golden = golden
+        error = mean_error(self._joints, setup, self.weights["error"], self._index)
+        gain = self.weights["golden"] * (self._golden - golden)
+        if self.weights["error"]:
+            gain += self.weights["error"] * (self._error - error)
+        reward = gain * self.reward_scale
+        self._golden, self._error = golden, error
         truncated = self._step >= self.max_steps
         return self._obs(), reward, False, truncated, self._info()
 

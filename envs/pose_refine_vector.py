@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Mapping
 from typing import Any, ClassVar
 
 import numpy as np
@@ -19,6 +20,7 @@ from handsearch.envs.pose_refine import (
     check_options,
     clip_to_crop,
     draw,
+    mean_error,
     observation_space,
     observed_params,
     param_steps,
@@ -31,6 +33,7 @@ from handsearch.hand.skeleton import NUM_JOINTS
 from handsearch.localize.centers import CenterSource
 from handsearch.names import DEFAULT_CENTER
 from handsearch.regressors.base import Regressor
+from handsearch.rl.actions import REFINE_REWARDS, REFINE_TERMS, reward_weights
 
 __all__ = ["PoseRefineVectorEnv"]
 
@@ -79,6 +82,7 @@ class PoseRefineVectorEnv(VectorEnv):
         joint_step: float = 5.0,
         render_mode: str | None = None,
         center: str | os.PathLike[str] | CenterSource = DEFAULT_CENTER,
+        reward: str | Mapping[str, float] = "golden",
     ) -> None:
         n = check_int("num_envs", num_envs)
         check_fits("num_envs", n, n * COPY_BYTES)
@@ -88,6 +92,7 @@ class PoseRefineVectorEnv(VectorEnv):
             if max_steps is None:
                 name, max_steps = "max_steps", 10
         check_int(name, max_steps)
+        self.weights = reward_weights(reward, REFINE_REWARDS, REFINE_TERMS)
         max_steps, reward_scale, steps = check_options(
             action_space, max_steps, reward_scale, render_mode, rotation_step=rotation_step,
             translation_step=translation_step, angle_step=angle_step, joint_step=joint_step,
@@ -114,6 +119,7 @@ class PoseRefineVectorEnv(VectorEnv):
         self._params = np.zeros((n, NUM_PARAMS))
         self._joints = np.zeros((n, NUM_JOINTS, 3))
         self._golden = np.zeros(n)
+        self._error = np.full(n, np.nan)  # mean joint error, kept for the error reward
         self._rendered = np.ones((n, CROP_SIZE, CROP_SIZE), dtype=np.float32)
         self._step = np.zeros(n, dtype=np.int64)
         self._prev_done = np.zeros(n, dtype=bool)
@@ -138,12 +144,17 @@ class PoseRefineVectorEnv(VectorEnv):
         if moving.any():
             self._move(np.flatnonzero(moving), actions[moving])
         reward = np.zeros(n)
-        before = self._golden.copy()
+        before, error_before = self._golden.copy(), self._error.copy()
         with single_thread():
             for i in np.flatnonzero(moving):
                 self._golden[i] = self._setups[i].golden(self._joints[i][None])[0]
                 self._rendered[i] = rendered_image(self._joints[i], self._setups[i])
-        reward[moving] = (before[moving] - self._golden[moving]) * self.reward_scale
+                self._error[i] = mean_error(self._joints[i], self._setups[i],
+                                            self.weights["error"], int(self._index[i]))  # fmt: skip
+        gain = self.weights["golden"] * (before - self._golden)
+        if self.weights["error"]:
+            gain += self.weights["error"] * (error_before - self._error)
+        reward[moving] = gain[moving] * self.reward_scale
         self._step[moving] += 1
         truncated = moving & (self._step >= self.max_steps)
         if restart.any():
@@ -181,6 +192,8 @@ class PoseRefineVectorEnv(VectorEnv):
                 setup = self._setups[i]
                 self._golden[i] = setup.golden(self._joints[i][None])[0]
                 self._rendered[i] = rendered_image(self._joints[i], setup)
+                self._error[i] = mean_error(self._joints[i], setup, self.weights["error"],
+                                            int(self._index[i]))  # fmt: skip
         self._step[which] = 0
 
     def _move(self, which: np.ndarray, actions: np.ndarray) -> None:

@@ -158,3 +158,40 @@ def test_the_error_reward_refuses_frames_without_labels():
     cache = FrameCache([unlabelled], 1, None, labels_for="reward 'error'")
     with pytest.raises(ValueError, match=r"reward 'error'.*frame 0 has no joints"):
         cache[0]
+
+
+@pytest.mark.parametrize("vector", [False, True], ids=["single", "vector"])
+def test_pose_refine_error_reward_sums_to_the_decrease_of_the_joint_error(vector):
+    import handsearch.envs  # noqa: F401
+
+    kwargs = {"frames": 4, "reward": "error", "reward_scale": 1.0, "max_steps": 3}
+    if vector:
+        env = gym.make_vec("handsearch/PoseRefine-v0", num_envs=2, **kwargs)
+        _, info = env.reset(seed=0)
+        first = info["joint_error_mm"].mean(axis=1)
+        total = np.zeros(2)
+        rng = np.random.default_rng(0)
+        for _ in range(3):
+            _, r, _, _, info = env.step(rng.uniform(-1, 1, env.action_space.shape))
+            total += r
+        np.testing.assert_allclose(total, first - info["joint_error_mm"].mean(axis=1), atol=1e-9)
+        return
+    env = gym.make("handsearch/PoseRefine-v0", **kwargs)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped)
+    assert [str(w.message) for w in caught] == []
+    _, info = env.reset(seed=0)
+    first, total = info["joint_error_mm"].mean(), 0.0
+    for _ in range(3):
+        _, r, _, truncated, info = env.step(env.action_space.sample())
+        total += r
+    assert truncated and total == pytest.approx(first - info["joint_error_mm"].mean(), abs=1e-9)
+    both = gym.make("handsearch/PoseRefine-v0", **{**kwargs, "reward": {"golden": 2.0}})
+    both.reset(seed=0)
+    golden = gym.make("handsearch/PoseRefine-v0", **{**kwargs, "reward": "golden"})
+    golden.reset(seed=0)
+    a = golden.action_space.sample()
+    assert both.step(a)[1] == pytest.approx(2.0 * golden.step(a)[1], abs=1e-9)
+    with pytest.raises(ValueError, match="unknown reward 'silver'"):
+        gym.make("handsearch/PoseRefine-v0", frames=2, reward="silver")

@@ -26,6 +26,8 @@ import numpy as np
 
 __all__ = [
     "ACTIONS",
+    "REFINE_REWARDS",
+    "REFINE_TERMS",
     "RESIDUAL_SIGMAS",
     "REWARDS",
     "REWARD_TERMS",
@@ -42,6 +44,7 @@ RESIDUAL_SIGMAS = 3.0
 #: about 1.25 mm for the 250 mm cube), so that a collapsed proposal can still be corrected.
 SPREAD_FLOOR = 0.01
 REWARD_TERMS = ("silver", "golden", "error")
+REFINE_TERMS = ("golden", "error")
 #: The named rewards and the weights each stands for.
 REWARDS: dict[str, dict[str, float]] = {
     "silver": {"silver": 1.0},
@@ -51,21 +54,35 @@ REWARDS: dict[str, dict[str, float]] = {
 }
 
 
-def reward_weights(reward: Any) -> dict[str, float]:
-    """The weights of ``silver``, ``golden`` and ``error`` a ``reward`` option stands for.
+#: PoseRefine-v0's named rewards: decreases of the golden energy and of the joint error.
+REFINE_REWARDS: dict[str, dict[str, float]] = {
+    "golden": {"golden": 1.0},
+    "error": {"error": 1.0},
+    "both": {"golden": 1.0, "error": 1.0},
+}
 
-    ``reward`` is a name of :data:`REWARDS` or a mapping from terms to finite weights
-    (e.g. ``{"error": 1.0, "silver": 0.1}``); anything else is refused by name.
+
+def reward_weights(
+    reward: Any,
+    named: Mapping[str, Mapping[str, float]] = REWARDS,
+    terms: tuple[str, ...] = REWARD_TERMS,
+) -> dict[str, float]:
+    """The weights of each of ``terms`` a ``reward`` option stands for.
+
+    ``reward`` is a name of ``named`` (HierarchicalPose-v0's :data:`REWARDS` by default;
+    PoseRefine-v0 passes :data:`REFINE_REWARDS` and its terms) or a mapping from terms
+    to finite weights (e.g. ``{"error": 1.0, "silver": 0.1}``); anything else is
+    refused by name.
     """
     if isinstance(reward, str):
-        if reward not in REWARDS:
-            raise ValueError(f"unknown reward {reward!r}; known rewards: {', '.join(REWARDS)} "
-                             f"(or a mapping of {', '.join(REWARD_TERMS)} to weights)")  # fmt: skip
-        weights = dict(REWARDS[reward])
+        if reward not in named:
+            raise ValueError(f"unknown reward {reward!r}; known rewards: {', '.join(named)} "
+                             f"(or a mapping of {', '.join(terms)} to weights)")  # fmt: skip
+        weights = dict(named[reward])
     elif isinstance(reward, Mapping):
-        unknown = [k for k in reward if k not in REWARD_TERMS]
+        unknown = [k for k in reward if k not in terms]
         if unknown or not reward:
-            raise ValueError(f"reward weights must name some of {', '.join(REWARD_TERMS)}, "
+            raise ValueError(f"reward weights must name some of {', '.join(terms)}, "
                              f"got {dict(reward)!r}")  # fmt: skip
         weights = {}
         for key, value in reward.items():
@@ -76,7 +93,7 @@ def reward_weights(reward: Any) -> dict[str, float]:
     else:
         raise TypeError(f"reward must be a name or a mapping of weights, got {reward!r} "
                         f"({type(reward).__name__})")  # fmt: skip
-    return {term: weights.get(term, 0.0) for term in REWARD_TERMS}
+    return {term: weights.get(term, 0.0) for term in terms}
 
 
 def proposal_spread(proposals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
