@@ -36,7 +36,14 @@ from handsearch.regressors.forest import Forest, HierForest, sample_parts_serial
 from handsearch.regressors.inputs import CropBatch, in_plane_angle, rotation_2d
 from handsearch.regressors.proposals import Proposal
 from handsearch.report.canvas import figure_rgb, new_figure
-from handsearch.rl.actions import ACTIONS, proposal_spread, residual_to_joints, reward_weights
+from handsearch.rl.actions import (
+    ACTIONS,
+    SEARCH_WIDTH,
+    proposal_spread,
+    residual_to_joints,
+    reward_weights,
+    search_candidates,
+)
 
 __all__ = ["HierarchicalPoseEnv"]
 
@@ -72,8 +79,13 @@ class HierarchicalPoseEnv(gym.Env):
     order of ``LAYERS[layer]``; the crop cube spans [-1, 1]). With
     ``action="residual"``: an offset from the proposal, coordinate ``c`` answered as
     ``proposal_mean[c] + 3 · a[c] · proposal_std[c]`` (so ±1 is ±3σ; a = 0 takes the
-    regressor's word; see :mod:`handsearch.rl.actions`). Layers 1-3 have 5 joints: the
-    last 3 numbers are then ignored (padding). Values outside [-1, 1] are clipped. The
+    regressor's word; see :mod:`handsearch.rl.actions`). With ``action="search"``,
+    ``Box(-1, 1, (36,))``: a search distribution — 18 residual offsets for its centre,
+    18 codes for its spread (``e^(-1 + 2b)`` proposal standard deviations per
+    coordinate) — from which the environment draws ``search_samples`` candidates
+    (16) and answers with the one of least silver energy, as the ``rl`` optimizer
+    uses such a policy inside HSO. Layers 1-3 have 5 joints: the last 3 numbers (of
+    each half) are then ignored (padding). Values outside [-1, 1] are clipped. The
     pick-one-of-M form is the :class:`~handsearch.envs.wrappers.DiscreteProposals`
     wrapper.
 
@@ -131,7 +143,8 @@ class HierarchicalPoseEnv(gym.Env):
 
     ``data`` (a ``--data`` spec, default ``synthetic:third:test``) or ``split``
     (``train`` or ``test``: the built-in third-person frames), ``frames`` (how many
-    frames of it; default all, up to 200), ``action`` (``absolute`` or ``residual``),
+    frames of it; default all, up to 200), ``action`` (``absolute``, ``residual`` or
+    ``search``, with ``search_samples``),
     ``regressor`` (the name of a shipped regressor, default
     ``forest``; a model file written by a regressor's ``save``, ``.npz`` or ``.pt``,
     whose header says its kind; or a :class:`~handsearch.regressors.base.Regressor`
@@ -170,9 +183,11 @@ class HierarchicalPoseEnv(gym.Env):
         center: str | os.PathLike[str] | CenterSource = DEFAULT_CENTER,
         action: str = "absolute",
         split: str | None = None,
+        search_samples: int = 16,
     ) -> None:
         checked = check_options(data, split, frames, samples, reward, reward_scale, action,
                                 render_mode, self.metadata["render_modes"])  # fmt: skip
+        self.search_samples = check_search_samples(search_samples)
         data, frames, samples, reward_scale = checked.data, checked.frames, checked.samples, \
             checked.reward_scale  # fmt: skip
         self.data, self.action_form, self.weights = data, checked.action, checked.weights
@@ -189,7 +204,7 @@ class HierarchicalPoseEnv(gym.Env):
             labels_for="reward 'error'" if self.weights["error"] else None,
         )
         self._proposer = make_proposer(self.regressor, self._cache, samples)
-        self.action_space = spaces.Box(-BOUND, BOUND, (WIDTH,), np.float32)
+        self.action_space = action_space(self.action_form)
         self.observation_space = observation_space(samples)
         self._layer = 4  # no episode yet: step() before reset() is refused
 
@@ -213,14 +228,19 @@ class HierarchicalPoseEnv(gym.Env):
     def step(self, action):
         if self._layer > 3:
             raise RuntimeError("step() called before reset() or after the episode terminated")
-        action = as_actions(action, (WIDTH,))
+        action = as_actions(action, self.action_space.shape)
         record, layer = self._record, self._layer
         ids = _LAYER_IDS[layer]
         mean, std = self._spread
-        joints = answer_joints(action[None], mean[None], std[None], len(ids), self.action_form)[0]
+        if self.action_form == "search":  # K candidates of the action's distribution
+            joints, silver = search_answer(action, mean, std, ids, record.silver,
+                                           self.search_samples, self.np_random)  # fmt: skip
+        else:
+            joints = answer_joints(action[None], mean[None], std[None], len(ids),
+                                   self.action_form)[0]  # fmt: skip
+            silver = float(record.silver.from_crop(joints[None], ids)[0])
         self._pose[ids] = joints
         self._fixed[ids] = 1
-        silver = float(record.silver.from_crop(joints[None], ids)[0])
         xyz = self._cache.to_xyz(self._index, joints)
         self._xyz[ids] = xyz
         self._errors[ids] = np.sqrt(((xyz - record.truth[ids]) ** 2).sum(axis=1))
@@ -321,6 +341,34 @@ def check_options(
     reward_scale = check_real("reward_scale", reward_scale)
     check_choice("render_mode", render_mode, [None, *render_modes])
     return Options(data, frames, samples, reward_scale, weights, action)
+
+
+def check_search_samples(value: Any) -> int:
+    """K, the candidates a ``search`` action draws (refused by name when not an int >= 1)."""
+    return check_int("search_samples", value, high=100_000)
+
+
+def action_space(form: str) -> spaces.Box:
+    """One copy's action space: 18 numbers, or 36 for the ``search`` form."""
+    return spaces.Box(-BOUND, BOUND, (SEARCH_WIDTH if form == "search" else WIDTH,), np.float32)
+
+
+def search_answer(
+    action: np.ndarray,
+    mean: np.ndarray,
+    std: np.ndarray,
+    ids: Sequence[int],
+    silver: SilverEnergy,
+    k: int,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, float]:
+    """The ``search`` form's answer: the least-silver of ``k`` candidates, and its energy."""
+    n = len(ids)
+    drawn = search_candidates(action[None], mean[None], std[None], k, rng)[0]
+    joints = drawn[:, : 3 * n].reshape(k, n, 3)
+    energies = silver.from_crop(joints, ids)
+    best = int(np.argmin(energies))
+    return joints[best], float(energies[best])
 
 
 def answer_joints(

@@ -7,7 +7,6 @@ from collections.abc import Mapping
 from typing import Any, ClassVar
 
 import numpy as np
-from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
@@ -23,15 +22,17 @@ from handsearch.envs._checks import (
 )
 from handsearch.envs.hierarchical_pose import (
     _LAYER_IDS,
-    BOUND,
     SAMPLE_BYTES,
     WIDTH,
     FrameCache,
+    action_space,
     answer_joints,
     check_options,
+    check_search_samples,
     make_proposer,
     observation_space,
     render_rgb,
+    search_answer,
 )
 from handsearch.hand.skeleton import NUM_JOINTS
 from handsearch.localize.centers import CenterSource
@@ -110,7 +111,8 @@ class HierarchicalPoseVectorEnv(VectorEnv):
 
     ``num_envs`` (>= 1) and ``max_episode_steps`` (None: no limit), then the single
     environment's ``data`` or ``split``, ``frames``, ``regressor`` (a name, a model file
-    or a ``Regressor``), ``samples``, ``reward``, ``action``, ``reward_scale``,
+    or a ``Regressor``), ``samples``, ``reward``, ``action`` (and ``search_samples``),
+    ``reward_scale``,
     ``render_mode``
     (``rgb_array``: ``render()`` returns one image per copy) and ``center``, checked as
     there.
@@ -153,8 +155,10 @@ class HierarchicalPoseVectorEnv(VectorEnv):
         center: str | os.PathLike[str] | CenterSource = DEFAULT_CENTER,
         action: str = "absolute",
         split: str | None = None,
+        search_samples: int = 16,
     ) -> None:
         n = check_int("num_envs", num_envs)
+        self.search_samples = check_search_samples(search_samples)
         if max_episode_steps is not None:
             max_episode_steps = check_int("max_episode_steps", max_episode_steps)
         checked = check_options(data, split, frames, samples, reward, reward_scale, action,
@@ -177,7 +181,7 @@ class HierarchicalPoseVectorEnv(VectorEnv):
             labels_for="reward 'error'" if self.weights["error"] else None,
         )
         self._proposer = make_proposer(self.regressor, self._cache, samples)
-        self.single_action_space = spaces.Box(-BOUND, BOUND, (WIDTH,), np.float32)
+        self.single_action_space = action_space(checked.action)
         self.action_space = batch_space(self.single_action_space, n)
         self.single_observation_space = observation_space(samples)
         self.observation_space = batch_space(self.single_observation_space, n)
@@ -210,7 +214,7 @@ class HierarchicalPoseVectorEnv(VectorEnv):
         if not self._started:
             raise RuntimeError("step() called before reset()")
         n = self.num_envs
-        actions = as_actions(actions, (n, WIDTH), "actions")
+        actions = as_actions(actions, self.action_space.shape, "actions")
         restart = self._autoreset
         active = ~restart
         silver = np.zeros(n)
@@ -220,13 +224,22 @@ class HierarchicalPoseVectorEnv(VectorEnv):
             rows = np.flatnonzero(active & (self._layer == layer))
             ids = _LAYER_IDS[layer]
             mean = self._mean[rows]
-            joints = answer_joints(actions[rows], mean, self._std[rows], len(ids),
-                                   self.action_form)  # fmt: skip
+            if self.action_form == "search":  # SilverEnergy is one frame's: one call per copy
+                joints = np.empty((len(rows), len(ids), 3))
+                for j, row in enumerate(rows):
+                    joints[j], silver[row] = search_answer(
+                        actions[row], self._mean[row], self._std[row], ids,
+                        self._cache[self._index[row]].silver, self.search_samples,
+                        self.np_random,
+                    )  # fmt: skip
+            else:
+                joints = answer_joints(actions[rows], mean, self._std[rows], len(ids),
+                                       self.action_form)  # fmt: skip
+                for row, these in zip(rows, joints):  # one call per copy (its own frame)
+                    energy = self._cache[self._index[row]].silver
+                    silver[row] = energy.from_crop(these[None], ids)[0]
             self._pose[rows[:, None], ids] = joints
             self._fixed[rows[:, None], ids] = 1
-            # SilverEnergy is one frame's: one call per copy (each has its own frame)
-            for row, these in zip(rows, joints):
-                silver[row] = self._cache[self._index[row]].silver.from_crop(these[None], ids)[0]
             xyz = self._cache.to_xyz(self._index[rows], joints)
             self._xyz[rows[:, None], ids] = xyz
             truth = self._cache.truth[self._index[rows][:, None], ids]

@@ -86,7 +86,7 @@ RL_ENVS: tuple[str, ...] = ("HierarchicalPose-v0",)
 #: Algorithms ``handsearch train rl --algo`` knows (:data:`handsearch.rl.train.ALGOS`).
 RL_ALGOS: tuple[str, ...] = ("ppo", "a2c")
 #: Action forms of HierarchicalPose-v0 (:data:`handsearch.rl.actions.ACTIONS`).
-RL_ACTIONS: tuple[str, ...] = ("absolute", "residual")
+RL_ACTIONS: tuple[str, ...] = ("absolute", "residual", "search")
 
 #: Where ``--backend`` runs a command's tasks (:data:`handsearch.scale.BACKENDS`).
 BACKENDS: tuple[str, ...] = ("local", "ray")

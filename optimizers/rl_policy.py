@@ -6,8 +6,9 @@ problem's first M initial samples are the observation's proposals (M as the poli
 trained). The policy then answers every chain at once: a continuous policy with its
 deterministic action and samples of its action distribution (joints, or for a
 ``residual`` policy offsets from the proposals' mean in units of their spread, read as
-the environment reads them), a pick-a-proposal policy with the proposals it ranks
-highest. The candidates, as many as the budget, are scored
+the environment reads them; a ``search`` policy's deterministic action as the
+distribution to draw all of them from), a pick-a-proposal policy with the proposals
+it ranks highest. The candidates, as many as the budget, are scored
 in one round and the best is kept (the budget is spent like naive sampling's).
 
 ``policy`` is a policy file from ``handsearch train rl`` or the name of a shipped one
@@ -81,7 +82,7 @@ class RLPolicy(Optimizer):
         self._budget = budget or batch.initial.shape[1]
 
     def _ask_batch(self) -> np.ndarray:
-        from handsearch.rl.actions import proposal_spread, residual_to_joints
+        from handsearch.rl.actions import proposal_spread, residual_to_joints, search_candidates
         from handsearch.rl.observations import encode_observations
 
         policy, batch = self._policy(), self.batch_
@@ -97,6 +98,10 @@ class RLPolicy(Optimizer):
             np.stack([c["fixed"] for c in ctx]), np.array([c["layer"] for c in ctx]),
             proposals, policy.form, policy.spread,
         )  # fmt: skip
+        if policy.action == "search":  # the policy's search distribution, its centre first
+            mean, std = proposal_spread(np.clip(proposals, -1.0, 1.0))
+            action = policy.candidates(observations, 1, self.rng_)[:, 0]
+            return search_candidates(action, mean, std, self._budget, self.rng_)[:, :, :d]
         picks = policy.candidates(observations, self._budget, self.rng_)
         if policy.discrete:
             return np.take_along_axis(proposals[:, :, :d], picks[..., None], axis=1)

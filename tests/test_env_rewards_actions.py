@@ -195,3 +195,37 @@ def test_pose_refine_error_reward_sums_to_the_decrease_of_the_joint_error(vector
     assert both.step(a)[1] == pytest.approx(2.0 * golden.step(a)[1], abs=1e-9)
     with pytest.raises(ValueError, match="unknown reward 'silver'"):
         gym.make("handsearch/PoseRefine-v0", frames=2, reward="silver")
+
+
+def test_a_search_action_answers_with_its_least_silver_candidate():
+    env = make(action="search", search_samples=1, reward="error")
+    assert env.action_space.shape == (36,)
+    obs, _ = env.reset(seed=7)
+    expected = obs["proposal_mean"][:18].reshape(6, 3)
+    obs, reward, *_ = env.step(np.zeros(36, dtype=np.float32))  # one candidate: the centre
+    np.testing.assert_allclose(obs["pose"][list(LAYERS[0])], expected, atol=1e-6)
+    assert reward == pytest.approx(0.0, abs=1e-9)
+    one = make(action="search", search_samples=1).unwrapped
+    many = make(action="search", search_samples=64).unwrapped
+    for env in (one, many):
+        env.reset(seed=8)
+    wide = np.zeros(36, dtype=np.float32)
+    wide[18:] = 1.0  # the widest spread
+    _, _, _, _, a = one.step(wide)
+    _, _, _, _, b = many.step(wide)
+    assert b["silver"] <= a["silver"] + 1e-9  # the centre is among the 64 candidates
+
+
+def test_search_actions_pass_the_checker_and_run_vectorised():
+    env = make(action="search", frames=4)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        check_env(env.unwrapped)
+    assert [str(w.message) for w in caught] == []
+    envs = make_vec(3, action="search", search_samples=8)
+    envs.reset(seed=0)
+    for _ in range(4):
+        _, r, *_ = envs.step(np.zeros((3, 36), dtype=np.float32))
+        assert np.all(np.isfinite(r))
+    with pytest.raises(ValueError, match="search_samples"):
+        make(action="search", search_samples=0)

@@ -184,11 +184,12 @@ def test_a_residual_policy_trained_on_the_error_reward_writes_its_curves(tmp_pat
                         progress=False)  # fmt: skip
     steps = [row[0] for row in trained.curve]
     assert steps[0] == 0 and steps[-1] >= 64 and len(steps) >= 3
-    assert set(trained.references) == {"mean"}
+    assert set(trained.references) == {"mean", "naive"}
     rows = list(csv.reader(path.with_suffix(".curve.csv").open()))
     assert rows[0] == ["timesteps", "eval_return", "eval_error_mm"]
-    assert rows[-1][0] == "reference:mean" and float(rows[-1][2]) == pytest.approx(
-        trained.references["mean"].error_mm, abs=1e-3)  # fmt: skip
+    refs = {row[0]: float(row[2]) for row in rows if row[0].startswith("reference:")}
+    assert refs["reference:mean"] == pytest.approx(trained.references["mean"].error_mm, abs=1e-3)
+    assert trained.curve[0][2] == pytest.approx(refs["reference:mean"], abs=0.5)  # starts there
     policy = load_policy(path)
     assert policy.action == "residual" and policy.spread
     frames = list(generate_frames(2, SyntheticConfig(view="third"), seed=11))
@@ -243,3 +244,23 @@ def test_the_rl_variants_use_one_shipped_residual_policy_per_regressor(tmp_path)
     assert hso.optimizer_options["policy"] == str(tmp_path / "mine.pt")  # the user's wins
     config = _config(Cell("HS_CO_R", 100, 150), "synthetic:third:test", 10, 0)
     assert config["inputs"]["policy"] is not None  # a retrained policy reruns the cell
+
+
+def test_a_search_policy_runs_inside_hso(tmp_path):
+    from handsearch.data.synthetic import SyntheticConfig, generate_frames
+    from handsearch.regressors.zoo import load_regressor
+    from handsearch.rl.train import train_ppo
+    from handsearch.search import HSO
+
+    path = tmp_path / "search.pt"
+    trained = train_ppo(path, timesteps=32, samples=6, frames=4, n_envs=4, action="search",
+                        search_samples=4, reward="error", form="flat", eval_frames=4,
+                        eval_every=0, progress=False)  # fmt: skip
+    assert set(trained.references) == {"mean", "naive"}
+    policy = load_policy(path)
+    assert policy.action == "search"
+    frames = list(generate_frames(2, SyntheticConfig(view="third"), seed=11))
+    hso = HSO(load_regressor("forest"), "rl", chains=3, samples=10,
+              optimizer_options={"policy": str(path)})  # fmt: skip
+    for e, f in zip(hso.estimate(frames, rng=0), frames):
+        assert np.linalg.norm(e.pose - f.joints, axis=1).mean() < 100

@@ -49,13 +49,14 @@ def _train_rl(args: argparse.Namespace) -> int:
         raise UsageError(f"handsearch train rl: --log-std must be in -20..2, got {args.log_std}")
     if args.discrete and args.action != "absolute":
         raise UsageError("handsearch train rl: --discrete picks a proposal; it has no --action "
-                         "residual")  # fmt: skip
+                         f"{args.action}")  # fmt: skip
     result = train_ppo(
         args.out, env=args.env, timesteps=args.timesteps, regressor=args.proposals,
         samples=args.samples, discrete=args.discrete, data=data, frames=frames,
         seed=args.seed, progress=not args.quiet, algo=args.algo, action=args.action,
         reward=reward, n_envs=args.envs, eval_frames=args.eval_frames,
         eval_every=args.eval_every, log_std_init=args.log_std,
+        search_samples=args.search_samples,
     )  # fmt: skip
     last = np.mean(result.returns[-50:]) if result.returns else float("nan")
     curve = Path(args.out).with_suffix(".curve.png")

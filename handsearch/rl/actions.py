@@ -15,6 +15,11 @@ pose's golden energy, at the last step) and ``error`` (privileged, labels needed
 much closer to the truth the layer's joints are than the proposal's mean, in mean joint
 error, every step — so an episode's return is the improvement over taking the
 regressor's word). A name picks one set of weights; a mapping gives them.
+
+The ``search`` form answers with a search distribution instead of one point, as the
+``rl`` optimizer uses a policy inside HSO: 18 residual offsets give its centre, 18
+codes its spread per coordinate (:func:`search_candidates`); the environment draws K
+candidates from it, the silver energy picks one, and that is the layer's answer.
 """
 
 from __future__ import annotations
@@ -35,9 +40,15 @@ __all__ = [
     "proposal_spread",
     "residual_to_joints",
     "reward_weights",
+    "search_candidates",
 ]
 
-ACTIONS = ("absolute", "residual")
+ACTIONS = ("absolute", "residual", "search")
+#: The search form's action: 18 residual offsets, then 18 spread codes.
+SEARCH_WIDTH = 36
+#: The search form's spread multiplier ``m = exp(SEARCH_LOG_CENTER + SEARCH_LOG_HALF · b)``
+#: for a code ``b`` in [-1, 1]: from e^-3 to e^1 proposal standard deviations, e^-1 at 0.
+SEARCH_LOG_CENTER, SEARCH_LOG_HALF = -1.0, 2.0
 #: The residual action's bound in standard deviations of the proposal (a = ±1 is ±3σ).
 RESIDUAL_SIGMAS = 3.0
 #: The smallest standard deviation a residual action is scaled by (normalised crop units;
@@ -119,3 +130,21 @@ def residual_to_joints(action: np.ndarray, mean: np.ndarray, std: np.ndarray) ->
     """
     a = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
     return np.clip(mean + RESIDUAL_SIGMAS * a * std, -1.0, 1.0)
+
+
+def search_candidates(
+    action: np.ndarray, mean: np.ndarray, std: np.ndarray, k: int, rng: np.random.Generator
+) -> np.ndarray:
+    """``k`` candidates ``(B, k, 18)`` of search actions ``(B, 36)``, clipped to the box.
+
+    The first is the centre, ``mean + RESIDUAL_SIGMAS · a · std`` for the offsets ``a``
+    (the first 18 numbers); the others are drawn around it with standard deviation
+    ``m · std`` per coordinate, ``m = exp(SEARCH_LOG_CENTER + SEARCH_LOG_HALF · b)``
+    for the codes ``b`` (the last 18).
+    """
+    action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+    centre = residual_to_joints(action[:, :18], mean, std)
+    spread = np.exp(SEARCH_LOG_CENTER + SEARCH_LOG_HALF * action[:, 18:]) * std
+    noise = rng.standard_normal((len(action), max(k - 1, 0), centre.shape[1]))
+    out = np.concatenate([centre[:, None], centre[:, None] + spread[:, None] * noise], axis=1)
+    return np.clip(out, -1.0, 1.0)

@@ -22,7 +22,7 @@ import numpy as np
 from gymnasium import spaces
 
 from handsearch.data.shards import atomic_write_bytes
-from handsearch.rl.actions import ACTIONS
+from handsearch.rl.actions import ACTIONS, SEARCH_WIDTH
 from handsearch.rl.observations import MAX_JOINTS, _check_form, observation_space
 from handsearch.safe_load import check_model_header, load_torch
 
@@ -53,8 +53,9 @@ def build_policy(meta: dict[str, Any]):
     """A fresh SB3 actor-critic policy network for a header (see :class:`PolicyFile`)."""
     obs_space = observation_space(int(meta["samples"]), meta["form"],
                                   spread=bool(meta.get("spread", False)))  # fmt: skip
+    width = SEARCH_WIDTH if meta.get("action") == "search" else MAX_JOINTS * 3
     action_space = (spaces.Discrete(int(meta["samples"])) if meta["discrete"]
-                    else spaces.Box(-1.0, 1.0, (MAX_JOINTS * 3,), np.float32))  # fmt: skip
+                    else spaces.Box(-1.0, 1.0, (width,), np.float32))  # fmt: skip
     return policy_class(meta["form"])(obs_space, action_space, lambda _: 0.0,
                                        **policy_kwargs(meta))  # fmt: skip
 
@@ -78,7 +79,7 @@ class PolicyFile:
 
     @property
     def action(self) -> str:
-        """How a continuous policy's action is read: ``absolute`` joints or ``residual``."""
+        """How a continuous policy's action is read: ``absolute``, ``residual`` or ``search``."""
         return str(self.meta.get("action", "absolute"))
 
     @property

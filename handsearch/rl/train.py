@@ -69,10 +69,10 @@ def _require_sb3():
 
 
 def _vector_env(n: int, data: str, frames: int, regressor: str, samples: int, reward: Any,
-                action: str) -> Any:  # fmt: skip
+                action: str, search_samples: int = 16) -> Any:  # fmt: skip
     return gym.make_vec("handsearch/HierarchicalPose-v0", num_envs=n, data=data, frames=frames,
-                        regressor=regressor, samples=samples, reward=reward,
-                        action=action)  # fmt: skip
+                        regressor=regressor, samples=samples, reward=reward, action=action,
+                        search_samples=search_samples)  # fmt: skip
 
 
 def train_ppo(
@@ -96,12 +96,14 @@ def train_ppo(
     eval_frames: int = 50,
     eval_every: int | None = None,
     log_std_init: float = -2.0,
+    search_samples: int = 16,
 ) -> TrainedPolicy:
     """Train for ``timesteps`` environment steps and write the policy file ``out``.
 
     ``eval_every`` (default: a tenth of ``timesteps``) sets how often the policy is
     evaluated on ``eval_frames`` frames of ``eval_data``; 0 evaluates only at the start
-    and the end. The residual form observes the proposals' spread.
+    and the end. The residual and search forms observe the proposals' spread; the search
+    form draws ``search_samples`` candidates per step.
     """
     if env not in ENVS:
         raise ValueError(f"train rl supports {', '.join(ENVS)}, got {env!r}")
@@ -122,19 +124,29 @@ def train_ppo(
     from tqdm import tqdm
 
     torch.manual_seed(seed)
-    spread = action == "residual"
-    train_env = _vector_env(n_envs, data, frames, regressor, samples, reward, action)
+    spread = action != "absolute"
+    train_env = _vector_env(n_envs, data, frames, regressor, samples, reward, action,
+                            search_samples)  # fmt: skip
     venv = VecMonitor(NativeVecEnv(train_env, form, spread, discrete))
     venv.seed(seed)
     eval_env = _vector_env(min(eval_frames, 25), eval_data, eval_frames, regressor, samples,
-                           reward, action)  # fmt: skip
+                           reward, action, search_samples)  # fmt: skip
+    # the references answer with joints, whatever the policy's form
+    ref_env = (
+        eval_env
+        if action == "absolute"
+        else _vector_env(
+            min(eval_frames, 25), eval_data, eval_frames, regressor, samples, reward, "absolute"
+        )
+    )
     # exploration starts local (σ = e^-2 ≈ 0.14 of the action range), not over the whole box
     meta = {"form": form, "samples": samples, "discrete": discrete, "net_arch": [64, 64],
             "log_std_init": log_std_init, "features_dim": 128, "env": env,
             "regressor": regressor, "timesteps": timesteps, "seed": seed, "data": data,
             "frames": frames, "algo": algo, "action": action, "spread": spread,
             "reward": reward if isinstance(reward, str) else dict(reward),
-            "eval_data": eval_data, "eval_frames": eval_frames}  # fmt: skip
+            "eval_data": eval_data, "eval_frames": eval_frames,
+            "search_samples": search_samples}  # fmt: skip
     common = {"policy": policy_class(form), "env": venv, "learning_rate": 3e-4, "gamma": 0.99,
               "ent_coef": 0.0, "seed": seed, "device": "cpu", "verbose": 0,
               "policy_kwargs": policy_kwargs(meta)}  # fmt: skip
@@ -158,11 +170,10 @@ def train_ppo(
         result = evaluate_answers(eval_env, policy_answers, eval_frames, seed=seed)
         trained.curve.append((step, result.mean_return, result.error_mm))
 
-    trained.references["mean"] = evaluate_answers(eval_env, mean_answers(eval_env), eval_frames,
+    trained.references["mean"] = evaluate_answers(ref_env, mean_answers(ref_env), eval_frames,
                                                    seed=seed)  # fmt: skip
-    if action == "absolute":
-        trained.references["naive"] = evaluate_answers(eval_env, naive_answers(eval_env),
-                                                       eval_frames, seed=seed)  # fmt: skip
+    trained.references["naive"] = evaluate_answers(ref_env, naive_answers(ref_env), eval_frames,
+                                                    seed=seed)  # fmt: skip
     evaluate(0)
 
     class Progress(BaseCallback):

@@ -93,8 +93,12 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
     rl.add_argument("--discrete", action="store_true",
                     help="pick-a-proposal actions instead of joint positions")  # fmt: skip
     rl.add_argument("--action", default="absolute", choices=RL_ACTIONS,
-                    help="continuous actions as joints (absolute) or as offsets from the "
-                         "proposals' mean in units of their spread, ±3σ (residual)")  # fmt: skip
+                    help="continuous actions as joints (absolute), as offsets from the "
+                         "proposals' mean in units of their spread, ±3σ (residual), or as a "
+                         "search distribution whose least-silver candidate answers "
+                         "(search)")  # fmt: skip
+    add_int(rl, "--search-samples", default=16, high=100_000,
+            help="search: candidates drawn per step")  # fmt: skip
     rl.add_argument("--reward", default="silver", metavar="NAME|TERM=W,...",
                     help="silver, golden, both, error (privileged: decrease of the joint "
                          "error against the labels, over the proposals' mean) or weights "
