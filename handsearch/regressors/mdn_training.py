@@ -31,7 +31,7 @@ from handsearch.regressors.fit_loop import TrainLog, fit_epochs
 from handsearch.regressors.inputs import CropBatch
 from handsearch.regressors.mdn import _DensityRegressor, density_loss
 from handsearch.regressors.mdn_losses import reduce
-from handsearch.regressors.training import TrainConfig, _augment, layer_errors_mm
+from handsearch.regressors.training import TrainConfig, _augment, layer_errors_mm, seeded_split
 
 __all__ = [
     "MDNTrainConfig",
@@ -151,12 +151,8 @@ def train_mdn(
             "HMDN training needs visibility labels: pass visible=(B, 21) "
             "(crops_and_visibility(frames) makes them)"
         )
-    rng = np.random.default_rng(seed)
-    torch.manual_seed(int(rng.integers(2**31)))
-    gen = torch.Generator().manual_seed(int(rng.integers(2**31)))
-    if val is None:
-        order = rng.permutation(len(batch))
-        n_val = max(1, round(cfg.val_fraction * len(batch)))
+    gen, order, n_val = seeded_split(len(batch), cfg, seed, split=val is None)
+    if order is not None:
         val, batch = batch.subset(order[:n_val]), batch.subset(order[n_val:])
         if visible is not None:
             visible, val_visible = visible[order[n_val:]], visible[order[:n_val]]

@@ -172,23 +172,37 @@ def spread_checkpoint(
     return lambda: set_spread(model, val, spread, checkpoint)
 
 
+def seeded_split(
+    count: int, cfg: TrainConfig, seed: int | np.random.Generator, split: bool = True
+) -> tuple[torch.Generator, np.ndarray | None, int]:
+    """Seed a training run from ``seed``: torch's global generator (the networks' initial
+    weights), a minibatch generator, and (``split``) the order that holds out
+    ``cfg.val_fraction`` of ``count`` crops: ``(generator, order, n_val)``, the first
+    ``n_val`` of ``order`` for validation (``None, 0`` without ``split``).
+
+    One home for the draws every network trainer makes, in the same order, so that a
+    seed means the same split and the same weights whichever trainer uses it.
+    """
+    rng = np.random.default_rng(seed)
+    torch.manual_seed(int(rng.integers(2**31)))
+    gen = torch.Generator().manual_seed(int(rng.integers(2**31)))
+    if not split:
+        return gen, None, 0
+    return gen, rng.permutation(count), max(1, round(cfg.val_fraction * count))
+
+
 def holdout(
     batch: CropBatch, val: CropBatch | None, cfg: TrainConfig, seed: int | np.random.Generator
 ) -> tuple[torch.Generator, CropBatch, CropBatch]:
     """The minibatch generator of a training run and its training and validation crops.
 
-    Seeds torch's global generator (the networks' initial weights) and a minibatch
-    generator from ``seed``; holds out ``cfg.val_fraction`` of ``batch`` unless ``val``
-    is given. Refuses unlabelled crops.
+    Seeds as :func:`seeded_split` does; holds out ``cfg.val_fraction`` of ``batch``
+    unless ``val`` is given. Refuses unlabelled crops.
     """
     if batch.joints is None:
         raise ValueError("training needs labelled crops (joints)")
-    rng = np.random.default_rng(seed)
-    torch.manual_seed(int(rng.integers(2**31)))
-    gen = torch.Generator().manual_seed(int(rng.integers(2**31)))
-    if val is None:
-        order = rng.permutation(len(batch))
-        n_val = max(1, round(cfg.val_fraction * len(batch)))
+    gen, order, n_val = seeded_split(len(batch), cfg, seed, split=val is None)
+    if order is not None:
         val, batch = batch.subset(order[:n_val]), batch.subset(order[n_val:])
     return gen, batch, val
 
