@@ -186,8 +186,9 @@ class HierarchicalPoseEnv(gym.Env):
         search_samples: int = 16,
     ) -> None:
         checked = check_options(data, split, frames, samples, reward, reward_scale, action,
-                                render_mode, self.metadata["render_modes"])  # fmt: skip
-        self.search_samples = check_search_samples(search_samples)
+                                render_mode, self.metadata["render_modes"],
+                                search_samples)  # fmt: skip
+        self.search_samples = checked.search_samples
         data, frames, samples, reward_scale = checked.data, checked.frames, checked.samples, \
             checked.reward_scale  # fmt: skip
         self.data, self.action_form, self.weights = data, checked.action, checked.weights
@@ -197,12 +198,7 @@ class HierarchicalPoseEnv(gym.Env):
         self.count = len(self.frames)
         self.samples, self.reward_mode, self.reward_scale = samples, reward, reward_scale
         self.render_mode = render_mode
-        self._cache = FrameCache(
-            self.frames,
-            self.count,
-            self.center,
-            labels_for="reward 'error'" if self.weights["error"] else None,
-        )
+        self._cache = FrameCache(self.frames, self.count, self.center, checked.labels_for)
         self._proposer = make_proposer(self.regressor, self._cache, samples)
         self.action_space = action_space(self.action_form)
         self.observation_space = observation_space(samples)
@@ -308,6 +304,12 @@ class Options:
     reward_scale: float
     weights: dict[str, float]  # silver, golden, error
     action: str
+    search_samples: int
+
+    @property
+    def labels_for(self) -> str | None:
+        """What needs labelled frames (the error reward), for :class:`FrameCache`."""
+        return "reward 'error'" if self.weights["error"] else None
 
 
 def check_options(
@@ -320,6 +322,7 @@ def check_options(
     action: Any,
     render_mode: Any,
     render_modes: Sequence[str],
+    search_samples: Any = 16,
 ) -> Options:
     """Refuse bad constructor options, naming the option.
 
@@ -340,12 +343,8 @@ def check_options(
         check_fits("frames", frames, frames * FRAME_BYTES)
     reward_scale = check_real("reward_scale", reward_scale)
     check_choice("render_mode", render_mode, [None, *render_modes])
-    return Options(data, frames, samples, reward_scale, weights, action)
-
-
-def check_search_samples(value: Any) -> int:
-    """K, the candidates a ``search`` action draws (refused by name when not an int >= 1)."""
-    return check_int("search_samples", value, high=100_000)
+    search_samples = check_int("search_samples", search_samples, high=100_000)
+    return Options(data, frames, samples, reward_scale, weights, action, search_samples)
 
 
 def action_space(form: str) -> spaces.Box:

@@ -28,7 +28,6 @@ from handsearch.envs.hierarchical_pose import (
     action_space,
     answer_joints,
     check_options,
-    check_search_samples,
     make_proposer,
     observation_space,
     render_rgb,
@@ -158,11 +157,12 @@ class HierarchicalPoseVectorEnv(VectorEnv):
         search_samples: int = 16,
     ) -> None:
         n = check_int("num_envs", num_envs)
-        self.search_samples = check_search_samples(search_samples)
         if max_episode_steps is not None:
             max_episode_steps = check_int("max_episode_steps", max_episode_steps)
         checked = check_options(data, split, frames, samples, reward, reward_scale, action,
-                                render_mode, self.metadata["render_modes"])  # fmt: skip
+                                render_mode, self.metadata["render_modes"],
+                                search_samples)  # fmt: skip
+        self.search_samples = checked.search_samples
         data, frames, samples = checked.data, checked.frames, checked.samples
         check_fits("num_envs", n, n * (samples * SAMPLE_BYTES + COPY_BYTES))
         self.num_envs = n
@@ -174,12 +174,7 @@ class HierarchicalPoseVectorEnv(VectorEnv):
         self.count = len(self.frames)
         self.samples, self.reward_mode, self.reward_scale = samples, reward, checked.reward_scale
         self.render_mode = render_mode
-        self._cache = FrameCache(
-            self.frames,
-            self.count,
-            self.center,
-            labels_for="reward 'error'" if self.weights["error"] else None,
-        )
+        self._cache = FrameCache(self.frames, self.count, self.center, checked.labels_for)
         self._proposer = make_proposer(self.regressor, self._cache, samples)
         self.single_action_space = action_space(checked.action)
         self.action_space = batch_space(self.single_action_space, n)

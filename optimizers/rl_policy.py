@@ -98,15 +98,15 @@ class RLPolicy(Optimizer):
             np.stack([c["fixed"] for c in ctx]), np.array([c["layer"] for c in ctx]),
             proposals, policy.form, policy.spread,
         )  # fmt: skip
-        if policy.action == "search":  # the policy's search distribution, its centre first
+        if policy.action != "absolute":  # the env's proposals are clipped, so are these
             mean, std = proposal_spread(np.clip(proposals, -1.0, 1.0))
+        if policy.action == "search":  # the policy's search distribution, its centre first
             action = policy.candidates(observations, 1, self.rng_)[:, 0]
             return search_candidates(action, mean, std, self._budget, self.rng_)[:, :, :d]
         picks = policy.candidates(observations, self._budget, self.rng_)
         if policy.discrete:
             return np.take_along_axis(proposals[:, :, :d], picks[..., None], axis=1)
         if policy.action == "residual":  # offsets from the proposals' mean, as in training
-            mean, std = proposal_spread(np.clip(proposals, -1.0, 1.0))  # the env's are clipped
             picks = residual_to_joints(picks, mean[:, None], std[:, None])
         return picks[:, :, :d]
 

@@ -30,7 +30,6 @@ from handsearch.report.canvas import new_figure
 from handsearch.report.frames import save_figure
 from handsearch.rl.actions import ACTIONS, reward_weights
 from handsearch.rl.evaluate import Evaluation, evaluate_answers, mean_answers, naive_answers
-from handsearch.rl.observations import encode_observations
 from handsearch.rl.policy import PolicyFile, policy_class, policy_kwargs
 from handsearch.rl.vec_env import NativeVecEnv
 
@@ -127,7 +126,8 @@ def train_ppo(
     spread = action != "absolute"
     train_env = _vector_env(n_envs, data, frames, regressor, samples, reward, action,
                             search_samples)  # fmt: skip
-    venv = VecMonitor(NativeVecEnv(train_env, form, spread, discrete))
+    native = NativeVecEnv(train_env, form, spread, discrete)
+    venv = VecMonitor(native)
     venv.seed(seed)
     eval_env = _vector_env(min(eval_frames, 25), eval_data, eval_frames, regressor, samples,
                            reward, action, search_samples)  # fmt: skip
@@ -159,9 +159,7 @@ def train_ppo(
     every = max(1, timesteps // 10) if eval_every is None else eval_every
 
     def policy_answers(obs: dict[str, np.ndarray]) -> np.ndarray:
-        encoded = encode_observations(obs["depth"], obs["pose"], obs["fixed"], obs["layer"],
-                                      obs["proposals"], form, spread)  # fmt: skip
-        picks = trained.policy.candidates(encoded, 1, np.random.default_rng(0))
+        picks = trained.policy.candidates(native.encode(obs), 1, np.random.default_rng(0))
         if discrete:
             return obs["proposals"][np.arange(len(picks)), picks[:, 0]]
         return picks[:, 0].astype(np.float32)

@@ -52,7 +52,7 @@ class NativeVecEnv(VecEnv):
         obs, _ = self.env.reset(seed=seed)
         self._reset_seeds()
         self._raw = obs
-        return self._encode(obs)
+        return self.encode(obs)
 
     def step_async(self, actions: np.ndarray) -> None:
         self._actions = np.asarray(actions)
@@ -68,7 +68,7 @@ class NativeVecEnv(VecEnv):
         done = terminated | truncated
         infos: list[dict[str, Any]] = [{} for _ in range(self.num_envs)]
         if done.any():
-            last = self._encode(obs)
+            last = self.encode(obs)
             errors = np.nanmean(info["joint_error_mm"], axis=1)
             for i in np.flatnonzero(done):
                 infos[i]["terminal_observation"] = _row(last, i)
@@ -78,7 +78,7 @@ class NativeVecEnv(VecEnv):
                     infos[i]["golden"] = float(info["golden"][i])
             obs, _ = self.env.reset(options={"reset_mask": done})
         self._raw = obs
-        return self._encode(obs), rewards.astype(np.float32), done, infos
+        return self.encode(obs), rewards.astype(np.float32), done, infos
 
     def close(self) -> None:
         self.env.close()
@@ -101,7 +101,8 @@ class NativeVecEnv(VecEnv):
         return list(images) if images is not None else [None] * self.num_envs
 
     # --- helpers ------------------------------------------------------------------------
-    def _encode(self, obs: dict[str, np.ndarray]) -> Any:
+    def encode(self, obs: dict[str, np.ndarray]) -> Any:
+        """The vector env's ``Dict`` observation as the policy reads it (batched)."""
         return encode_observations(obs["depth"], obs["pose"], obs["fixed"], obs["layer"],
                                    obs["proposals"], self.form, self.spread)  # fmt: skip
 
