@@ -204,14 +204,14 @@ def test_hierarchical_regressors_are_refused():
 def test_min_of_k_never_increases_with_k(cls, files):
     frames = list(ShardDataset(files / "ego-alt"))
     model = untrained(cls, **({"components": 3} if cls is HMDN else {}))
-    errors, _ = evaluate_distributions(model, frames, [1, 5, 20, 60], rng=0)
+    errors, _ = evaluate_distributions(model, frames, [1, 5, 20, 60], seed=0)
     assert np.all(np.diff(errors.min_of_k, axis=0) <= 0)
     assert np.all(np.diff(errors.set_distance[:, errors.in_set], axis=0) <= 0)
     summary = errors.summary()
     for group in ("visible", "occluded"):
         values = [summary["min_of_k_mm"][k][group] for k in ("1", "5", "20", "60")]
         assert values == sorted(values, reverse=True)
-    again, _ = evaluate_distributions(model, frames, [1, 5, 20, 60], rng=0)
+    again, _ = evaluate_distributions(model, frames, [1, 5, 20, 60], seed=0)
     assert again.summary() == summary  # same seed, same numbers
 
 

@@ -7,6 +7,7 @@ grids are tiny (a few frames, N=3, M=6) so that the module stays within seconds.
 from __future__ import annotations
 
 import csv
+import json
 import os
 import signal
 import threading
@@ -128,3 +129,44 @@ def test_ray_synthesis_writes_the_local_shards_byte_for_byte(tmp_path, capsys):
     for name in names:
         local = (tmp_path / "local" / name).read_bytes()
         assert (tmp_path / "ray" / name).read_bytes() == local, name
+
+
+def test_cli_run_on_ray_gives_the_local_predictions(tmp_path, capsys):
+    argv = ["run", "--variant", "HS_FO_P", "--frames", "6", "--N", "3", "--M", "6",
+            "--batch", "2", "--quiet"]  # fmt: skip
+    assert main([*argv, "--out", str(tmp_path / "local")]) == 0
+    assert main([*argv, "--out", str(tmp_path / "ray"), "--backend", "ray"]) == 0
+    capsys.readouterr()
+    local = (tmp_path / "local" / "predictions_uvd.txt").read_text()
+    assert (tmp_path / "ray" / "predictions_uvd.txt").read_text() == local
+    metrics = json.loads((tmp_path / "ray" / "metrics.json").read_text())
+    assert metrics["backend"] == "ray" and metrics["jobs"] == 2 and metrics["frames"] == 6
+
+
+@pytest.mark.skipif(not default_model_path("sgn").is_file(), reason="no shipped SGN model")
+def test_cli_eval_dist_on_ray_draws_the_local_samples(tmp_path, capsys):
+    argv = ["eval-dist", "--regressor", "sgn", "--frames", "40", "--samples", "1,5"]
+    assert main([*argv, "--out", str(tmp_path / "local")]) == 0  # two chunks of frames
+    assert main([*argv, "--out", str(tmp_path / "ray"), "--backend", "ray"]) == 0
+    capsys.readouterr()
+    local = json.loads((tmp_path / "local" / "metrics.json").read_text())
+    far = json.loads((tmp_path / "ray" / "metrics.json").read_text())
+    assert far.pop("config") == local.pop("config")
+    # equal up to float rounding (a Ray task runs torch on one thread, which sums in
+    # another order)
+    assert _numbers(far).keys() == _numbers(local).keys()
+    for key, value in _numbers(local).items():
+        assert _numbers(far)[key] == pytest.approx(value, rel=1e-6, abs=1e-9), key
+
+
+def _numbers(tree, prefix: str = "") -> dict:
+    """Every number of a JSON tree by its path."""
+    if isinstance(tree, dict):
+        return {
+            k: v for key, sub in tree.items() for k, v in _numbers(sub, f"{prefix}/{key}").items()
+        }
+    if isinstance(tree, list):
+        return {
+            k: v for i, sub in enumerate(tree) for k, v in _numbers(sub, f"{prefix}/{i}").items()
+        }
+    return {prefix: tree} if isinstance(tree, (int, float)) and not isinstance(tree, bool) else {}

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import argparse
 import json
+from functools import partial
 from pathlib import Path
 
 from handsearch.cli.centers import center_source
@@ -23,6 +24,7 @@ from handsearch.regressors.zoo import load_regressor
 from handsearch.report.curves import plot_success_curves
 from handsearch.report.distributions import evaluate_and_write, format_table
 from handsearch.report.frames import save_figure
+from handsearch.scale import make_backend
 
 __all__ = ["eval_command", "eval_dist_command"]
 
@@ -82,8 +84,13 @@ def eval_dist_command(args: argparse.Namespace) -> int:
     chosen = [frames[i] for i in range(count)]
     centers = None if args.center == "depth" else center.centers(chosen, range(count))
     config = {"data": args.data, "model": args.model, "center": args.center}
-    metrics = evaluate_and_write(regressor, chosen, args.samples, out, seed=args.seed,
-                                 config=config, centers=centers)  # fmt: skip
+    with make_backend(args.backend, jobs=args.jobs, address=args.address) as backend:
+        metrics = evaluate_and_write(
+            regressor, chosen, args.samples, out, seed=args.seed, config=config,
+            centers=centers, backend=backend,
+            load_regressor=partial(load_regressor, args.regressor, args.model),
+            load_frames=partial(load_frames, args.data, count),
+        )  # fmt: skip
     print(format_table(metrics))
     print(f"wrote {out / 'metrics.json'}, {out / 'success.png'}, {out / 'samples.png'}")
     return 0

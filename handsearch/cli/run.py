@@ -88,6 +88,19 @@ def _check_options(args: argparse.Namespace, optimizer: str | None, options: dic
         check_optimizer("run", optimizer, options)
 
 
+def _recipe(args: argparse.Namespace, optimizer: str | None, options: dict,
+            silver_options: dict, golden_options: dict) -> dict:  # fmt: skip
+    """``build()``'s keyword arguments for the command line (picklable: ``center`` by name)."""
+    common = dict(chains=args.N, samples=args.M, silver=not args.no_silver, options=options,
+                  model_path=args.model, center=args.center, silver_options=silver_options,
+                  golden_options=golden_options,
+                  recombine_average=args.recombine_average)  # fmt: skip
+    if args.variant:
+        return dict(variant=args.variant, select=args.select, **common)
+    return dict(regressor=args.regressor or "cnn", optimizer=optimizer, space=args.space,
+                select=args.select or DEFAULT_PAIR_SELECT, **common)  # fmt: skip
+
+
 def run_command(args: argparse.Namespace) -> int:
     """HSO on a data set: a summary on stdout and metrics, predictions and a figure in --out."""
     if args.variant and (args.regressor or args.optimizer or args.space != "joints"):
@@ -106,22 +119,8 @@ def run_command(args: argparse.Namespace) -> int:
     silver_options = {"occlusion": args.silver_occlusion,
                       "behind_cap_mm": args.silver_behind_cap}  # fmt: skip
     golden_options = {"arm": args.golden_arm}
-    if args.variant:
-        pipeline, variant = build(args.variant, chains=args.N, samples=args.M,
-                                  silver=not args.no_silver, options=options,
-                                  model_path=args.model, center=center,
-                                  silver_options=silver_options,
-                                  golden_options=golden_options, select=args.select,
-                                  recombine_average=args.recombine_average)  # fmt: skip
-    else:
-        pipeline, variant = build(
-            regressor=args.regressor or "cnn", optimizer=optimizer,
-            chains=args.N, samples=args.M, silver=not args.no_silver, options=options,
-            space=args.space, model_path=args.model, center=center,
-            silver_options=silver_options, golden_options=golden_options,
-            select=args.select or DEFAULT_PAIR_SELECT,
-            recombine_average=args.recombine_average,
-        )  # fmt: skip
+    recipe = _recipe(args, optimizer, options, silver_options, golden_options)
+    pipeline, variant = build(**{**recipe, "center": center})
     out = check_out_dir("run", args.out, earlier=RUN_FILES, force=args.force)
     frames = load_frames(args.data, args.frames, default=RUN_FRAMES)
     count = len(frames)
@@ -130,10 +129,14 @@ def run_command(args: argparse.Namespace) -> int:
         tqdm.write(f"handsearch: warning: frame {index} of {args.data} skipped: {reason}",
                    file=sys.stderr)  # fmt: skip
 
-    with tqdm(total=count, desc=variant.name, unit="frame", disable=args.quiet,
-              file=sys.stderr) as bar:  # fmt: skip
-        result = run_pipeline(pipeline, frames, count, seed=args.seed, batch=args.batch,
-                              progress=bar.update, on_skip=skip)  # fmt: skip
+    with make_backend(args.backend, jobs=args.jobs, address=args.address) as backend:
+        desc = variant.name if backend.workers == 1 else f"{variant.name} ({backend.describe()})"
+        with tqdm(total=count, desc=desc, unit="frame", disable=args.quiet,
+                  file=sys.stderr) as bar:  # fmt: skip
+            result = run_pipeline(pipeline, frames, count, seed=args.seed, batch=args.batch,
+                                  progress=bar.update, on_skip=skip, backend=backend,
+                                  recipe=recipe,
+                                  frames_loader=partial(load_frames, args.data, count))  # fmt: skip
     if not result.estimated:
         raise ValueError(
             f"every one of the {count} frames of {args.data} was skipped (no hand found): "
@@ -148,6 +151,7 @@ def run_command(args: argparse.Namespace) -> int:
               "recombine_average": pipeline.recombine_average}  # fmt: skip
     metrics = summarize_run(frames, result.estimates, result.seconds, variant, config,
                             fps=result.fps, warmup_s=result.first_batch_seconds)  # fmt: skip
+    metrics.update(backend=args.backend, jobs=backend.workers)
     write_outputs(out, metrics, frames, result.estimates, spec.kind)
     _print_summary(args.data, variant.name, pipeline, metrics, result, out)
     return 0

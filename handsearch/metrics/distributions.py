@@ -44,7 +44,7 @@ error), and min-of-K and the set distance are averaged over all frames' joints.
 
 from __future__ import annotations
 
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -55,6 +55,7 @@ from handsearch.hand.skeleton import LAYERS, NUM_JOINTS
 from handsearch.metrics.joints import DEFAULT_THRESHOLDS_MM
 from handsearch.regressors.base import Context, Regressor
 from handsearch.regressors.inputs import CropBatch
+from handsearch.scale import Backend, LocalBackend, Shared
 
 __all__ = [
     "DistributionErrors",
@@ -63,6 +64,7 @@ __all__ = [
     "evaluate_distributions",
     "joint_errors_of_samples",
     "label_sets",
+    "sample_frames",
 ]
 
 #: Frames per regressor call and per distance computation (bounds the memory).
@@ -281,34 +283,76 @@ def _check_frames(frames: Sequence[Frame]) -> None:
             )
 
 
+def sample_frames(
+    regressor: Regressor | Shared,
+    frames: Sequence[Frame] | Shared,
+    lo: int,
+    hi: int,
+    count: int,
+    seed: int,
+    centers: np.ndarray | None = None,
+) -> np.ndarray:
+    """``count`` samples of every joint of frames ``lo .. hi - 1`` ``(hi - lo, count, 21, 3)``.
+
+    One task of a backend (``regressor`` and ``frames`` may be its shared handles).
+    The frames draw from a generator seeded with ``[seed, lo]``, so their samples do
+    not depend on where they were drawn. ``centers`` are those frames' crop centres.
+    """
+    if isinstance(regressor, Shared):
+        regressor = regressor.get()
+    if isinstance(frames, Shared):
+        frames = frames.get()
+    batch = CropBatch.from_frames([frames[i] for i in range(lo, hi)], centers=centers)
+    return draw_joint_samples(regressor, batch, count, np.random.default_rng([seed, lo]))
+
+
 def evaluate_distributions(
     regressor: Regressor,
     frames: Sequence[Frame],
     ks: Sequence[int],
-    rng: np.random.Generator | int | None = 0,
+    seed: int = 0,
     *,
     keep: Sequence[int] = (),
     centers: np.ndarray | None = None,
+    backend: Backend | None = None,
+    load_regressor: Callable[[], Regressor] | None = None,
+    load_frames: Callable[[], Sequence[Frame]] | None = None,
 ) -> tuple[DistributionErrors, np.ndarray]:
     """Sample ``max(ks)`` points per joint of every frame and measure them.
 
     Returns the :class:`DistributionErrors` and the samples ``(len(keep), K, 21, 3)``
     mm of the frames indexed by ``keep`` (for figures). ``centers`` ``(frames, 3)`` mm
     are the crops' centres (None: the depth-only estimate, see
-    :meth:`~handsearch.regressors.inputs.CropBatch.from_frames`).
+    :meth:`~handsearch.regressors.inputs.CropBatch.from_frames`). Every chunk of
+    :data:`CHUNK` frames is seeded from ``seed`` and its first frame's index
+    (:func:`sample_frames`), so the samples are the same on any ``backend``; with one,
+    the chunks are its tasks, which get the regressor and the frames once per worker
+    (``load_regressor`` and ``load_frames`` make them again in a local worker process).
     """
     ks = check_sample_counts(ks)
     frames = list(frames)
     if not frames:
         raise ValueError("no frames to evaluate")
     _check_frames(frames)
-    rng = np.random.default_rng(rng)
+    if backend is not None and (load_regressor is None or load_frames is None):
+        raise ValueError("evaluate_distributions: a backend needs load_regressor and "
+                         "load_frames for its workers")  # fmt: skip
     keep = [int(i) for i in keep]
-    samples = np.empty((len(frames), ks[-1], NUM_JOINTS, 3))
-    for lo in range(0, len(frames), CHUNK):
-        part = None if centers is None else np.asarray(centers)[lo : lo + CHUNK]
-        batch = CropBatch.from_frames(frames[lo : lo + CHUNK], centers=part)
-        samples[lo : lo + len(batch)] = draw_joint_samples(regressor, batch, ks[-1], rng)
+    n = len(frames)
+    where = np.asarray(centers) if centers is not None else None
+    starts = list(range(0, n, CHUNK))
+    if backend is None:
+        backend, model, data = LocalBackend(1), regressor, frames
+    else:
+        name = regressor.name or type(regressor).__name__
+        model = backend.share(regressor, f"eval-dist-model:{name}:{id(regressor)}",
+                              load_regressor)  # fmt: skip
+        data = backend.share(frames, f"eval-dist-frames:{id(frames)}:{n}", load_frames)
+    tasks = [(model, data, lo, min(n, lo + CHUNK), ks[-1], seed,
+              None if where is None else where[lo : lo + CHUNK]) for lo in starts]  # fmt: skip
+    samples = np.empty((n, ks[-1], NUM_JOINTS, 3))
+    for k, drawn in backend.map(sample_frames, tasks):
+        samples[starts[k] : starts[k] + len(drawn)] = drawn
     labels, real = label_sets(frames)
     visible = np.stack([np.asarray(f.visible, dtype=bool) for f in frames])
     alternatives = any(f.alt_joints is not None for f in frames)  # computed, even if none exist

@@ -18,7 +18,7 @@ number) and writes
 from __future__ import annotations
 
 import json
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -34,6 +34,7 @@ from handsearch.metrics.distributions import DistributionErrors, evaluate_distri
 from handsearch.regressors.base import Regressor
 from handsearch.report.canvas import new_figure
 from handsearch.report.frames import _FINGER_COLOURS, _view_box, save_figure
+from handsearch.scale import Backend
 
 __all__ = [
     "evaluate_and_write",
@@ -203,17 +204,24 @@ def evaluate_and_write(
     config: dict[str, Any] | None = None,
     name: str | None = None,
     centers: np.ndarray | None = None,
+    backend: Backend | None = None,
+    load_regressor: Callable[[], Regressor] | None = None,
+    load_frames: Callable[[], Sequence[Frame]] | None = None,
 ) -> dict[str, Any]:
     """Evaluate ``regressor`` on ``frames`` and write metrics.json, success.png, samples.png.
 
-    ``centers`` ``(frames, 3)`` mm are the crops' centres (None: the depth-only estimate).
+    ``centers`` ``(frames, 3)`` mm are the crops' centres (None: the depth-only estimate);
+    ``backend`` draws the samples there (see
+    :func:`~handsearch.metrics.distributions.evaluate_distributions`).
     """
     frames = list(frames)
     name = name or regressor.name or type(regressor).__name__
     shown = figure_frames(frames)
     errors: DistributionErrors
     errors, kept = evaluate_distributions(regressor, frames, ks, seed, keep=shown,
-                                          centers=centers)  # fmt: skip
+                                          centers=centers, backend=backend,
+                                          load_regressor=load_regressor,
+                                          load_frames=load_frames)  # fmt: skip
     metrics: dict[str, Any] = {
         "regressor": name,
         "frames": len(frames),

@@ -34,11 +34,13 @@ from handsearch.metrics import joint_errors, success_curves
 from handsearch.metrics.selection import selection_gap
 from handsearch.report.curves import plot_success_curves
 from handsearch.report.frames import save_figure
+from handsearch.scale import Backend, LocalBackend, Shared
 from handsearch.search.hso import HSO, Estimate
-from handsearch.search.variants import Variant
+from handsearch.search.variants import Variant, build
 
 __all__ = [
     "PipelineRun",
+    "estimate_batch",
     "run_pipeline",
     "summarize_run",
     "write_outputs",
@@ -98,6 +100,41 @@ def _no_hand(pipeline: HSO, frame: Frame, index: int) -> str | None:
     return None
 
 
+#: Pipelines built in this process, by their recipe (see :func:`_pipeline_of`).
+_PIPELINES: dict[str, HSO] = {}
+
+
+def _recipe_key(recipe: dict[str, Any]) -> str:
+    return json.dumps(recipe, sort_keys=True, default=str)
+
+
+def _pipeline_of(recipe: dict[str, Any]) -> HSO:
+    """The pipeline ``build(**recipe)`` makes, built once per process and recipe."""
+    key = _recipe_key(recipe)
+    if key not in _PIPELINES:
+        _PIPELINES.clear()  # one pipeline per worker: a run has one recipe
+        _PIPELINES[key] = build(**recipe)[0]
+    return _PIPELINES[key]
+
+
+def estimate_batch(
+    pipeline: HSO, frames: Sequence[Frame], indices: Sequence[int], seed: int
+) -> list[Estimate]:
+    """The estimates of one batch of frames (``indices``: their places in the data).
+
+    The batch draws from a generator seeded with ``[seed, indices[0]]``, so a frame's
+    estimate depends on its batch alone, not on where or after what the batch ran.
+    """
+    rng = np.random.default_rng([seed, int(indices[0])])
+    return pipeline.estimate([frames[i] for i in indices], rng, indices=list(indices))
+
+
+def _estimate_task(recipe: dict[str, Any], frames: Shared, indices: list[int],
+                   seed: int) -> list[Estimate]:  # fmt: skip
+    """One backend task: a batch of frames through the recipe's pipeline."""
+    return estimate_batch(_pipeline_of(recipe), frames.get(), indices, seed)
+
+
 def run_pipeline(
     pipeline: HSO,
     frames: Sequence[Frame],
@@ -107,34 +144,29 @@ def run_pipeline(
     batch: int = 4,
     progress: Callable[[int], None] | None = None,
     on_skip: Callable[[int, str], None] | None = None,
+    backend: Backend | None = None,
+    recipe: dict[str, Any] | None = None,
+    frames_loader: Callable[[], Sequence[Frame]] | None = None,
 ) -> PipelineRun:
     """Estimates for the first ``count`` frames, skipping those without a hand.
 
     A frame in which :func:`~handsearch.energy.observation.hand_problem` finds no hand
     at the depth-only crop, and the pipeline's centre source none at its centre either,
     is not estimated: ``on_skip(index, reason)`` is told at once and its estimate is
-    None. The others go through the pipeline ``batch`` at a time, in order, drawing
-    from one generator seeded with ``seed``; each batch tells the pipeline its frames'
-    indices (for centres read from a file).
+    None. The others go through the pipeline ``batch`` at a time; each batch draws
+    from its own generator (:func:`estimate_batch`) and tells the pipeline its frames'
+    indices (for centres read from a file), so the numbers do not depend on where the
+    batches run.
+
+    With a ``backend`` the batches are its tasks: each worker process builds the
+    pipeline once from ``recipe`` (:func:`~handsearch.search.variants.build`'s
+    keyword arguments, with ``center`` as a name) and gets the frames through the
+    backend once (``frames_loader`` makes them again in a local worker process). The
+    driver's own process uses ``pipeline``. Without one, everything runs here.
     """
-    rng = np.random.default_rng(seed)
-    estimates: list[Estimate | None] = [None] * count
     skipped: dict[int, str] = {}
-    first: tuple[float, int] | None = None
-    started = time.perf_counter()
+    batches: list[list[int]] = []
     pending: list[int] = []
-
-    def flush() -> None:
-        nonlocal first
-        chunk = [frames[i] for i in pending]
-        for i, estimate in zip(pending, pipeline.estimate(chunk, rng, indices=pending)):
-            estimates[i] = estimate
-        if first is None:
-            first = (time.perf_counter() - started, len(chunk))
-        if progress:
-            progress(len(chunk))
-        pending.clear()
-
     for index in range(count):
         reason = _no_hand(pipeline, frames[index], index)
         if reason is not None:
@@ -146,9 +178,34 @@ def run_pipeline(
             continue
         pending.append(index)
         if len(pending) == batch:
-            flush()
+            batches.append(pending)
+            pending = []
     if pending:
-        flush()
+        batches.append(pending)
+    if backend is not None and (recipe is None or frames_loader is None):
+        raise ValueError(
+            "run_pipeline: a backend needs the recipe and the frames' loader its workers build from"
+        )
+    if backend is None or recipe is None or frames_loader is None:
+        backend, recipe = LocalBackend(1), {}
+        tasks = [(pipeline, frames, indices, seed) for indices in batches]
+        fn: Callable[..., list[Estimate]] = estimate_batch
+    else:
+        _PIPELINES.clear()
+        _PIPELINES[_recipe_key(recipe)] = pipeline  # in-process tasks reuse the driver's
+        shared = backend.share(frames, f"run-frames:{id(frames)}:{count}", frames_loader)
+        tasks = [(recipe, shared, indices, seed) for indices in batches]
+        fn = _estimate_task
+    estimates: list[Estimate | None] = [None] * count
+    first: tuple[float, int] | None = None
+    started = time.perf_counter()
+    for k, result in backend.map(fn, tasks):
+        for i, estimate in zip(batches[k], result):
+            estimates[i] = estimate
+        if first is None:
+            first = (time.perf_counter() - started, len(result))
+        if progress:
+            progress(len(result))
     seconds = time.perf_counter() - started
     first_seconds, first_frames = first or (seconds, 0)
     return PipelineRun(estimates, skipped, seconds, first_seconds, first_frames)

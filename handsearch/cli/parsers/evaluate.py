@@ -4,7 +4,14 @@ from __future__ import annotations
 
 import argparse
 
-from handsearch.cli.common import MAX_FRAMES, MAX_SEED, add_center, add_int, int_list
+from handsearch.cli.common import (
+    MAX_FRAMES,
+    MAX_SEED,
+    add_backend,
+    add_center,
+    add_int,
+    int_list,
+)
 from handsearch.names import EVAL_DATASETS
 
 __all__ = ["EVAL_DIST_FRAMES", "MAX_DIST_SAMPLES", "add_parsers"]
@@ -67,7 +74,13 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
                            help="sample counts K; max(K) samples are drawn per joint (at most "
                                 f"{MAX_DIST_SAMPLES})")  # fmt: skip
     add_center(eval_dist)
-    add_int(eval_dist, "--seed", default=0, low=0, high=MAX_SEED, help="sampling seed")
+    add_int(eval_dist, "--seed", default=0, low=0, high=MAX_SEED,
+            help="sampling seed (each chunk of 32 frames is seeded from it and its first "
+                 "frame's index)")  # fmt: skip
+    add_int(eval_dist, "--jobs", default=1, high=256,
+            help="worker processes (local), or CPUs of a local Ray; the chunks of 32 frames "
+                 "are split between them")  # fmt: skip
+    add_backend(eval_dist, "chunks of frames")
     eval_dist.add_argument("--out", default="runs/eval-dist", metavar="DIR",
                            help="output directory")  # fmt: skip
     eval_dist.set_defaults(handler=f"{_HANDLERS}:eval_dist_command")

@@ -150,7 +150,13 @@ def _add_run(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter]
              "observed depth the hand does not explain everywhere; ignore does not charge it "
              "beyond the hypothesis' wrist, on the forearm's side",
     )  # fmt: skip
-    add_int(run, "--batch", default=4, high=MAX_BATCH, help="frames per pipeline call")
+    add_int(run, "--batch", default=4, high=MAX_BATCH,
+            help="frames per pipeline call (a backend's task; each batch is seeded from its "
+                 "first frame's index)")  # fmt: skip
+    add_int(run, "--jobs", default=1, high=256,
+            help="worker processes (local), or CPUs of a local Ray; the batches are split "
+                 "between them")  # fmt: skip
+    add_backend(run, "batches of frames")
     add_int(run, "--seed", default=0, low=0, high=MAX_SEED, help="random seed")
     run.add_argument("--out", default="runs/run", metavar="DIR", help="output directory")
     run.add_argument("--force", action="store_true",
