@@ -5,7 +5,7 @@ BIN     := $(VENV)/bin
 STAMP   := $(VENV)/.installed
 TORCH   := torch==2.13.0
 
-.PHONY: run test bench bench-backends robustness lint setup clean
+.PHONY: run test test-rllib bench bench-backends robustness lint setup clean
 
 setup: $(STAMP)
 
@@ -31,6 +31,20 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_envs.py --json
 	$(BIN)/python benchmarks/bench_localizer.py --json
 
+# RLlib in an environment of its own: ray[rllib] pins another gymnasium than dev resolves
+RLLIB_VENV := .venv-rllib
+RLLIB_STAMP := $(RLLIB_VENV)/.installed
+
+$(RLLIB_STAMP): pyproject.toml
+	test -x $(RLLIB_VENV)/bin/python || $(PY) -m venv $(RLLIB_VENV)
+	$(RLLIB_VENV)/bin/python -m pip install --quiet --upgrade pip
+	$(RLLIB_VENV)/bin/python -m pip install --quiet $(TORCH)
+	$(RLLIB_VENV)/bin/python -m pip install --quiet -e '.[dev,rllib]'
+	touch $(RLLIB_STAMP)
+
+test-rllib: $(RLLIB_STAMP)
+	$(RLLIB_VENV)/bin/python -m pytest tests/test_rllib.py
+
 # not part of bench: three 40-frame grids of four variants (--jobs 1, --jobs 2, Ray on 2 CPUs)
 bench-backends: $(STAMP)
 	$(BIN)/python benchmarks/bench_backends.py --json
@@ -44,4 +58,4 @@ lint: $(STAMP)
 	$(BIN)/ruff format --check .
 
 clean:
-	rm -rf $(VENV) build *.egg-info
+	rm -rf $(VENV) $(RLLIB_VENV) build *.egg-info
