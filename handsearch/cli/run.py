@@ -21,7 +21,6 @@ from handsearch.cli.common import (
 from handsearch.cli.parsers.run import DEFAULT_PAIR_SELECT, RUN_FRAMES
 from handsearch.data.sources import load_frames
 from handsearch.hand.skeleton import NUM_JOINTS
-from handsearch.report.grid import write_grid_report
 from handsearch.scale import Backend, make_backend
 from handsearch.search.grid import BATCH, grid_cells, run_grid
 from handsearch.search.run import run_pipeline, summarize_run, write_outputs
@@ -219,6 +218,8 @@ def _grid(args: argparse.Namespace, cells: list, out: Path, backend: Backend) ->
         results = run_grid(cells, args.data, count, out, seed=args.seed, backend=backend,
                            on_cell=partial(done, bar), progress=lambda cell: bar.update,
                            center=args.center)  # fmt: skip
+    from handsearch.report.grid import write_grid_report  # its figures: grid only
+
     files = write_grid_report(results, out, args.data)
     print((out / "report.md").read_text())
     print(f"wrote {', '.join(str(f) for f in files)}")

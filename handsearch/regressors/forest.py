@@ -25,7 +25,6 @@ from pathlib import Path
 
 import numba
 import numpy as np
-from sklearn.ensemble import RandomForestRegressor
 
 from handsearch.data.shards import atomic_write_bytes
 from handsearch.hand.skeleton import FINGERS, LAYERS, NUM_JOINTS
@@ -248,6 +247,10 @@ class Forest:
         bootstrap: bool = True,
     ) -> Forest:
         """Grow trees on ``features (n, F)`` -> ``targets (n, dim)``; keep the leaf samples."""
+        # scikit-learn grows the trees only; inference walks the stored arrays, so a
+        # process that only estimates never imports it (0.6 s of a cold start)
+        from sklearn.ensemble import RandomForestRegressor
+
         model = RandomForestRegressor(
             n_estimators=trees, max_depth=depth, min_samples_leaf=min_leaf,
             max_features=0.3, bootstrap=bootstrap, random_state=seed, n_jobs=1,
