@@ -157,3 +157,18 @@ def test_egocentric_regressors_train_on_egocentric_frames_by_default():
     assert _default_data("cnn-ego") == "synthetic:ego:train"
     assert _default_data("cnn") == "synthetic:third:train"
     assert [training_view(n) for n in ("hmdn", "cnn-ego", "forest")] == ["ego", "ego", "third"]
+
+
+def test_a_reader_that_leaves_early_is_not_an_error():
+    # `handsearch ... | head -1`: the pipe closes before the output is written
+    import subprocess
+    import sys
+
+    script = ("import sys; from handsearch.cli import main; "
+              "sys.exit(main(['optimizers']))")  # fmt: skip
+    child = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE,
+                             stderr=subprocess.PIPE)  # fmt: skip
+    child.stdout.close()  # before the child prints anything
+    err = child.stderr.read().decode()
+    assert child.wait(timeout=120) == 141
+    assert err == ""  # no "error", no traceback

@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import io
+import os
 import sys
 from collections.abc import Sequence
 
@@ -68,11 +70,23 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("handsearch: interrupted", file=sys.stderr)
         return 130
+    except BrokenPipeError:  # the reader of stdout left (| head): not an error of ours
+        _silence_stdout()
+        return 141  # 128 + SIGPIPE, as a shell reports it
     except (ValueError, OSError, RuntimeError, IndexError, KeyError, ImportError) as exc:
         if debug:
             raise
         print(f"handsearch: error: {_one_line(exc)}", file=sys.stderr)
         return 1
+
+
+def _silence_stdout() -> None:
+    """Point stdout at the null device, so the interpreter's last flush does not fail too."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError, AttributeError, io.UnsupportedOperation):
+        pass  # stdout is not a file descriptor (captured): nothing left to flush there
 
 
 def _one_line(exc: BaseException) -> str:
