@@ -84,7 +84,7 @@ VARIANT_NAMES: tuple[str, ...] = (
 #: Environments ``handsearch train rl`` trains on.
 RL_ENVS: tuple[str, ...] = ("HierarchicalPose-v0",)
 #: Algorithms ``handsearch train rl --algo`` knows (:data:`handsearch.rl.train.ALGOS`).
-RL_ALGOS: tuple[str, ...] = ("ppo", "a2c")
+RL_ALGOS: tuple[str, ...] = ("ppo", "a2c", "sac")
 #: Action forms of HierarchicalPose-v0 (:data:`handsearch.rl.actions.ACTIONS`).
 RL_ACTIONS: tuple[str, ...] = ("absolute", "residual", "search")
 

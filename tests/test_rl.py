@@ -264,3 +264,39 @@ def test_a_search_policy_runs_inside_hso(tmp_path):
               optimizer_options={"policy": str(path)})  # fmt: skip
     for e, f in zip(hso.estimate(frames, rng=0), frames):
         assert np.linalg.norm(e.pose - f.joints, axis=1).mean() < 100
+
+
+def test_a_sac_policy_saves_loads_answers_alike_and_runs_inside_hso(tmp_path):
+    from handsearch.data.synthetic import SyntheticConfig, generate_frames
+    from handsearch.regressors.zoo import load_regressor
+    from handsearch.rl.train import train_ppo
+    from handsearch.search import HSO
+
+    path = tmp_path / "sac.pt"
+    trained = train_ppo(path, timesteps=48, samples=6, frames=4, n_envs=4, algo="sac",
+                        action="residual", reward="error", form="flat", eval_frames=4,
+                        eval_every=0, progress=False)  # fmt: skip
+    assert trained.curve[0][0] == 0 and len(trained.curve) == 2
+    loaded = load_policy(path)
+    assert loaded.meta["algo"] == "sac" and loaded.meta["kind"] == "sac"
+    rng = np.random.default_rng(0)
+    obs = encode_observations(rng.uniform(-1, 1, (3, 64, 64)), rng.uniform(-1, 1, (3, 21, 3)),
+                              np.zeros((3, 21)), 1, rng.uniform(-1, 1, (3, 6, 18)), form="flat",
+                              spread=True)  # fmt: skip
+    a = trained.policy.candidates(obs, 4, np.random.default_rng(1))
+    b = loaded.candidates(obs, 4, np.random.default_rng(1))
+    np.testing.assert_allclose(a, b, atol=1e-6)
+    assert a.shape == (3, 4, 18) and np.all(np.abs(a) < 1)  # squashed by tanh
+    assert not np.allclose(a[:, 0], a[:, 1])  # the deterministic action, then samples
+    frames = list(generate_frames(2, SyntheticConfig(view="third"), seed=11))
+    hso = HSO(load_regressor("forest"), "rl", chains=3, samples=10,
+              optimizer_options={"policy": str(path)})  # fmt: skip
+    for e, f in zip(hso.estimate(frames, rng=0), frames):
+        assert np.linalg.norm(e.pose - f.joints, axis=1).mean() < 100
+
+
+def test_sac_refuses_a_pick_a_proposal_policy(tmp_path):
+    from handsearch.rl.train import train_ppo
+
+    with pytest.raises(ValueError, match="SAC acts in continuous spaces"):
+        train_ppo(tmp_path / "x.pt", timesteps=8, algo="sac", discrete=True, progress=False)

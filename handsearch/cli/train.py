@@ -50,6 +50,9 @@ def _train_rl(args: argparse.Namespace) -> int:
     if args.discrete and args.action != "absolute":
         raise UsageError("handsearch train rl: --discrete picks a proposal; it has no --action "
                          f"{args.action}")  # fmt: skip
+    if args.discrete and args.algo == "sac":
+        raise UsageError("handsearch train rl: --algo sac acts in continuous spaces; --discrete "
+                         "needs ppo or a2c")  # fmt: skip
     result = train_ppo(
         args.out, env=args.env, timesteps=args.timesteps, regressor=args.proposals,
         samples=args.samples, discrete=args.discrete, data=data, frames=frames,

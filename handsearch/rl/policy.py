@@ -1,4 +1,4 @@
-"""Policy files: a trained PPO policy as plain weights and metadata, loaded without pickle.
+"""Policy files: a trained policy as plain weights and metadata, loaded without pickle.
 
 Stable-Baselines3's own ``.zip`` stores parts of the model with ``cloudpickle``, which
 runs code on load. A handsearch policy file instead holds the policy network's
@@ -6,9 +6,12 @@ runs code on load. A handsearch policy file instead holds the policy network's
 sizes), written with ``torch.save`` and read with ``torch.load(weights_only=True)``; the
 network is rebuilt from the header and the weights are loaded into it.
 
+The network is SB3's actor-critic policy (PPO and A2C; file kind ``ppo``) or SAC's
+policy (kind ``sac``: its actor, critics and target critics; actions squashed by tanh).
 A policy answers for many observations at once with *candidates*: for a continuous
-(Box) policy its deterministic action then samples of its Gaussian action distribution;
-for a pick-a-proposal (Discrete) policy the proposals in order of its probabilities.
+(Box) policy its deterministic action then samples of its (squashed) Gaussian action
+distribution; for a pick-a-proposal (Discrete) policy the proposals in order of its
+probabilities.
 """
 
 from __future__ import annotations
@@ -26,14 +29,31 @@ from handsearch.rl.actions import ACTIONS, SEARCH_WIDTH
 from handsearch.rl.observations import MAX_JOINTS, _check_form, observation_space
 from handsearch.safe_load import check_model_header, load_torch
 
-__all__ = ["FORMAT", "PolicyFile", "build_policy", "load_policy", "policy_class", "policy_kwargs"]
+__all__ = [
+    "ALGO_KINDS",
+    "FORMAT",
+    "PolicyFile",
+    "build_policy",
+    "load_policy",
+    "policy_class",
+    "policy_kwargs",
+]
 
 FORMAT = "handsearch-policy"
 VERSION = 1
 
 
-def policy_class(form: str):
-    """The SB3 policy class for an observation form (``image``: a ``Dict`` with an image)."""
+#: The SB3 algorithms whose policies a policy file holds, and the file kind of each.
+ALGO_KINDS = {"ppo": "ppo", "a2c": "ppo", "sac": "sac"}
+
+
+def policy_class(form: str, algo: str = "ppo"):
+    """The SB3 policy class for an observation form (``image``: a ``Dict`` with an image)
+    and an algorithm (``sac``: SAC's policy; otherwise the actor-critic of PPO and A2C)."""
+    if algo == "sac":
+        from stable_baselines3.sac.policies import MultiInputPolicy, SACPolicy
+
+        return MultiInputPolicy if form == "image" else SACPolicy
     from stable_baselines3.common.policies import ActorCriticPolicy, MultiInputActorCriticPolicy
 
     return MultiInputActorCriticPolicy if form == "image" else ActorCriticPolicy
@@ -56,8 +76,9 @@ def build_policy(meta: dict[str, Any]):
     width = SEARCH_WIDTH if meta.get("action") == "search" else MAX_JOINTS * 3
     action_space = (spaces.Discrete(int(meta["samples"])) if meta["discrete"]
                     else spaces.Box(-1.0, 1.0, (width,), np.float32))  # fmt: skip
-    return policy_class(meta["form"])(obs_space, action_space, lambda _: 0.0,
-                                       **policy_kwargs(meta))  # fmt: skip
+    return policy_class(meta["form"], str(meta.get("algo", "ppo")))(
+        obs_space, action_space, lambda _: 0.0, **policy_kwargs(meta)
+    )
 
 
 @dataclass
@@ -98,7 +119,8 @@ class PolicyFile:
 
         buffer = io.BytesIO()
         state = {k: v.detach().cpu() for k, v in self.policy.state_dict().items()}
-        meta = dict(self.meta, format=FORMAT, version=VERSION, kind="ppo")
+        kind = ALGO_KINDS[str(self.meta.get("algo", "ppo"))]
+        meta = dict(self.meta, format=FORMAT, version=VERSION, kind=kind)
         torch.save({"meta": meta, "state": state}, buffer)
         atomic_write_bytes(path, buffer.getvalue())
 
@@ -113,6 +135,8 @@ class PolicyFile:
 
         with torch.no_grad():
             obs, _ = self.policy.obs_to_tensor(observations)
+            if self.meta.get("algo") == "sac":
+                return self._squashed_candidates(obs, k, rng)
             dist = self.policy.get_distribution(obs).distribution
             if self.discrete:
                 probs = dist.probs.cpu().numpy()
@@ -123,13 +147,22 @@ class PolicyFile:
         out = np.concatenate([mean[:, None], mean[:, None] + std[:, None] * noise], axis=1)
         return np.clip(out, -1.0, 1.0)
 
+    def _squashed_candidates(self, obs: Any, k: int, rng: np.random.Generator) -> np.ndarray:
+        """SAC's candidates: tanh of the Gaussian's mean, then of ``k - 1`` of its samples."""
+        mean, log_std, _ = self.policy.actor.get_action_dist_params(obs)
+        mean = mean.cpu().numpy().astype(np.float64)
+        std = np.exp(log_std.cpu().numpy().astype(np.float64))
+        noise = rng.standard_normal((mean.shape[0], max(k - 1, 0), mean.shape[1]))
+        return np.tanh(np.concatenate([mean[:, None], mean[:, None] + std[:, None] * noise], 1))
+
 
 def load_policy(path: str | Path) -> PolicyFile:
     """Load a policy file written by :meth:`PolicyFile.save`; refuses other files clearly."""
     path = Path(path)
     blob = load_torch(path, "handsearch policy file")  # weights_only; refusals name the file
     meta = blob.get("meta") if isinstance(blob, dict) else None
-    check_model_header(meta, str(path), FORMAT, VERSION, "ppo")
+    algo = str(meta.get("algo", "ppo")) if isinstance(meta, dict) else "ppo"
+    check_model_header(meta, str(path), FORMAT, VERSION, ALGO_KINDS.get(algo, "ppo"))
     try:
         _check_form(str(meta["form"]))
         if meta.get("action", "absolute") not in ACTIONS:

@@ -1,4 +1,4 @@
-"""Train a policy (Stable-Baselines3 PPO or A2C) on HierarchicalPose-v0 and save it.
+"""Train a policy (Stable-Baselines3 PPO, A2C or SAC) on HierarchicalPose-v0 and save it.
 
 This is an application on top of the environments (like the command line), so it
 imports :mod:`handsearch.envs`; nothing below it does. ``train_ppo`` builds the native
@@ -30,14 +30,14 @@ from handsearch.report.canvas import new_figure
 from handsearch.report.frames import save_figure
 from handsearch.rl.actions import ACTIONS, reward_weights
 from handsearch.rl.evaluate import Evaluation, evaluate_answers, mean_answers, naive_answers
-from handsearch.rl.policy import PolicyFile, policy_class, policy_kwargs
+from handsearch.rl.policy import ALGO_KINDS, PolicyFile, policy_class, policy_kwargs
 from handsearch.rl.vec_env import NativeVecEnv
 
 __all__ = ["ALGOS", "TrainedPolicy", "train_ppo"]
 
 ENVS = ("HierarchicalPose-v0",)
-#: The SB3 algorithms whose actor-critic policy a policy file holds.
-ALGOS = ("ppo", "a2c")
+#: The SB3 algorithms a policy file can hold (:data:`handsearch.rl.policy.ALGO_KINDS`).
+ALGOS = tuple(ALGO_KINDS)
 
 
 @dataclass
@@ -112,12 +112,14 @@ def train_ppo(
         raise ValueError(f"unknown action form {action!r}; known: {', '.join(ACTIONS)}")
     if discrete and action != "absolute":
         raise ValueError("a pick-a-proposal (discrete) policy has no residual form")
+    if discrete and algo == "sac":
+        raise ValueError("SAC acts in continuous spaces: a pick-a-proposal policy needs ppo or a2c")
     if timesteps < 1 or samples < 1 or n_envs < 1 or eval_frames < 1:
         raise ValueError("timesteps, samples, n_envs and eval_frames must be >= 1")
     reward_weights(reward)  # refused here, by name, before anything is built
     _require_sb3()
     import torch
-    from stable_baselines3 import A2C, PPO
+    from stable_baselines3 import A2C, PPO, SAC
     from stable_baselines3.common.callbacks import BaseCallback
     from stable_baselines3.common.vec_env import VecMonitor
     from tqdm import tqdm
@@ -147,14 +149,19 @@ def train_ppo(
             "reward": reward if isinstance(reward, str) else dict(reward),
             "eval_data": eval_data, "eval_frames": eval_frames,
             "search_samples": search_samples}  # fmt: skip
-    common = {"policy": policy_class(form), "env": venv, "learning_rate": 3e-4, "gamma": 0.99,
-              "ent_coef": 0.0, "seed": seed, "device": "cpu", "verbose": 0,
+    common = {"policy": policy_class(form, algo), "env": venv, "learning_rate": 3e-4,
+              "gamma": 0.99, "seed": seed, "device": "cpu", "verbose": 0,
               "policy_kwargs": policy_kwargs(meta)}  # fmt: skip
     if algo == "ppo":
         n_steps = max(8, min(1024 // n_envs, -(-timesteps // n_envs)))  # no rollout past the end
-        model = PPO(n_steps=n_steps, batch_size=min(256, n_steps * n_envs), n_epochs=4, **common)
-    else:
-        model = A2C(n_steps=8, **common)
+        model = PPO(n_steps=n_steps, batch_size=min(256, n_steps * n_envs), n_epochs=4,
+                    ent_coef=0.0, **common)  # fmt: skip
+    elif algo == "a2c":
+        model = A2C(n_steps=8, ent_coef=0.0, **common)
+    else:  # off-policy: a replay buffer of at most 50,000 steps (images: ~0.4 GB)
+        model = SAC(buffer_size=min(timesteps, 50_000), learning_starts=min(1000, timesteps // 10),
+                    batch_size=256, train_freq=1, gradient_steps=1, ent_coef="auto",
+                    **common)  # fmt: skip
     trained = TrainedPolicy(PolicyFile(model.policy, meta))
     every = max(1, timesteps // 10) if eval_every is None else eval_every
 

@@ -81,8 +81,9 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
     add_center(train, default=None)  # None: refined for a regressor, refused for rl or localizer
     train.add_argument("--out", required=True, metavar="FILE", help="model file to write")
     train.add_argument("--quiet", action="store_true", help="no progress bars")
-    rl = train.add_argument_group("rl (PPO or A2C on an environment; needs the rl extra)")
-    rl.add_argument("--algo", default="ppo", choices=RL_ALGOS, help="SB3 algorithm")
+    rl = train.add_argument_group("rl (PPO, A2C or SAC on an environment; needs the rl extra)")
+    rl.add_argument("--algo", default="ppo", choices=RL_ALGOS,
+                    help="SB3 algorithm (sac: continuous actions only)")  # fmt: skip
     rl.add_argument("--env", default="HierarchicalPose-v0", choices=RL_ENVS,
                     help="environment to train on")  # fmt: skip
     add_int(rl, "--timesteps", default=20000, high=10**9, help="environment steps")
