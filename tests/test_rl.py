@@ -173,10 +173,7 @@ def test_the_native_vec_env_adapter_resets_finished_copies_in_the_same_step():
 def test_a_residual_policy_trained_on_the_error_reward_writes_its_curves(tmp_path):
     import csv
 
-    from handsearch.data.synthetic import SyntheticConfig, generate_frames
-    from handsearch.regressors.zoo import load_regressor
     from handsearch.rl.train import train_ppo
-    from handsearch.search import HSO
 
     path = tmp_path / "residual.pt"
     trained = train_ppo(path, timesteps=64, samples=6, frames=4, n_envs=4, action="residual",
@@ -192,11 +189,7 @@ def test_a_residual_policy_trained_on_the_error_reward_writes_its_curves(tmp_pat
     assert trained.curve[0][2] == pytest.approx(refs["reference:mean"], abs=0.5)  # starts there
     policy = load_policy(path)
     assert policy.action == "residual" and policy.spread
-    frames = list(generate_frames(2, SyntheticConfig(view="third"), seed=11))
-    hso = HSO(load_regressor("forest"), "rl", chains=3, samples=10,
-              optimizer_options={"policy": str(path)})  # fmt: skip
-    for e, f in zip(hso.estimate(frames, rng=0), frames):
-        assert np.linalg.norm(e.pose - f.joints, axis=1).mean() < 100
+    _runs_inside_hso(path)
 
 
 def test_a_zero_residual_policy_answers_with_the_proposals_mean():
@@ -247,10 +240,7 @@ def test_the_rl_variants_use_one_shipped_residual_policy_per_regressor(tmp_path)
 
 
 def test_a_search_policy_runs_inside_hso(tmp_path):
-    from handsearch.data.synthetic import SyntheticConfig, generate_frames
-    from handsearch.regressors.zoo import load_regressor
     from handsearch.rl.train import train_ppo
-    from handsearch.search import HSO
 
     path = tmp_path / "search.pt"
     trained = train_ppo(path, timesteps=32, samples=6, frames=4, n_envs=4, action="search",
@@ -259,18 +249,11 @@ def test_a_search_policy_runs_inside_hso(tmp_path):
     assert set(trained.references) == {"mean", "naive"}
     policy = load_policy(path)
     assert policy.action == "search"
-    frames = list(generate_frames(2, SyntheticConfig(view="third"), seed=11))
-    hso = HSO(load_regressor("forest"), "rl", chains=3, samples=10,
-              optimizer_options={"policy": str(path)})  # fmt: skip
-    for e, f in zip(hso.estimate(frames, rng=0), frames):
-        assert np.linalg.norm(e.pose - f.joints, axis=1).mean() < 100
+    _runs_inside_hso(path)
 
 
 def test_a_sac_policy_saves_loads_answers_alike_and_runs_inside_hso(tmp_path):
-    from handsearch.data.synthetic import SyntheticConfig, generate_frames
-    from handsearch.regressors.zoo import load_regressor
     from handsearch.rl.train import train_ppo
-    from handsearch.search import HSO
 
     path = tmp_path / "sac.pt"
     trained = train_ppo(path, timesteps=48, samples=6, frames=4, n_envs=4, algo="sac",
@@ -288,11 +271,7 @@ def test_a_sac_policy_saves_loads_answers_alike_and_runs_inside_hso(tmp_path):
     np.testing.assert_allclose(a, b, atol=1e-6)
     assert a.shape == (3, 4, 18) and np.all(np.abs(a) < 1)  # squashed by tanh
     assert not np.allclose(a[:, 0], a[:, 1])  # the deterministic action, then samples
-    frames = list(generate_frames(2, SyntheticConfig(view="third"), seed=11))
-    hso = HSO(load_regressor("forest"), "rl", chains=3, samples=10,
-              optimizer_options={"policy": str(path)})  # fmt: skip
-    for e, f in zip(hso.estimate(frames, rng=0), frames):
-        assert np.linalg.norm(e.pose - f.joints, axis=1).mean() < 100
+    _runs_inside_hso(path)
 
 
 def test_sac_refuses_a_pick_a_proposal_policy(tmp_path):
@@ -300,3 +279,16 @@ def test_sac_refuses_a_pick_a_proposal_policy(tmp_path):
 
     with pytest.raises(ValueError, match="SAC acts in continuous spaces"):
         train_ppo(tmp_path / "x.pt", timesteps=8, algo="sac", discrete=True, progress=False)
+
+
+def _runs_inside_hso(path) -> None:
+    """The policy file at ``path`` drives the rl optimizer in HSO to poses near the truth."""
+    from handsearch.data.synthetic import SyntheticConfig, generate_frames
+    from handsearch.regressors.zoo import load_regressor
+    from handsearch.search import HSO
+
+    frames = list(generate_frames(2, SyntheticConfig(view="third"), seed=11))
+    hso = HSO(load_regressor("forest"), "rl", chains=3, samples=10,
+              optimizer_options={"policy": str(path)})  # fmt: skip
+    for e, f in zip(hso.estimate(frames, rng=0), frames):
+        assert np.linalg.norm(e.pose - f.joints, axis=1).mean() < 100
