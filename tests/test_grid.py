@@ -113,3 +113,68 @@ def test_a_cells_configuration_names_the_optimizer_class_behind_its_name():
     config = _config(Cell("HS_CO_C", 100, 150), "synthetic:third:test", 4, 0)
     assert config["optimizer_class"] == "handsearch.optimizers.cma_es.CMAES"
     assert "optimizer_class" not in _config(Cell("HierCNN", 1, 1), "synthetic:third:test", 4, 0)
+
+
+@pytest.fixture(scope="module")
+def tiny_forest(tmp_path_factory):
+    """A two-tree holistic forest on 20 frames: a model file other than the shipped one."""
+    from handsearch.data.synthetic import SyntheticConfig, generate_frames
+    from handsearch.regressors import CropBatch, HolisticForest
+
+    crops = CropBatch.from_frames(generate_frames(20, SyntheticConfig(view="third"), seed=5))
+    path = tmp_path_factory.mktemp("model") / "tiny-holistic.npz"
+    HolisticForest(trees=2, depth=4, features=20).fit(crops).save(path)
+    return path
+
+
+def test_a_model_file_replaces_the_shipped_one_in_its_variants_cells(tmp_path, tiny_forest):
+    from handsearch.data.sources import load_frames
+    from handsearch.search.variants import build
+
+    cells = [Cell("HolisticForest", 1, 1), Cell("HierForest", 1, 1)]
+    shipped = run_grid(cells, DATA, 4, tmp_path / "shipped")
+    other = run_grid(cells, DATA, 4, tmp_path / "other",
+                     models={"forest-holistic": tiny_forest})  # fmt: skip
+    # the replaced regressor's variant: the tiny model's numbers, and a configuration that
+    # names the file and its digest; the other variant is untouched, configuration and all
+    pipeline, _ = build("HolisticForest", model_path=str(tiny_forest))
+    frames = load_frames(DATA, 4)
+    poses = np.stack([e.pose for e in pipeline.estimate(frames, np.random.default_rng(0))])
+    truth = np.stack([f.joints for f in frames])
+    np.testing.assert_allclose(other[0].errors, np.linalg.norm(poses - truth, axis=-1),
+                               atol=1e-6)  # fmt: skip
+    assert not np.allclose(other[0].errors, shipped[0].errors)
+    config, base = other[0].metrics["config"], shipped[0].metrics["config"]
+    assert config["model"] == str(tiny_forest) and "model" not in base
+    assert config["inputs"]["model"] != base["inputs"]["model"]
+    np.testing.assert_array_equal(other[1].errors, shipped[1].errors)
+    assert other[1].metrics["config"] == shipped[1].metrics["config"]
+    # a grid with the shipped model into the other's OUT runs the replaced cell again
+    seen = []
+    run_grid(cells, DATA, 4, tmp_path / "other", on_cell=lambda r, k: seen.append(k))
+    assert seen == [False, True]
+
+
+def test_cli_grid_model_files_are_checked_before_any_cell(tmp_path, tiny_forest, capsys):
+    out = tmp_path / "grid"
+    base = ["grid", "--variants", "HolisticForest", "--frames", "4", "--no-sweep",
+            "--out", str(out), "--quiet"]  # fmt: skip
+    assert main([*base, "--model", f"forest-holistic={tiny_forest}"]) == 0
+    metrics = json.loads((out / "cells" / "HolisticForest.json").read_text())
+    assert metrics["config"]["model"] == str(tiny_forest)
+    capsys.readouterr()
+    bad = {
+        "nope=x.npz": "unknown regressor 'nope'",
+        "forest-holistic": "expected REGRESSOR=FILE",
+        f"forest-holistic={tmp_path / 'missing.npz'}": "no forest-holistic model at",
+        f"forest={tiny_forest}": "holds a forest-holistic model; regressor 'forest' loads",
+        "cnn=cnn-ego": "no variant of the grid uses regressor 'cnn'",
+    }
+    for value, message in bad.items():
+        assert main([*base, "--model", value]) == 2, value
+        assert message in capsys.readouterr().err, value
+    twice = [*base, "--model", f"forest-holistic={tiny_forest}", "--model",
+             "forest-holistic=forest-holistic"]  # fmt: skip
+    assert main(twice) == 2
+    assert "--model forest-holistic=... is given twice" in capsys.readouterr().err
+    assert len(list((out / "cells").glob("*.json"))) == 1  # nothing ran, nothing was lost

@@ -21,8 +21,9 @@ from handsearch.cli.common import (
 from handsearch.cli.parsers.run import DEFAULT_PAIR_SELECT, RUN_FRAMES
 from handsearch.data.sources import load_frames
 from handsearch.hand.skeleton import NUM_JOINTS
+from handsearch.regressors.zoo import REGRESSORS, default_model_path
 from handsearch.scale import Backend, make_backend
-from handsearch.search.grid import BATCH, grid_cells, run_grid
+from handsearch.search.grid import BATCH, grid_cells, grid_models, run_grid
 from handsearch.search.run import run_pipeline, summarize_run, write_outputs
 from handsearch.search.variants import VARIANTS, build
 
@@ -189,11 +190,27 @@ def grid_command(args: argparse.Namespace) -> int:
     center_source("grid", args.center, args.data)  # a bad --center fails before any cell
     cells = grid_cells(args.variants, chains=args.N, samples=args.M, sweep=not args.no_sweep,
                        sweep_m=args.sweep_M, sweep_n=args.sweep_N)  # fmt: skip
+    args.models = _grid_models(args.model, [c.variant for c in cells])
     _search_memory("grid", BATCH, max(c.chains for c in cells), max(c.samples for c in cells),
                    args.frames or RUN_FRAMES)  # fmt: skip
     out = check_out_dir("grid", args.out)
     with make_backend(args.backend, jobs=args.jobs, address=args.address) as backend:
         return _grid(args, cells, out, backend)
+
+
+def _grid_models(pairs: list[tuple[str, str]], variants: list[str]) -> dict[str, str]:
+    """``--model`` as regressor -> file; a registered name stands for its shipped file."""
+    models: dict[str, str] = {}
+    for name, value in pairs:
+        if name in models:
+            raise UsageError(f"handsearch grid: --model {name}=... is given twice")
+        known = value in REGRESSORS and not Path(value).exists()
+        models[name] = str(default_model_path(value)) if known else value
+    try:
+        grid_models(models, variants)
+    except (ValueError, FileNotFoundError) as exc:
+        raise UsageError(f"handsearch grid: --model: {exc}") from None
+    return models
 
 
 def _grid(args: argparse.Namespace, cells: list, out: Path, backend: Backend) -> int:
@@ -217,7 +234,7 @@ def _grid(args: argparse.Namespace, cells: list, out: Path, backend: Backend) ->
               disable=args.quiet, file=sys.stderr) as bar:  # fmt: skip
         results = run_grid(cells, args.data, count, out, seed=args.seed, backend=backend,
                            on_cell=partial(done, bar), progress=lambda cell: bar.update,
-                           center=args.center)  # fmt: skip
+                           center=args.center, models=args.models)  # fmt: skip
     from handsearch.report.grid import write_grid_report  # its figures: grid only
 
     files = write_grid_report(results, out, args.data)

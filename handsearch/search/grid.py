@@ -10,6 +10,10 @@ backend (:mod:`handsearch.scale`: ``jobs`` local processes with ``cores / jobs``
 threads each, or Ray); the driver writes the cells. Every batch of frames draws from
 its own seeded generator, so results do not depend on the backend or on ``jobs``.
 
+``models`` maps a regressor's name to another model file than its shipped one (the
+egocentric twins of Chapter 4's five, say): every variant of that regressor loads it,
+and the file's digest joins the cells' configuration.
+
 ``ms_per_frame`` is the time one worker spends on a frame (batch time over its
 frames); ``fps`` is the grid's throughput over all workers.
 """
@@ -22,7 +26,7 @@ import json
 import os
 import time
 import warnings
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import asdict, dataclass
 from functools import partial
 from pathlib import Path
@@ -39,7 +43,7 @@ from handsearch.metrics import joint_errors
 from handsearch.metrics.selection import SELECTION_KEYS, selection_gap
 from handsearch.names import DEFAULT_CENTER
 from handsearch.optimizers.registry import describe
-from handsearch.regressors.zoo import MODEL_DIR, default_model_path
+from handsearch.regressors.zoo import MODEL_DIR, REGRESSORS, default_model_path, model_file_kind
 from handsearch.safe_load import load_npz
 from handsearch.scale import Backend, LocalBackend, Shared
 from handsearch.search.hso import Estimate
@@ -53,6 +57,7 @@ __all__ = [
     "Cell",
     "GridResult",
     "grid_cells",
+    "grid_models",
     "load_cell",
     "run_cell",
     "run_grid",
@@ -63,6 +68,9 @@ SWEEP_VARIANTS = ("HS_FO_N", "HS_CO_N")
 SWEEP_M = (1, 30, 150)
 SWEEP_N = (1, 3, 10, 30, 100)
 BATCH = 4  # frames per pipeline call, and the unit of seeding
+#: Model files that replace regressors' shipped ones: ``((regressor, path), ...)``,
+#: sorted (hashable and picklable, so it keys a worker's pipeline and reaches Ray).
+Models = tuple[tuple[str, str], ...]
 
 
 @dataclass(frozen=True)
@@ -111,6 +119,35 @@ class GridResult:
     seconds: np.ndarray  # (frames,) worker seconds per frame
 
 
+def grid_models(
+    models: Mapping[str, str | os.PathLike[str]] | None, variants: Sequence[str] | None = None
+) -> Models:
+    """``models`` checked and in the grid's form: known regressors, files that exist.
+
+    With ``variants``, a regressor that none of them uses is an error too (a typo
+    would otherwise leave the shipped model in place without a word).
+    """
+    out = []
+    for name, path in sorted((models or {}).items()):
+        if name not in REGRESSORS:
+            raise ValueError(f"unknown regressor {name!r} in the model files; known "
+                             f"regressors: {', '.join(sorted(REGRESSORS))}")  # fmt: skip
+        if not Path(path).is_file():
+            raise FileNotFoundError(f"no {name} model at {path}; check the path")
+        kind, wanted = model_file_kind(path), REGRESSORS[name].kind
+        if kind != wanted:  # before any cell: a worker would fail on it much later
+            raise ValueError(f"{path}: holds a {kind} model; regressor {name!r} loads "
+                             f"{wanted} models")  # fmt: skip
+        out.append((name, os.fspath(path)))
+    if variants is not None:
+        used = {VARIANTS[v].regressor for v in variants if v in VARIANTS}
+        unused = [name for name, _ in out if name not in used]
+        if unused:
+            raise ValueError(f"no variant of the grid uses regressor {unused[0]!r}, whose "
+                             "model file was given")  # fmt: skip
+    return tuple(out)
+
+
 # --- workers ----------------------------------------------------------------------------
 _WORKER: dict[str, Any] = {}
 
@@ -127,6 +164,7 @@ def _estimate_batches(
     seed: int,
     starts: Sequence[int],
     center: str = DEFAULT_CENTER,
+    models: Models = (),
 ) -> list[tuple[int, np.ndarray, float, np.ndarray | None]]:
     """Each batch starting at ``starts``: (start, poses, seconds, selection gaps or None).
 
@@ -135,12 +173,14 @@ def _estimate_batches(
     gaps are :func:`handsearch.metrics.selection.selection_gap`'s numbers per frame
     ``(n, 6)``, for pipelines with more than one chain.
 
-    ``center`` is a ``center=`` name (a string, so that it reaches worker processes).
+    ``center`` is a ``center=`` name (a string, so that it reaches worker processes);
+    ``models`` the grid's model files (:func:`grid_models`).
     """
-    if _WORKER.get("cell") != (cell, center):
+    if _WORKER.get("cell") != (cell, center, models):
+        path = dict(models).get(VARIANTS[cell.variant].regressor)
         pipeline, _ = build(cell.variant, chains=cell.chains, samples=cell.samples,
-                            center=center)  # fmt: skip
-        _WORKER.update(cell=(cell, center), pipeline=pipeline)
+                            center=center, model_path=path)  # fmt: skip
+        _WORKER.update(cell=(cell, center, models), pipeline=pipeline)
     pipeline, frames = _WORKER["pipeline"], frames.get()
     out = []
     for start in starts:
@@ -161,7 +201,12 @@ def _estimate_batches(
 
 # --- cells ------------------------------------------------------------------------------
 def _config(
-    cell: Cell, data: str, frames: int, seed: int, center: str = DEFAULT_CENTER
+    cell: Cell,
+    data: str,
+    frames: int,
+    seed: int,
+    center: str = DEFAULT_CENTER,
+    models: Models = (),
 ) -> dict[str, Any]:
     """What a cell was run with; a finished cell is reused only for the same configuration.
 
@@ -171,10 +216,13 @@ def _config(
     instead of reusing numbers measured with something else.
     """
     spec = VARIANTS[cell.variant]
+    path = dict(models).get(spec.regressor)
     config = {"data": data, "frames": frames, "seed": seed, "regressor": spec.regressor,
               "optimizer": spec.optimizer, "N": cell.chains, "M": cell.samples,
               "cell": asdict(cell), "center": center,
-              "inputs": _input_digests(spec.regressor, data, center)}  # fmt: skip
+              "inputs": _input_digests(spec.regressor, data, center, path)}  # fmt: skip
+    if path is not None:  # only then: the shipped models' cells keep their configuration
+        config["model"] = path
     if spec.optimizer is not None:  # a name can change what it means (cma: package -> batched)
         config["optimizer_class"] = _optimizer_class(spec.optimizer)
     if spec.select == "recombine":  # so can the recombination (greedy -> consensus)
@@ -200,9 +248,12 @@ def _file_digest(path: Path) -> str | None:
     return hashlib.sha256(path.read_bytes()).hexdigest()[:12] if path.is_file() else None
 
 
-def _input_digests(regressor: str, data: str, center: str) -> dict[str, str | None]:
+def _input_digests(
+    regressor: str, data: str, center: str, model: str | None = None
+) -> dict[str, str | None]:
     """Digests of the model files and synthetic recipe a cell's numbers depend on."""
-    digests = {"model": _file_digest(default_model_path(regressor))}
+    file = default_model_path(regressor) if model is None else Path(model)
+    digests = {"model": _file_digest(file)}
     if center == "refined":
         digests["localizer"] = _file_digest(DEFAULT_LOCALIZER)
     elif center.startswith("refined:"):
@@ -280,19 +331,22 @@ def run_cell(
     shared: Shared | None = None,
     progress: Callable[[int], None] | None = None,
     center: str = DEFAULT_CENTER,
+    models: Models = (),
 ) -> GridResult:
     """Run one cell on the first ``count`` frames, one task per batch of ``BATCH`` frames.
 
     The tasks run on ``backend`` (default: in this process); ``shared`` is its handle to
     ``frames`` (made here when not given). Every batch is seeded from its first frame's
     index, so the numbers do not depend on the backend or its workers.
-    ``center`` names where the crops go (:func:`handsearch.localize.resolve_center`).
+    ``center`` names where the crops go (:func:`handsearch.localize.resolve_center`);
+    ``models`` replaces regressors' shipped model files (:func:`grid_models`).
     """
     own = backend is None
     backend = LocalBackend(1) if backend is None else backend
     if shared is None:
         shared = backend.share(frames, f"grid-frames:{data}:{count}", _frames_loader(data, count))
-    tasks = [(cell, shared, count, seed, [start], center) for start in range(0, count, BATCH)]
+    tasks = [(cell, shared, count, seed, [start], center, models)
+             for start in range(0, count, BATCH)]  # fmt: skip
     wall = time.perf_counter()
     done = []
     try:
@@ -310,7 +364,7 @@ def run_cell(
     estimates = [Estimate(p, p[None], np.full((1, 4), np.nan), np.full(1, np.nan), 0,
                           {"total": float(t)}) for p, t in zip(poses, seconds)]  # fmt: skip
     metrics = summarize_run(frames, estimates, wall, VARIANTS[cell.variant],
-                            _config(cell, data, count, seed, center))  # fmt: skip
+                            _config(cell, data, count, seed, center, models))  # fmt: skip
     metrics.update(key=cell.key, backend=backend.name, jobs=backend.workers,
                    ms_per_frame=1000 * float(seconds.mean()))  # fmt: skip
     metrics.pop("ms_per_frame_by_stage", None)
@@ -333,6 +387,7 @@ def run_grid(
     on_cell: Callable[[GridResult, bool], None] | None = None,
     progress: Callable[[Cell], Callable[[int], None] | None] | None = None,
     center: str | os.PathLike[str] = DEFAULT_CENTER,
+    models: Mapping[str, str | os.PathLike[str]] | None = None,
 ) -> list[GridResult]:
     """Run (or reuse) every cell; ``on_cell(result, reused)`` after each.
 
@@ -341,13 +396,15 @@ def run_grid(
     driver alone writes ``out``, a cell as soon as its last task is back, so an
     interrupted grid keeps its finished cells whichever backend ran them.
     ``center`` (``depth``, ``refined``, ``gt`` or a centre file) is checked against the
-    data before any cell runs, and recorded in each cell's configuration.
+    data before any cell runs, and recorded in each cell's configuration, as is
+    ``models`` (regressor name -> model file in place of the shipped one).
     """
     out = Path(out)
     frames = load_frames(data, count)
     if count > len(frames):
         raise ValueError(f"--frames {count} is larger than the {len(frames)} frames of {data}")
     center = os.fspath(center)
+    model_files = grid_models(models, [c.variant for c in cells])
     # a bad name, or a centre file of another length than the data, fails here, once
     resolve_center(center, count=lambda: len(open_source(data)))
     results: list[GridResult] = []
@@ -356,7 +413,7 @@ def run_grid(
     shared = None
     try:
         for cell in cells:
-            config = _config(cell, data, count, seed, center)
+            config = _config(cell, data, count, seed, center, model_files)
             result = load_cell(out, cell, config)
             reused = result is not None
             if result is None:
@@ -365,7 +422,8 @@ def run_grid(
                                            _frames_loader(data, count))  # fmt: skip
                 bar = progress(cell) if progress else None
                 result = run_cell(cell, data, frames, count, seed=seed, backend=backend,
-                                  shared=shared, progress=bar, center=center)  # fmt: skip
+                                  shared=shared, progress=bar, center=center,
+                                  models=model_files)  # fmt: skip
                 _save_cell(out, result)
             results.append(result)
             if on_cell:

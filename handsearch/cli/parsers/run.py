@@ -55,6 +55,21 @@ def _cap_mm(text: str) -> float:
     return value
 
 
+def _model_pair(text: str) -> tuple[str, str]:
+    """An argparse type: ``REGRESSOR=FILE`` or ``REGRESSOR=NAME`` (``--model`` of grid)."""
+    name, sep, value = text.partition("=")
+    if not sep or not value:
+        raise argparse.ArgumentTypeError(f"expected REGRESSOR=FILE, got {text!r}")
+    if name not in REGRESSOR_NAMES:
+        raise argparse.ArgumentTypeError(
+            f"unknown regressor {name!r}; known regressors: {', '.join(REGRESSOR_NAMES)}"
+        )
+    return name, value
+
+
+_model_pair.__name__ = "REGRESSOR=FILE"
+
+
 def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter]) -> None:
     """Add ``run`` and ``grid``."""
     _add_run(jobs, fmt)
@@ -186,6 +201,11 @@ def _add_grid(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter
     add_int(grid, "--M", default=150, high=MAX_SAMPLES,
             help="samples per layer and chain of the table's cells")  # fmt: skip
     add_center(grid)
+    grid.add_argument("--model", type=_model_pair, action="append", default=[],
+                      metavar="REGRESSOR=FILE",
+                      help="load REGRESSOR from FILE (or from the shipped model of another "
+                           "registered name, e.g. cnn=cnn-ego) in every variant that uses "
+                           "it; repeatable")  # fmt: skip
     grid.add_argument("--no-sweep", action="store_true", help="skip the M x N sweep")
     grid.add_argument("--sweep-M", type=int_list(MAX_SAMPLES), default=[1, 30, 150],
                       metavar="M1,M2,...", help="M values of the sweep")  # fmt: skip
