@@ -16,11 +16,14 @@ NYU, 10.9 and 9.2 on MSHD). Here, on held-out frames cropped where the pipeline 
   its whole-pose estimates;
 * ``Holi_Derot classifier`` — the residual after Holi_Derot's rotation classifier.
 
-A model that is not shipped (or not given) is left out with a note. Writes
+``--view ego`` reads egocentric test frames and the egocentric twins of the three
+models (``cnn-ego``, ``cnn-holi-sa-ego``, ``cnn-holi-derot-ego``). A model that is not
+shipped is left out with a note. Writes
 ``OUT/fig4_12_rotation.png`` (histograms, degrees), ``OUT/fig4_12_rotation.json`` (mean
 absolute and median residual per stage) and ``OUT/fig4_12_rotation.md``, atomically.
 
     python benchmarks/fig4_12_rotation.py --frames 200 --out runs/chapter4
+    python benchmarks/fig4_12_rotation.py --view ego --frames 200 --out runs/chapter4-ego
 """
 
 from __future__ import annotations
@@ -56,16 +59,20 @@ def _palm_pose(palm: torch.Tensor) -> torch.Tensor:
 
 
 @torch.no_grad()
-def stage_angles(batch: CropBatch) -> tuple[dict[str, np.ndarray], list[str]]:
-    """θ (rad) per frame for the labels and each stage of the shipped models; notes."""
+def stage_angles(batch: CropBatch, view: str = "third") -> tuple[dict[str, np.ndarray], list[str]]:
+    """θ (rad) per frame for the labels and each stage of the shipped models; notes.
+
+    ``view`` picks the models: the third-person ones, or (``ego``) their egocentric twins.
+    """
+    suffix = "-ego" if view == "ego" else ""
     out = {"ground truth": in_plane_angle(batch.joints.astype(np.float64))}
     notes = []
     x = torch.from_numpy(np.ascontiguousarray(batch.images, dtype=np.float32))[:, None]
-    hier = load_regressor("cnn")
+    hier = load_regressor(f"cnn{suffix}")
     initial, refined = hier.net_.palm_forward(x)
     out["HierCNN initial"] = theta_of(_palm_pose(initial)).numpy()
     out["HierCNN refined"] = theta_of(_palm_pose(refined)).numpy()
-    for name, kind in (("cnn-holi-sa", HoliSA), ("cnn-holi-derot", HoliDerot)):
+    for name, kind in ((f"cnn-holi-sa{suffix}", HoliSA), (f"cnn-holi-derot{suffix}", HoliDerot)):
         if not default_model_path(name).is_file():
             notes.append(f"{name}: no shipped model (train it first); left out")
             continue
@@ -86,15 +93,22 @@ def _residual_deg(truth: np.ndarray, estimate: np.ndarray) -> np.ndarray:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--data", default="synthetic:third:test")
+    parser.add_argument(
+        "--view",
+        choices=("third", "ego"),
+        default="third",
+        help="the models' view: third-person, or their egocentric twins",
+    )
+    parser.add_argument("--data", default=None, help="data spec (default: synthetic:VIEW:test)")
     parser.add_argument("--frames", type=int, default=200)
     parser.add_argument("--center", default="refined")
     parser.add_argument("--out", default="runs/chapter4")
     args = parser.parse_args(argv)
+    args.data = args.data or f"synthetic:{args.view}:test"
     frames = list(load_frames(args.data, args.frames))
     centers = resolve_center(args.center).centers(frames, range(len(frames)))
     batch = CropBatch.from_frames(frames, centers=centers)
-    angles, notes = stage_angles(batch)
+    angles, notes = stage_angles(batch, args.view)
     truth = angles["ground truth"]
     series = {"ground truth": np.degrees(truth)}
     stats = {}
@@ -121,7 +135,7 @@ def main(argv: list[str] | None = None) -> int:
     ax.legend(fontsize=8)
     ax.grid(alpha=0.3)
     save_figure(fig, out / "fig4_12_rotation.png")
-    report = {"data": args.data, "frames": len(frames), "center": args.center,
+    report = {"data": args.data, "view": args.view, "frames": len(frames), "center": args.center,
               "ground_truth_abs_deg_mean": round(float(np.abs(np.degrees(truth)).mean()), 2),
               "stages": stats, "notes": notes}  # fmt: skip
     text = json.dumps(report, indent=2) + "\n"

@@ -61,12 +61,16 @@ EVAL_DATASETS: tuple[str, ...] = ("icvl", "nyu", "msra", "bighand")
 #: Registered regressor names, in registry order.
 REGRESSOR_NAMES: tuple[str, ...] = (
     "cnn", "cnn-holistic", "forest", "forest-holistic", "sgn", "mdn", "hmdn", "cnn-ego",
-    "cnn-holi-sa", "cnn-holi-derot",
+    "cnn-holi-sa", "cnn-holi-derot", "cnn-holistic-ego", "cnn-holi-sa-ego", "cnn-holi-derot-ego",
+    "cnn-pg",
 )  # fmt: skip
 
 #: Regressors whose shipped model is egocentric: trained on ``synthetic:ego:train`` by
-#: default (Chapter 6's density networks, and the egocentric HierCNN); the rest third-person.
-EGO_REGRESSORS: tuple[str, ...] = ("sgn", "mdn", "hmdn", "cnn-ego")
+#: default (Chapter 6's density networks, the egocentric HierCNN and Chapter 4's three
+#: egocentric baselines); the rest third-person.
+EGO_REGRESSORS: tuple[str, ...] = (
+    "sgn", "mdn", "hmdn", "cnn-ego", "cnn-holistic-ego", "cnn-holi-sa-ego", "cnn-holi-derot-ego",
+)  # fmt: skip
 
 
 def training_view(regressor: str) -> str:

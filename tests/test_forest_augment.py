@@ -14,7 +14,7 @@ from handsearch.regressors import CropBatch, HierForest, HolisticForest
 from handsearch.regressors import forest as forest_module
 from handsearch.regressors.augment import augmented_copies
 from handsearch.regressors.forest import Forest, _random_offsets, depth_features
-from handsearch.regressors.training import TrainConfig, _augment
+from handsearch.regressors.training import TrainConfig, augment_batch
 
 SMALL = {"trees": 2, "depth": 6, "features": 40}
 
@@ -77,7 +77,7 @@ def test_the_copies_are_the_cnn_augmentation(crops):
     """One copy equals the CNNs' mini-batch augmentation with the same generator seed."""
     out, moved = augmented_copies(crops.images, crops.joints, 1, seed=9)
     images = torch.from_numpy(crops.images[:, None])
-    warped, joints = _augment(images, torch.from_numpy(crops.joints), TrainConfig(),
+    warped, joints = augment_batch(images, torch.from_numpy(crops.joints), TrainConfig(),
                               torch.Generator().manual_seed(9))  # fmt: skip
     n = len(crops)
     np.testing.assert_array_equal(out[n:], warped[:, 0].numpy())

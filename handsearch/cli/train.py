@@ -22,7 +22,7 @@ from handsearch.cli.parsers.train import (
 from handsearch.data.sources import load_frames
 from handsearch.localize.training import run_localizer_training
 from handsearch.names import DEFAULT_CENTER, training_view
-from handsearch.regressors.train_job import run_training
+from handsearch.regressors.train_job import FINETUNED, run_training
 from handsearch.rl.actions import reward_weights
 from handsearch.rl.train import train_ppo
 
@@ -142,6 +142,19 @@ def _train_localizer(args: argparse.Namespace) -> int:
     return 0
 
 
+def _check_init(name: str, path: str) -> None:
+    """``--init`` must be a model file of the kind ``name`` is fine-tuned from."""
+    from handsearch.regressors.zoo import model_file_kind
+
+    try:
+        kind = model_file_kind(path)
+    except (OSError, ValueError) as exc:
+        raise UsageError(f"handsearch train {name}: --init: {exc}") from None
+    if kind != FINETUNED[name]:
+        raise UsageError(f"handsearch train {name}: --init {path} holds a {kind} model; "
+                         f"{name} is fine-tuned from a {FINETUNED[name]} model")  # fmt: skip
+
+
 def _command() -> str:
     """The command line as the card records it (empty when not run as ``handsearch train``)."""
     return "handsearch " + " ".join(sys.argv[1:]) if sys.argv[1:2] == ["train"] else ""
@@ -162,6 +175,16 @@ def train_command(args: argparse.Namespace) -> int:
         return _train_rl(args)
     if args.regressor == "localizer":
         return _train_localizer(args)
+    finetuned = args.regressor in FINETUNED
+    if not finetuned and (args.init is not None or args.anchor != 1.0):
+        flag = "--init" if args.init is not None else "--anchor"
+        raise UsageError(f"handsearch train {args.regressor}: {flag} is an option of "
+                         f"{', '.join(FINETUNED)} only (a fine-tune)")  # fmt: skip
+    if finetuned and not (args.anchor >= 0 and args.samples >= 2):
+        raise UsageError("handsearch train cnn-pg: needs --anchor >= 0 and --samples >= 2 "
+                         f"(got {args.anchor} and {args.samples})")  # fmt: skip
+    if finetuned and args.init is not None:  # before the crops are made, not after
+        _check_init(args.regressor, args.init)
     frames = _data_frames(args, TRAIN_FRAMES)
     if args.data is None and frames < 10:
         raise UsageError("handsearch train: --frames must be >= 10 for synthetic training data")
@@ -179,6 +202,8 @@ def train_command(args: argparse.Namespace) -> int:
         quiet=args.quiet,
         regressor_options={**_density_options(args), **_forest_options(args)},
         center=center,
+        init=args.init,
+        reinforce={"samples": args.samples, "anchor": args.anchor} if finetuned else None,
     )
     layers = ", ".join(f"{x:.1f}" for x in card["validation_mm_per_layer"])
     print(

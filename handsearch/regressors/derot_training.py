@@ -40,7 +40,7 @@ from handsearch.regressors.holistic_cascade import HoliDerot, angle_bin, wrap_an
 from handsearch.regressors.inputs import CropBatch
 from handsearch.regressors.training import (
     TrainConfig,
-    _augment,
+    augment_batch,
     holdout,
     pose_validation,
     set_spread,
@@ -105,7 +105,7 @@ def train_holi_derot(
     images, joints = _tensors(batch)
 
     def angle_loss(idx: torch.Tensor) -> torch.Tensor:
-        x, y = _augment(images[idx], joints[idx], cfg, gen)
+        x, y = augment_batch(images[idx], joints[idx], cfg, gen)
         return F.cross_entropy(net.angle(x), angle_bin(theta_of(y), net.angle.bins))
 
     def angle_validate() -> tuple[float, np.ndarray]:

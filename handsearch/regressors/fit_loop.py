@@ -63,6 +63,7 @@ def fit_epochs(
     on_improvement: Callable[[], None] | None = None,
     progress: Callable[[int, float, np.ndarray], None] | None = None,
     lr_schedule: str = "constant",
+    start_score: float | None = None,
 ) -> TrainLog:
     """Train ``net`` in place for at most ``epochs`` epochs; leaves it at its best weights.
 
@@ -74,6 +75,10 @@ def fit_epochs(
     epoch. Fills and returns ``log``; raises ValueError if no epoch has a finite score
     (the network diverged), rather than keep weights no epoch validated, and if there are
     no training ``frames``, ``epochs`` or a ``batch_size`` below 1.
+
+    ``start_score`` (a fine-tune) is the score of the weights ``net`` starts from: an
+    epoch must beat it to count as an improvement, and if none does, ``net`` is left at
+    its starting weights (``log.best_epoch`` -1).
     """
     for name, value in (("frames", frames), ("epochs", epochs), ("batch_size", batch_size)):
         if value < 1:
@@ -85,6 +90,9 @@ def fit_epochs(
         floor = COSINE_FLOOR * optimizer.param_groups[0]["lr"]
         scheduler = torch.optim.lr_scheduler.CosineAnnealingLR(optimizer, steps, eta_min=floor)
     best, best_state, stale = math.inf, None, 0
+    if start_score is not None:
+        best = float(start_score)
+        best_state = {k: v.detach().clone() for k, v in net.state_dict().items()}
     for epoch in range(epochs):
         net.train()
         perm = torch.randperm(frames, generator=generator)

@@ -31,7 +31,7 @@ from handsearch.regressors.fit_loop import TrainLog, fit_epochs
 from handsearch.regressors.inputs import CropBatch
 from handsearch.regressors.mdn import _DensityRegressor, density_loss
 from handsearch.regressors.mdn_losses import reduce
-from handsearch.regressors.training import TrainConfig, _augment, layer_errors_mm, seeded_split
+from handsearch.regressors.training import TrainConfig, augment_batch, layer_errors_mm, seeded_split
 
 __all__ = [
     "MDNTrainConfig",
@@ -174,7 +174,7 @@ def train_mdn(
     log = MDNTrainLog()
 
     def batch_loss(idx: torch.Tensor) -> torch.Tensor:
-        x, y = _augment(images[idx], joints[idx], cfg, gen)
+        x, y = augment_batch(images[idx], joints[idx], cfg, gen)
         v = None if labels is None else labels[idx]
         return reduce(density_loss(net.decode(net(x)), y, v, mode))
 

@@ -34,14 +34,18 @@ from handsearch.regressors.derot_training import train_holi_derot
 from handsearch.regressors.holistic_cascade import HoliDerot
 from handsearch.regressors.inputs import CropBatch
 from handsearch.regressors.mdn_training import MDNTrainConfig, crops_and_visibility, train_mdn
+from handsearch.regressors.reinforce import ReinforceConfig, finetune_reinforce
 from handsearch.regressors.training import TrainConfig, layer_errors_mm, train_cnn
-from handsearch.regressors.zoo import make_regressor
+from handsearch.regressors.zoo import default_model_path, load_regressor, make_regressor
 from handsearch.report.training import plot_validation
 
-__all__ = ["DENSITY", "run_training", "training_data", "training_data_with_visibility"]
+__all__ = ["DENSITY", "FINETUNED", "run_training", "training_data", "training_data_with_visibility"]
 
 #: Regressors trained by maximum likelihood, on frames with visibility labels (Chapter 6).
 DENSITY = ("sgn", "mdn", "hmdn")
+#: Regressors fine-tuned from a trained model rather than trained from scratch: the
+#: HierCNN fine-tuned through its sampling by policy gradient (Chapter 7.2.1).
+FINETUNED = {"cnn-pg": "cnn"}
 
 
 #: Frames whose centres are found in one call (the refiner runs batched).
@@ -151,11 +155,16 @@ def run_training(
     quiet: bool = False,
     regressor_options: dict | None = None,
     center: str | None = None,
+    init: str | Path | None = None,
+    reinforce: dict | None = None,
 ) -> dict:
     """Train regressor ``name`` and write the model, its validation figure and card.
 
     ``regressor_options`` go to the regressor's constructor (``components``, ``loss``);
     ``center`` is where the training crops go (None: :data:`~handsearch.names.DEFAULT_CENTER`).
+    A :data:`FINETUNED` regressor starts from the model in ``init`` (None: the shipped
+    model it is fine-tuned from); ``reinforce`` holds its :class:`ReinforceConfig`
+    options (``samples``, ``anchor``).
     """
     out = Path(out)
     density = name in DENSITY
@@ -170,23 +179,41 @@ def run_training(
     order = rng.permutation(len(batch))
     n_val = max(1, len(batch) // 10)
     val, train = batch.subset(order[:n_val]), batch.subset(order[n_val:])
-    model = make_regressor(name, seed=seed, **(regressor_options or {}))
+    if name in FINETUNED:
+        init = Path(init) if init is not None else default_model_path(FINETUNED[name])
+        model = load_regressor(FINETUNED[name], init)
+    else:
+        model = make_regressor(name, seed=seed, **(regressor_options or {}))
     started = time.perf_counter()
     figure = out.with_name(out.name + ".val.png")
     options: dict = {}
     if name.startswith("cnn") or density:
-        config = MDNTrainConfig(epochs=epochs) if density else TrainConfig(epochs=epochs)
+        if density:
+            config = MDNTrainConfig(epochs=epochs)
+        elif name in FINETUNED:
+            config = ReinforceConfig(epochs=epochs, **(reinforce or {}))
+        else:
+            config = TrainConfig(epochs=epochs)
         options = {**asdict(config), **(model.get_params() if density else {})}
         bar = tqdm(total=epochs, desc=f"train {name}", unit="epoch", disable=quiet)
         history: list[list[float]] = []
 
         def progress(epoch: int, loss: float, val_mm: np.ndarray) -> None:
             history.append(val_mm.tolist())
-            plot_validation(history, figure, f"{name}: validation error per epoch")
+            if name in FINETUNED:  # its start is epoch 0; it scores drawn chains
+                plot_validation(history, figure, f"{name}: validation error of drawn chains "
+                                "per epoch (0: the start)", first_epoch=0)  # fmt: skip
+            else:
+                plot_validation(history, figure, f"{name}: validation error per epoch")
             bar.set_postfix(loss=f"{loss:.4f}", val_mm=f"{val_mm.mean():.1f}")
-            bar.update(1)
+            bar.update(int(epoch >= 0))  # a fine-tune reports its start as epoch -1
 
-        if density:
+        if name in FINETUNED:
+            options["init"] = str(init)
+            log = finetune_reinforce(model, train, val=val, config=config, seed=rng,
+                                     progress=progress, checkpoint=out)  # fmt: skip
+            options["start_chain_mm"] = [round(x, 2) for x in log.start_mm]
+        elif density:
             split = {} if visible is None else {"visible": visible[order[n_val:]],
                                                 "val_visible": visible[order[:n_val]]}  # fmt: skip
             log = train_mdn(model, train, val=val, config=config, seed=rng, progress=progress,

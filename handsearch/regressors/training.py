@@ -94,11 +94,21 @@ def layer_errors_mm(pred: np.ndarray, batch: CropBatch) -> np.ndarray:
     return np.array([err[:, list(layer)].mean() for layer in LAYERS])
 
 
-def _augment(images: torch.Tensor, joints: torch.Tensor, cfg: TrainConfig,
-             gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
+def augment_batch(images: torch.Tensor, joints: torch.Tensor, cfg: TrainConfig,
+                  gen: torch.Generator) -> tuple[torch.Tensor, torch.Tensor]:  # fmt: skip
     """A mini-batch warped by :func:`handsearch.regressors.augment.augment`, ``cfg``'s ranges."""
     return augment(images, joints, gen, rotate_deg=cfg.rotate_deg, translate=cfg.translate,
                    scale=cfg.scale)  # fmt: skip
+
+
+def hier_loss(net, x: torch.Tensor, y: torch.Tensor, cfg: TrainConfig,
+              gen: torch.Generator) -> torch.Tensor:  # fmt: skip
+    """HierCNN's supervised loss of a minibatch: both palm stages against the labels, and
+    each finger layer from noisy true parents and θ (``cfg.parent_noise``, ``angle_noise``)."""
+    initial, refined = net.palm_forward(x)
+    palm = y[:, list(LAYERS[0])]
+    loss = F.mse_loss(initial, palm) + F.mse_loss(refined, palm)
+    return loss + _finger_loss(net, x, y, cfg, gen)
 
 
 def _finger_loss(net, x, joints, cfg: TrainConfig, gen: torch.Generator) -> torch.Tensor:
@@ -241,17 +251,14 @@ def train_cnn(
     joints = torch.from_numpy(batch.joints.astype(np.float32))
 
     def batch_loss(idx: torch.Tensor) -> torch.Tensor:
-        x, y = _augment(images[idx], joints[idx], cfg, gen)
+        x, y = augment_batch(images[idx], joints[idx], cfg, gen)
         if isinstance(model, HoliSA):  # both stages, as HierCNN's palm
             initial, refined = net(x)
             return F.mse_loss(initial, y) + F.mse_loss(refined, y)
         if not hier:
             out, _ = net(x)
             return F.mse_loss(out, y)
-        initial, refined = net.palm_forward(x)
-        palm = y[:, list(LAYERS[0])]
-        loss = F.mse_loss(initial, palm) + F.mse_loss(refined, palm)
-        return loss + _finger_loss(net, x, y, cfg, gen)
+        return hier_loss(net, x, y, cfg, gen)
 
     log = fit_epochs(
         net, opt, batch_loss, pose_validation(model, val), frames=len(images),

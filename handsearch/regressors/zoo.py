@@ -34,13 +34,18 @@ REGRESSORS: dict[str, type] = {
     "cnn-ego": HierCNN,  # the hierarchical CNN trained on egocentric frames
     "cnn-holi-sa": HoliSA,  # Chapter 4's baselines Holi_SA and Holi_Derot
     "cnn-holi-derot": HoliDerot,
+    "cnn-holistic-ego": HolisticCNN,  # Chapter 4's three baselines on egocentric frames
+    "cnn-holi-sa-ego": HoliSA,
+    "cnn-holi-derot-ego": HoliDerot,
+    "cnn-pg": HierCNN,  # the HierCNN fine-tuned through its sampling by policy gradient (7.2.1)
 }
 
 #: Where the shipped default models live.
 MODEL_DIR = Path(__file__).resolve().parent.parent / "models"
 _SUFFIX = {"cnn": ".pt", "cnn-holistic": ".pt", "forest": ".npz", "forest-holistic": ".npz",
            "sgn": ".pt", "mdn": ".pt", "hmdn": ".pt", "cnn-ego": ".pt",
-           "cnn-holi-sa": ".pt", "cnn-holi-derot": ".pt"}  # fmt: skip
+           "cnn-holi-sa": ".pt", "cnn-holi-derot": ".pt", "cnn-holistic-ego": ".pt",
+           "cnn-holi-sa-ego": ".pt", "cnn-holi-derot-ego": ".pt", "cnn-pg": ".pt"}  # fmt: skip
 
 
 def _known() -> str:

@@ -57,7 +57,7 @@ class Variant:
 
 #: Regressors the grid's table calls holistic: all joints at once, no kinematic hierarchy.
 HOLISTIC = ("cnn-holistic", "forest-holistic", "cnn-holi-sa", "cnn-holi-derot", "sgn", "mdn",
-            "hmdn")  # fmt: skip
+            "hmdn", "cnn-holistic-ego", "cnn-holi-sa-ego", "cnn-holi-derot-ego")  # fmt: skip
 
 
 def _variant(name: str, regressor: str, optimizer: str | None, **kwargs: Any) -> Variant:

@@ -81,6 +81,12 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
     add_center(train, default=None)  # None: refined for a regressor, refused for rl or localizer
     train.add_argument("--out", required=True, metavar="FILE", help="model file to write")
     train.add_argument("--quiet", action="store_true", help="no progress bars")
+    pg = train.add_argument_group("cnn-pg (HierCNN fine-tuned through its sampling by REINFORCE)")
+    pg.add_argument("--init", default=None, metavar="FILE",
+                    help="the HierCNN model to start from (default: the shipped cnn); "
+                         "--samples is the chains drawn per training crop")  # fmt: skip
+    pg.add_argument("--anchor", type=float, default=1.0, metavar="W",
+                    help="weight of the supervised loss beside the policy gradient")  # fmt: skip
     rl = train.add_argument_group("rl (PPO, A2C or SAC on an environment; needs the rl extra)")
     rl.add_argument("--algo", default="ppo", choices=RL_ALGOS,
                     help="SB3 algorithm (sac: continuous actions only)")  # fmt: skip
@@ -90,7 +96,7 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
     rl.add_argument("--proposals", choices=sorted(REGRESSOR_NAMES), default="forest",
                     help="regressor whose proposals the environment observes")  # fmt: skip
     add_int(rl, "--samples", default=16, high=10_000,
-            help="M, proposal samples per observation")  # fmt: skip
+            help="M, proposal samples per observation (cnn-pg: chains per crop, >= 2)")  # fmt: skip
     rl.add_argument("--discrete", action="store_true",
                     help="pick-a-proposal actions instead of joint positions")  # fmt: skip
     rl.add_argument("--action", default="absolute", choices=RL_ACTIONS,
