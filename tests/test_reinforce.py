@@ -143,10 +143,13 @@ def test_cli_train_cnn_pg_writes_a_hiercnn_with_its_card(trained, tmp_path, caps
     assert HierCNN.load(out).net_ is not None
     card = json.loads((tmp_path / "pg.pt.card.json").read_text())
     assert card["regressor"] == "cnn-pg" and card["options"]["init"] == str(trained)
-    assert card["options"]["samples"] == 4 and len(card["options"]["start_chain_mm"]) == 4
+    chains = card["chain_validation_mm_per_layer"]
+    assert card["options"]["samples"] == 4 and len(chains["start"]) == 4
+    assert len(chains["epochs"]) == 1 and card["best_epoch"] in (0, 1)
     capsys.readouterr()
     bad = {("--init", str(tmp_path / "none.pt")): "--init: no model file at",
-           ("--samples", "1"): "--samples >= 2"}  # fmt: skip
+           ("--samples", "1"): "--samples >= 2",
+           ("--draw-scale", "0"): "--draw-scale > 0"}  # fmt: skip
     for extra, message in bad.items():
         assert main([*args, *extra, "--out", str(tmp_path / "x.pt")]) == 2
         assert message in capsys.readouterr().err

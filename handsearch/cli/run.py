@@ -190,7 +190,7 @@ def grid_command(args: argparse.Namespace) -> int:
     center_source("grid", args.center, args.data)  # a bad --center fails before any cell
     cells = grid_cells(args.variants, chains=args.N, samples=args.M, sweep=not args.no_sweep,
                        sweep_m=args.sweep_M, sweep_n=args.sweep_N)  # fmt: skip
-    args.models = _grid_models(args.model, [c.variant for c in cells])
+    args.models = _grid_models(args.model or [], [c.variant for c in cells])
     _search_memory("grid", BATCH, max(c.chains for c in cells), max(c.samples for c in cells),
                    args.frames or RUN_FRAMES)  # fmt: skip
     out = check_out_dir("grid", args.out)

@@ -176,13 +176,15 @@ def train_command(args: argparse.Namespace) -> int:
     if args.regressor == "localizer":
         return _train_localizer(args)
     finetuned = args.regressor in FINETUNED
-    if not finetuned and (args.init is not None or args.anchor != 1.0):
-        flag = "--init" if args.init is not None else "--anchor"
+    if not finetuned and (args.init is not None or args.anchor != 1.0 or args.draw_scale != 1.0):
+        flag = ("--init" if args.init is not None else "--anchor" if args.anchor != 1.0
+                else "--draw-scale")  # fmt: skip
         raise UsageError(f"handsearch train {args.regressor}: {flag} is an option of "
                          f"{', '.join(FINETUNED)} only (a fine-tune)")  # fmt: skip
-    if finetuned and not (args.anchor >= 0 and args.samples >= 2):
-        raise UsageError("handsearch train cnn-pg: needs --anchor >= 0 and --samples >= 2 "
-                         f"(got {args.anchor} and {args.samples})")  # fmt: skip
+    if finetuned and not (args.anchor >= 0 and args.samples >= 2 and args.draw_scale > 0):
+        raise UsageError("handsearch train cnn-pg: needs --anchor >= 0, --samples >= 2 and "
+                         f"--draw-scale > 0 (got {args.anchor}, {args.samples} and "
+                         f"{args.draw_scale})")  # fmt: skip
     if finetuned and args.init is not None:  # before the crops are made, not after
         _check_init(args.regressor, args.init)
     frames = _data_frames(args, TRAIN_FRAMES)
@@ -191,6 +193,9 @@ def train_command(args: argparse.Namespace) -> int:
     center = args.center or DEFAULT_CENTER
     center_source("train", center, args.data or _default_data(args.regressor))
     command = _command()
+    reinforce = None
+    if finetuned:
+        reinforce = {"samples": args.samples, "anchor": args.anchor, "draw_scale": args.draw_scale}
     card = run_training(
         args.regressor,
         args.out,
@@ -203,7 +208,7 @@ def train_command(args: argparse.Namespace) -> int:
         regressor_options={**_density_options(args), **_forest_options(args)},
         center=center,
         init=args.init,
-        reinforce={"samples": args.samples, "anchor": args.anchor} if finetuned else None,
+        reinforce=reinforce,
     )
     layers = ", ".join(f"{x:.1f}" for x in card["validation_mm_per_layer"])
     print(

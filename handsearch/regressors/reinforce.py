@@ -66,7 +66,9 @@ VALIDATION_CHUNK = 128
 @dataclass
 class ReinforceConfig(TrainConfig):
     """Options of a fine-tune: :class:`TrainConfig`'s (augmentation, split, early stop,
-    schedule), smaller steps, ``samples`` chains per crop and the supervised ``anchor``."""
+    schedule), smaller steps, ``samples`` chains per crop, the supervised ``anchor``, and
+    ``draw_scale``, the training draws' spread as a multiple of the proposal spread
+    (below 1: parents nearer the truth, as HSO's search leaves them, than one draw does)."""
 
     epochs: int = 3
     batch_size: int = 32
@@ -74,6 +76,7 @@ class ReinforceConfig(TrainConfig):
     patience: int = 2
     samples: int = 16
     anchor: float = 1.0
+    draw_scale: float = 1.0
 
     def __post_init__(self) -> None:
         super().__post_init__()
@@ -82,6 +85,8 @@ class ReinforceConfig(TrainConfig):
                              f"chains of its crop), got {self.samples}")  # fmt: skip
         if not self.anchor >= 0:
             raise ValueError(f"anchor must be >= 0, got {self.anchor}")
+        if not self.draw_scale > 0:
+            raise ValueError(f"draw_scale must be > 0, got {self.draw_scale}")
 
 
 @dataclass
@@ -171,13 +176,15 @@ def policy_gradient_loss(
 
 @torch.no_grad()
 def chain_validation(
-    model: HierCNN, val: CropBatch, samples: int, seed: int = VALIDATION_SEED
-) -> Callable[[], tuple[float, np.ndarray]]:
+    model: HierCNN, val: CropBatch, samples: int, seed: int = VALIDATION_SEED,
+    scale: float = 1.0,
+) -> Callable[[], tuple[float, np.ndarray]]:  # fmt: skip
     """An epoch's validation: the mean and per-layer error (mm) of ``samples`` chains
-    per crop of ``val``, drawn from ``seed`` (the same draws every epoch)."""
+    per crop of ``val``, drawn from ``seed`` (the same draws every epoch) with ``scale``
+    × the model's spread at the start."""
     images = torch.from_numpy(val.images[:, None].astype(np.float32))
     truth_mm = val.to_xyz(val.joints)[:, None]
-    sigma = torch.from_numpy(model.std_.astype(np.float32))  # the spread at the start
+    sigma = torch.from_numpy(model.std_.astype(np.float32)) * scale  # the start's spread
 
     def validate() -> tuple[float, np.ndarray]:
         gen = torch.Generator().manual_seed(seed)
@@ -213,7 +220,7 @@ def finetune_reinforce(
     if not isinstance(model, HierCNN) or model.net_ is None or model.std_ is None:
         raise ValueError("the policy-gradient fine-tune starts from a trained HierCNN")
     gen, batch, val = holdout(batch, val, cfg, seed)
-    validate = chain_validation(model, val, cfg.samples)
+    validate = chain_validation(model, val, cfg.samples, scale=cfg.draw_scale)
     start_score, start_mm = validate()
     if progress:
         progress(-1, float("nan"), start_mm)  # the model as it starts: epoch -1
@@ -221,7 +228,7 @@ def finetune_reinforce(
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     images = torch.from_numpy(batch.images[:, None].astype(np.float32))
     joints = torch.from_numpy(batch.joints.astype(np.float32))
-    sigma = torch.from_numpy(model.std_.astype(np.float32))
+    sigma = torch.from_numpy(model.std_.astype(np.float32)) * cfg.draw_scale
 
     def batch_loss(idx: torch.Tensor) -> torch.Tensor:
         x, y = augment_batch(images[idx], joints[idx], cfg, gen)

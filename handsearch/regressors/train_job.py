@@ -212,7 +212,8 @@ def run_training(
             options["init"] = str(init)
             log = finetune_reinforce(model, train, val=val, config=config, seed=rng,
                                      progress=progress, checkpoint=out)  # fmt: skip
-            options["start_chain_mm"] = [round(x, 2) for x in log.start_mm]
+            chains = {"start": [round(x, 2) for x in log.start_mm],
+                      "epochs": [[round(x, 2) for x in row] for row in log.val_mm]}  # fmt: skip
         elif density:
             split = {} if visible is None else {"visible": visible[order[n_val:]],
                                                 "val_visible": visible[order[:n_val]]}  # fmt: skip
@@ -258,6 +259,8 @@ def run_training(
         "train_seconds": round(time.perf_counter() - started, 1),
         "size_bytes": out.stat().st_size,
     }
+    if name in FINETUNED:  # what the fine-tune optimised: the held-out drawn chains' error
+        card["chain_validation_mm_per_layer"] = chains
     atomic_write_bytes(out.with_name(out.name + ".card.json"),
                        (json.dumps(card, indent=2) + "\n").encode())  # fmt: skip
     return card

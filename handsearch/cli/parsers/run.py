@@ -201,7 +201,7 @@ def _add_grid(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter
     add_int(grid, "--M", default=150, high=MAX_SAMPLES,
             help="samples per layer and chain of the table's cells")  # fmt: skip
     add_center(grid)
-    grid.add_argument("--model", type=_model_pair, action="append", default=[],
+    grid.add_argument("--model", type=_model_pair, action="append", default=None,
                       metavar="REGRESSOR=FILE",
                       help="load REGRESSOR from FILE (or from the shipped model of another "
                            "registered name, e.g. cnn=cnn-ego) in every variant that uses "

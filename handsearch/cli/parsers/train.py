@@ -87,6 +87,10 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
                          "--samples is the chains drawn per training crop")  # fmt: skip
     pg.add_argument("--anchor", type=float, default=1.0, metavar="W",
                     help="weight of the supervised loss beside the policy gradient")  # fmt: skip
+    pg.add_argument("--draw-scale", type=float, default=1.0, metavar="S",
+                    help="the training chains' spread as a multiple of the proposal "
+                         "spread (below 1: parents nearer the truth, as HSO's search "
+                         "leaves them)")  # fmt: skip
     rl = train.add_argument_group("rl (PPO, A2C or SAC on an environment; needs the rl extra)")
     rl.add_argument("--algo", default="ppo", choices=RL_ALGOS,
                     help="SB3 algorithm (sac: continuous actions only)")  # fmt: skip
