@@ -55,6 +55,7 @@ def test_grid_writes_table_report_and_figures_and_resumes(tmp_path):
     assert float(hier["mean_mm"]) == pytest.approx(expected, abs=0.01)
     report = (tmp_path / "report.md").read_text()
     assert "| HS_FO_P |" in report and "HS_FO_N " in report  # the table and a checked claim
+    assert "mm, paired s.e. over frames)" in report  # each claim with its noise
     # the selection gap of every cell with chains: the oracles bound the golden pick
     assert "selection_mm" not in results[0].metrics  # HierForest: one chain
     for r in results[1:3]:
@@ -149,6 +150,10 @@ def test_a_model_file_replaces_the_shipped_one_in_its_variants_cells(tmp_path, t
     assert config["inputs"]["model"] != base["inputs"]["model"]
     np.testing.assert_array_equal(other[1].errors, shipped[1].errors)
     assert other[1].metrics["config"] == shipped[1].metrics["config"]
+    from handsearch.report.grid import write_grid_report
+
+    write_grid_report(other, tmp_path / "other", DATA)  # the report names the file it used
+    assert f"`forest-holistic` ← `{tiny_forest}`" in (tmp_path / "other" / "report.md").read_text()
     # a grid with the shipped model into the other's OUT runs the replaced cell again
     seen = []
     run_grid(cells, DATA, 4, tmp_path / "other", on_cell=lambda r, k: seen.append(k))
@@ -178,3 +183,18 @@ def test_cli_grid_model_files_are_checked_before_any_cell(tmp_path, tiny_forest,
     assert main(twice) == 2
     assert "--model forest-holistic=... is given twice" in capsys.readouterr().err
     assert len(list((out / "cells").glob("*.json"))) == 1  # nothing ran, nothing was lost
+
+
+def test_a_claim_carries_the_paired_standard_error_of_its_difference(tmp_path):
+    from handsearch.report.grid import check_claims
+    from handsearch.search.grid import GridResult
+
+    base = np.linspace(10.0, 20.0, 8)[:, None].repeat(21, axis=1)
+    shift = np.array([1.0, -1.0, 2.0, 0.0, 1.0, 1.0, 3.0, -1.0])  # per-frame differences
+    cells = [GridResult(Cell(v, 1, 1), {"mean_error_mm": float(e.mean()), "frames": 8,
+                                        "ms_per_frame": 1.0, "config": {}}, e, np.ones(8))
+             for v, e in (("HierCNN", base), ("HolisticCNN", base + shift[:, None]))]  # fmt: skip
+    ((_, a, b, ea, eb, holds, se),) = check_claims(cells)
+    assert (a, b, holds) == ("HierCNN", "HolisticCNN", True)
+    assert ea - eb == pytest.approx(-shift.mean())
+    assert se == pytest.approx(shift.std(ddof=1) / np.sqrt(8))

@@ -99,14 +99,21 @@ def _row(r: GridResult) -> dict[str, object]:
     }
 
 
-def check_claims(results: Sequence[GridResult]) -> list[tuple[str, str, str, float, float, bool]]:
-    """Each claim whose two variants are in ``results``: (claim, a, b, err_a, err_b, holds)."""
-    mean = {r.cell.key: _mean(r) for r in results if not r.cell.sweep}
+def check_claims(
+    results: Sequence[GridResult],
+) -> list[tuple[str, str, str, float, float, bool, float]]:
+    """Each claim whose two variants are in ``results``:
+    (claim, a, b, err_a, err_b, holds, se), ``se`` the paired standard error (mm) of the
+    difference of the two means: both ran on the same frames, so the spread of the
+    per-frame differences says how far the verdict is from the noise of the frames."""
+    cells = {r.cell.key: r for r in results if not r.cell.sweep}
     out = []
     for claim, better, worse in CLAIMS:
-        if better in mean and worse in mean:
-            a, b = mean[better], mean[worse]
-            out.append((claim, better, worse, a, b, a <= b))
+        if better in cells and worse in cells:
+            a, b = _mean(cells[better]), _mean(cells[worse])
+            diff = cells[better].errors.mean(axis=1) - cells[worse].errors.mean(axis=1)
+            se = float(diff.std(ddof=1) / np.sqrt(len(diff))) if len(diff) > 1 else float("nan")
+            out.append((claim, better, worse, a, b, a <= b, se))
     return out
 
 
@@ -190,13 +197,25 @@ def _fig_mn(sweep: Sequence[GridResult]) -> Figure:
     return fig
 
 
-def _markdown(rows: list[dict[str, object]], claims, data: str, figures: list[str]) -> str:
+def _markdown(
+    rows: list[dict[str, object]], claims, data: str, figures: list[str],
+    models: dict[str, str] | None = None,
+) -> str:  # fmt: skip
     lines = [
         "# handsearch grid",
         "",
         f"Data: `{data}`, {rows[0]['frames'] if rows else 0} frames. Mean joint error (mm) over"
         " all 21 joints; ms per frame is one worker's time.",
         "",
+    ]
+    if models:
+        lines += [
+            "Model files in place of the shipped ones (`--model`): "
+            + ", ".join(f"`{k}` ← `{v}`" for k, v in sorted(models.items()))
+            + ".",
+            "",
+        ]
+    lines += [
         "| method | decomposition | regressor | sampling | optimizer | N | M | mean | L0 | L1 "
         "| L2 | L3 | ms/frame |",
         "|---|---|---|---|---|---:|---:|---:|---:|---:|---:|---:|---:|",
@@ -209,9 +228,11 @@ def _markdown(rows: list[dict[str, object]], claims, data: str, figures: list[st
         )
     if claims:
         lines += ["", "## The thesis' claims on these numbers", ""]
-        for claim, a, b, ea, eb, holds in claims:
+        for claim, a, b, ea, eb, holds, se in claims:
             verdict = "holds" if holds else "**does not hold**"
-            lines.append(f"- {claim}: {a} {ea:.1f} mm vs {b} {eb:.1f} mm — {verdict}")
+            lines.append(f"- {claim}: {a} {ea:.1f} mm vs {b} {eb:.1f} mm — {verdict} "
+                         f"(difference {ea - eb:+.1f} ± {se:.1f} mm, paired s.e. over "
+                         "frames)")  # fmt: skip
     if figures:
         lines += ["", "## Figures", ""] + [f"![{f}]({f})" for f in figures]
     return "\n".join(lines) + "\n"
@@ -258,6 +279,8 @@ def write_grid_report(results: Sequence[GridResult], out: str | Path, data: str)
         save_figure(_fig_time(sweep), out / "fig5_9_time.png")
         save_figure(_fig_mn(sweep), out / "fig5_10_mn.png")
         figures += ["fig5_9_time.png", "fig5_10_mn.png"]
-    text = _markdown(rows, check_claims(results), data, figures) + _selection(table)
+    models = {r.metrics["config"]["regressor"]: r.metrics["config"]["model"] for r in results
+              if "model" in r.metrics.get("config", {})}  # fmt: skip
+    text = _markdown(rows, check_claims(results), data, figures, models) + _selection(table)
     atomic_write_bytes(out / "report.md", text.encode())
     return written + [out / "report.md"] + [out / f for f in figures]
