@@ -24,6 +24,7 @@ from matplotlib.figure import Figure
 
 from handsearch.data.shards import atomic_write_bytes
 from handsearch.metrics import LAYER_NAMES, SuccessCurves
+from handsearch.regressors.zoo import MODEL_DIR
 from handsearch.report.canvas import new_figure
 from handsearch.report.curves import plot_success_curves
 from handsearch.report.frames import save_figure
@@ -197,6 +198,14 @@ def _fig_mn(sweep: Sequence[GridResult]) -> Figure:
     return fig
 
 
+def _model_label(path: str) -> str:
+    """A model file as the report names it: a shipped model by its name, others by path."""
+    file = Path(path)
+    if file.resolve().parent == MODEL_DIR:
+        return f"the shipped `{file.name.split('.')[0]}`"
+    return f"`{path}`"
+
+
 def _markdown(
     rows: list[dict[str, object]], claims, data: str, figures: list[str],
     models: dict[str, str] | None = None,
@@ -211,7 +220,7 @@ def _markdown(
     if models:
         lines += [
             "Model files in place of the shipped ones (`--model`): "
-            + ", ".join(f"`{k}` ← `{v}`" for k, v in sorted(models.items()))
+            + ", ".join(f"`{k}` ← {_model_label(v)}" for k, v in sorted(models.items()))
             + ".",
             "",
         ]
