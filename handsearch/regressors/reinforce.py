@@ -174,7 +174,6 @@ def policy_gradient_loss(
     return torch.stack(terms).sum()
 
 
-@torch.no_grad()
 def chain_validation(
     model: HierCNN, val: CropBatch, samples: int, seed: int = VALIDATION_SEED,
     scale: float = 1.0,
@@ -186,6 +185,7 @@ def chain_validation(
     truth_mm = val.to_xyz(val.joints)[:, None]
     sigma = torch.from_numpy(model.std_.astype(np.float32)) * scale  # the start's spread
 
+    @torch.no_grad()  # the caller's loop runs it with gradients on: no graph, the fast sampler
     def validate() -> tuple[float, np.ndarray]:
         gen = torch.Generator().manual_seed(seed)
         chains = np.concatenate([
