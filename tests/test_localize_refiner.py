@@ -19,6 +19,7 @@ from handsearch.localize import (
     reference_point,
     train_localizer,
 )
+from handsearch.localize.refiner import MIN_DEPTH_MM
 from handsearch.localize.training import run_localizer_training
 from handsearch.regressors.zoo import default_model_path
 
@@ -95,6 +96,35 @@ def test_model_file_round_trip_and_card(tmp_path):
     assert (tmp_path / "loc.pt.card.json").is_file() and card["size_bytes"] == out.stat().st_size
     frames = list(RealisticFrames(2, seed=5))
     np.testing.assert_array_equal(load_localizer(out).refine(frames), loaded.refine(frames))
+
+
+def test_a_deeper_normalised_network_round_trips_through_its_file(tmp_path):
+    refiner = CenterRefiner(width=4, hidden=16, blocks=2, norm=True, iterations=2)
+    torch.manual_seed(0)
+    refiner.net_ = refiner.build().eval()
+    convs = [m for m in refiner.net_.conv if isinstance(m, torch.nn.Conv2d)]
+    assert len(convs) == 4 + 3  # one more per resolution after the first
+    assert sum(isinstance(m, torch.nn.BatchNorm2d) for m in refiner.net_.conv) == len(convs)
+    refiner.save(tmp_path / "deep.pt")
+    loaded = CenterRefiner.load(tmp_path / "deep.pt")
+    assert (loaded.blocks, loaded.norm) == (2, True)
+    frames = list(RealisticFrames(2, seed=5))
+    # float16 in the file: the same centres to well under a millimetre
+    np.testing.assert_allclose(loaded.refine(frames), refiner.refine(frames), atol=0.5)
+    with pytest.raises(ValueError, match="blocks must be >= 1"):
+        CenterRefiner(blocks=0)
+
+
+def test_a_step_never_puts_the_centre_behind_the_camera():
+    class TowardsTheCamera(torch.nn.Module):
+        def forward(self, x):
+            return torch.tensor([[0.0, 0.0, -1.0]]).repeat(len(x), 1)
+
+    refiner = CenterRefiner(iterations=5)
+    refiner.net_ = TowardsTheCamera()
+    frames = list(RealisticFrames(2, seed=5))
+    centers = refiner.refine(frames)  # five half-cube moves towards the camera
+    assert np.all(centers[:, 2] >= MIN_DEPTH_MM)
 
 
 def test_bad_model_files_are_refused_naming_the_file(tmp_path):

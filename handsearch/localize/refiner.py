@@ -42,24 +42,43 @@ DEFAULT_LOCALIZER = Path(__file__).resolve().parents[1] / "models" / "localizer.
 #: The largest move of one step, in units of the cube half-size: the reference point can
 #: only be seen inside the crop, so one step never jumps further than its edge.
 MAX_STEP = 1.0
+#: The nearest a refined centre may come to the camera (mm): a step that would put it
+#: closer (an untrained or lost network moving through the camera) stops there, so
+#: the next crop still exists.
+MIN_DEPTH_MM = 50.0
 
 
 class CenterNet(nn.Module):
-    """Four strided convolutions (64 -> 4 pixels) and a two-layer head: crop -> 3 offsets."""
+    """Four strided convolutions (64 -> 4 pixels) and a two-layer head: crop -> 3 offsets.
 
-    def __init__(self, width: int = 8, hidden: int = 128, size: int = 64) -> None:
+    ``blocks`` convolutions per resolution (the strided one, then ``blocks - 1`` 3×3
+    convolutions at its output size, from the second resolution on: the first layer's
+    32×32 maps are the costliest to refine); ``norm`` adds batch normalisation after
+    every convolution. ``blocks=1, norm=False`` is wave 1's network.
+    """
+
+    def __init__(
+        self, width: int = 8, hidden: int = 128, size: int = 64, blocks: int = 1,
+        norm: bool = False,
+    ) -> None:  # fmt: skip
         super().__init__()
+        if blocks < 1:
+            raise ValueError(f"blocks must be >= 1, got {blocks}")
         w = width
-        self.conv = nn.Sequential(
-            nn.Conv2d(1, w, 5, stride=2, padding=2),
-            nn.ReLU(inplace=True),
-            nn.Conv2d(w, 2 * w, 3, stride=2, padding=1),
-            nn.ReLU(inplace=True),
-            nn.Conv2d(2 * w, 4 * w, 3, stride=2, padding=1),
-            nn.ReLU(inplace=True),
-            nn.Conv2d(4 * w, 4 * w, 3, stride=2, padding=1),
-            nn.ReLU(inplace=True),
-        )
+        layers: list[nn.Module] = []
+        channels_in = 1
+        for stage, channels in enumerate((w, 2 * w, 4 * w, 4 * w)):
+            kernel = 5 if stage == 0 else 3
+            convs = [nn.Conv2d(channels_in, channels, kernel, stride=2, padding=kernel // 2)]
+            if stage > 0:
+                convs += [nn.Conv2d(channels, channels, 3, padding=1) for _ in range(blocks - 1)]
+            for conv in convs:
+                layers.append(conv)
+                if norm:
+                    layers.append(nn.BatchNorm2d(channels))
+                layers.append(nn.ReLU(inplace=True))
+            channels_in = channels
+        self.conv = nn.Sequential(*layers)
         cells = (size // 16) ** 2
         self.head = nn.Sequential(
             nn.Linear(4 * w * cells, hidden), nn.ReLU(inplace=True), nn.Linear(hidden, 3)
@@ -107,6 +126,8 @@ class CenterRefiner:
         size: int = 64,
         iterations: int = 3,
         seed: int = 0,
+        blocks: int = 1,
+        norm: bool = False,
     ) -> None:
         if size % 16:
             raise ValueError(f"the refiner's crop size must be a multiple of 16, got {size}")
@@ -115,12 +136,15 @@ class CenterRefiner:
         self.width, self.hidden = int(width), int(hidden)
         self.cube_mm, self.size = float(cube_mm), int(size)
         self.iterations, self.seed = int(iterations), int(seed)
+        if blocks < 1:
+            raise ValueError(f"blocks must be >= 1, got {blocks}")
+        self.blocks, self.norm = int(blocks), bool(norm)
         self.net_: CenterNet | None = None
 
     # --- the network ----------------------------------------------------------------
     def build(self) -> CenterNet:
         """A fresh (untrained) network of this refiner's options."""
-        return CenterNet(self.width, self.hidden, self.size)
+        return CenterNet(self.width, self.hidden, self.size, self.blocks, self.norm)
 
     def _check_fitted(self) -> CenterNet:
         if self.net_ is None:
@@ -145,7 +169,9 @@ class CenterRefiner:
         crops = self.crops(cameras, centers)
         images = np.stack([crop.image(d) for crop, d in zip(crops, depths)])
         offsets = np.clip(self.predict_offsets(images), -MAX_STEP, MAX_STEP)
-        return np.stack([crop.crop_to_xyz(o) for crop, o in zip(crops, offsets)])
+        moved = np.stack([crop.crop_to_xyz(o) for crop, o in zip(crops, offsets)])
+        moved[:, 2] = np.maximum(moved[:, 2], MIN_DEPTH_MM)
+        return moved
 
     def refine(
         self,
@@ -186,6 +212,8 @@ class CenterRefiner:
             "size": self.size,
             "iterations": self.iterations,
             "seed": self.seed,
+            "blocks": self.blocks,
+            "norm": self.norm,
             "reference": "centroid of joints 0-5 (wrist and MCPs)",
         }
 
@@ -214,6 +242,8 @@ class CenterRefiner:
                 size=int(meta["size"]),
                 iterations=int(meta["iterations"]),
                 seed=int(meta.get("seed", 0)),
+                blocks=int(meta.get("blocks", 1)),  # files before blocks/norm: wave 1's net
+                norm=bool(meta.get("norm", False)),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(f"{path}: localizer header is incomplete or wrong ({exc})") from None

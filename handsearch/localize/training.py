@@ -73,6 +73,8 @@ class LocalizerConfig:
     iterations: int = 6
     huber_mm: float = 5.0
     lr_schedule: str = "cosine"
+    blocks: int = 1
+    norm: bool = False
 
 
 @dataclass
@@ -222,6 +224,8 @@ def train_localizer(
         cube_mm=cfg.cube_mm,
         iterations=cfg.iterations,
         seed=torch_seed,
+        blocks=cfg.blocks,
+        norm=cfg.norm,
     )
     size = refiner.size
     per = 1 + len(cfg.jitter_mm)
