@@ -16,7 +16,9 @@ from handsearch.data.synthetic import SyntheticConfig, generate_frames, synthesi
 from handsearch.localize import (
     DEFAULT_LOCALIZER,
     CenterFileError,
+    CenterRefiner,
     DepthCenters,
+    LocalizerConfig,
     NoHandError,
     RefinedCenters,
     TruthCenters,
@@ -158,9 +160,14 @@ def test_train_center_only_for_regressors(tmp_path, capsys):
 def test_train_localizer_writes_the_model_and_its_card(tmp_path, capsys):
     out = tmp_path / "loc.pt"
     assert main(["train", "localizer", "--frames", "12", "--epochs", "1", "--out", str(out),
-                 "--quiet"]) == 0  # fmt: skip
+                 "--quiet", "--width", "4", "--no-norm"]) == 0  # fmt: skip
     card = json.loads((tmp_path / "loc.pt.card.json").read_text())
     assert card["model"] == "localizer" and card["training_data"]["frames"] == 12
+    # the network flags given reach the file; the one not given keeps its default
+    assert (card["options"]["width"], card["options"]["norm"], card["options"]["blocks"]) == (
+        4, False, LocalizerConfig.blocks)  # fmt: skip
+    refiner = CenterRefiner.load(out)
+    assert (refiner.width, refiner.norm) == (4, False)
     assert "held-out centre error median" in capsys.readouterr().out
 
 

@@ -20,7 +20,7 @@ from handsearch.cli.parsers.train import (
     TRAIN_FRAMES,
 )
 from handsearch.data.sources import load_frames
-from handsearch.localize.training import run_localizer_training
+from handsearch.localize.training import LocalizerConfig, run_localizer_training
 from handsearch.names import DEFAULT_CENTER, training_view
 from handsearch.regressors.train_job import FINETUNED, run_training
 from handsearch.rl.actions import reward_weights
@@ -110,6 +110,13 @@ def _forest_options(args: argparse.Namespace) -> dict:
     return {"augment": FOREST_AUGMENT if args.augment is None else args.augment}
 
 
+def _localizer_config(args: argparse.Namespace) -> LocalizerConfig:
+    """The refiner's training options: --epochs, and the network flags that were given."""
+    flags = ("width", "blocks", "norm")
+    given = {k: getattr(args, k) for k in flags if hasattr(args, k)}
+    return LocalizerConfig(epochs=args.epochs, **given)
+
+
 def _train_localizer(args: argparse.Namespace) -> int:
     frames = _data_frames(args, LOCALIZER_FRAMES)
     if args.data is None and frames < 10:
@@ -128,6 +135,7 @@ def _train_localizer(args: argparse.Namespace) -> int:
         card = run_localizer_training(
             args.out, data=args.data, frames=frames, epochs=args.epochs, seed=args.seed,
             command=_command(), on_frame=lambda: bar.update(1), progress=progress,
+            config=_localizer_config(args),
         )  # fmt: skip
     finally:
         bar.close()

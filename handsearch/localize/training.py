@@ -67,14 +67,14 @@ class LocalizerConfig:
     scale: tuple[float, float] = (0.9, 1.1)
     val_fraction: float = 0.1
     max_val_frames: int = 300
-    width: int = 12
+    width: int = 16
     hidden: int = 128
     cube_mm: float = 250.0
     iterations: int = 6
     huber_mm: float = 5.0
     lr_schedule: str = "cosine"
-    blocks: int = 1
-    norm: bool = False
+    blocks: int = 2
+    norm: bool = True
 
 
 @dataclass

@@ -91,6 +91,14 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
                     help="the training chains' spread as a multiple of the proposal "
                          "spread (below 1: parents nearer the truth, as HSO's search "
                          "leaves them)")  # fmt: skip
+    loc = train.add_argument_group("localizer (the centre refiner's network)")
+    # absent unless given: LocalizerConfig's defaults (not imported: it brings torch to --help)
+    add_int(loc, "--width", default=argparse.SUPPRESS, low=1, high=256,
+            help="channels of the first convolution, then 2×, 4×, 4× (default 16)")  # fmt: skip
+    add_int(loc, "--blocks", default=argparse.SUPPRESS, low=1, high=8,
+            help="convolutions per resolution after the first (default 2)")  # fmt: skip
+    loc.add_argument("--norm", action=argparse.BooleanOptionalAction, default=argparse.SUPPRESS,
+                     help="batch normalisation after every convolution (default: on)")  # fmt: skip
     rl = train.add_argument_group("rl (PPO, A2C or SAC on an environment; needs the rl extra)")
     rl.add_argument("--algo", default="ppo", choices=RL_ALGOS,
                     help="SB3 algorithm (sac: continuous actions only)")  # fmt: skip
