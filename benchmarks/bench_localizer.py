@@ -17,6 +17,7 @@ against the depth estimate timed in the same run. Torch runs with ``--threads``.
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import time
 
@@ -53,9 +54,14 @@ def main() -> None:
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--threads", type=int, default=1)
     parser.add_argument("--model", default=None, help="refiner model (default: the shipped one)")
+    parser.add_argument("--iterations", type=int, default=None,
+                        help="refinement steps (default: the model file's)")  # fmt: skip
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     refiner = load_localizer(args.model)
+    if args.iterations is not None:
+        refiner = copy.copy(refiner)  # the cached one stays as its file says
+        refiner.iterations = args.iterations
     result: dict = {"frames": args.frames, "data": "synthetic:VIEW:test",
                     "torch_threads": args.threads, "iterations": refiner.iterations}  # fmt: skip
     for view in ("third", "ego"):

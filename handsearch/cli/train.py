@@ -107,7 +107,11 @@ def _forest_options(args: argparse.Namespace) -> dict:
     """Constructor options of the forests from the train flags (none for the others)."""
     if args.regressor not in FORESTS:
         return {}
-    return {"augment": FOREST_AUGMENT if args.augment is None else args.augment}
+    options = {"augment": FOREST_AUGMENT if args.augment is None else args.augment}
+    for flag in ("trees", "min_leaf"):
+        if getattr(args, flag) is not None:
+            options[flag] = getattr(args, flag)
+    return options
 
 
 def _localizer_config(args: argparse.Namespace) -> LocalizerConfig:
@@ -175,10 +179,10 @@ def train_command(args: argparse.Namespace) -> int:
     if named and args.center is not None:
         raise UsageError(f"handsearch train {args.regressor}: --center has no effect here (it "
                          "chooses the crops a regressor trains on)")  # fmt: skip
-    if args.augment is not None and args.regressor not in FORESTS:
-        raise UsageError(f"handsearch train {args.regressor}: --augment is an option of "
-                         f"{' and '.join(FORESTS)} only (augmented copies of their training "
-                         "crops)")  # fmt: skip
+    for flag in ("augment", "trees", "min_leaf"):
+        if getattr(args, flag) is not None and args.regressor not in FORESTS:
+            raise UsageError(f"handsearch train {args.regressor}: --{flag.replace('_', '-')} "
+                             f"is an option of {' and '.join(FORESTS)} only")  # fmt: skip
     if args.regressor == "rl":
         return _train_rl(args)
     if args.regressor == "localizer":

@@ -31,6 +31,8 @@ FORESTS = ("forest", "forest-holistic")
 FOREST_AUGMENT = 1
 #: --augment at most: every copy is another set of crops in memory.
 MAX_AUGMENT = 10
+#: --trees at most: every tree keeps its leaves' training samples in the model file.
+MAX_TREES = 64
 
 
 def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter]) -> None:
@@ -77,6 +79,11 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
                  f"to the originals (the CNNs' in-plane rotation ±30°, translation ±0.08, "
                  f"scale 0.9-1.1, image and joints alike); 0 = none; default "
                  f"{FOREST_AUGMENT}")  # fmt: skip
+    add_int(train, "--trees", default=None, low=1, high=MAX_TREES,
+            help="forest, forest-holistic: trees per forest (default 3)")  # fmt: skip
+    add_int(train, "--min-leaf", default=None, low=1, high=100_000,
+            help="forest, forest-holistic: training samples a leaf holds at least "
+                 "(default 5)")  # fmt: skip
     add_int(train, "--seed", default=0, low=0, high=MAX_SEED, help="random seed")
     add_center(train, default=None)  # None: refined for a regressor, refused for rl or localizer
     train.add_argument("--out", required=True, metavar="FILE", help="model file to write")
