@@ -1,3 +1,5 @@
+from functools import partial
+
 import numpy as np
 import pytest
 import torch
@@ -73,7 +75,7 @@ def test_numba_patch_sampler_equals_grid_sample(seed, frames, per):
     np.testing.assert_allclose(numba_path, torch_path, atol=1e-4)
 
 
-@pytest.mark.parametrize("cls", [HolisticCNN, HierCNN])
+@pytest.mark.parametrize("cls", [HolisticCNN, HierCNN, partial(HierCNN, norm=True)])
 def test_tiny_network_error_falls_and_proposals_have_the_right_shape(cls, crops):
     model = cls(width=4, seed=0)
     train = crops.subset(range(16))
@@ -89,13 +91,15 @@ def test_tiny_network_error_falls_and_proposals_have_the_right_shape(cls, crops)
         assert np.all(np.isfinite(p.sample(5, 0)))
 
 
-@pytest.mark.parametrize("name", ["cnn", "cnn-holistic"])
-def test_a_loaded_model_is_exactly_its_file(name, crops, tmp_path):
-    model = make_regressor(name, width=4)
+@pytest.mark.parametrize(("name", "options"),
+                         [("cnn", {}), ("cnn-holistic", {}), ("cnn", {"norm": True})])  # fmt: skip
+def test_a_loaded_model_is_exactly_its_file(name, options, crops, tmp_path):
+    model = make_regressor(name, width=4, **options)
     train_cnn(model, crops.subset(range(12)), val=crops.subset(range(12, 16)),
               config=TrainConfig(epochs=1, batch_size=6), seed=1)  # fmt: skip
     model.save(tmp_path / "m.pt")
     loaded = load_regressor(name, tmp_path / "m.pt")
+    assert getattr(loaded, "norm", False) == options.get("norm", False)
     loaded.save(tmp_path / "again.pt")
     again = load_regressor(name, tmp_path / "again.pt")
     test = crops.subset(range(16, 24))

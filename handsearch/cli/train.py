@@ -16,6 +16,7 @@ from handsearch.cli.parsers.train import (
     FOREST_AUGMENT,
     FORESTS,
     LOCALIZER_FRAMES,
+    NORM_TRAINED,
     RL_FRAMES,
     TRAIN_FRAMES,
 )
@@ -103,6 +104,11 @@ def _density_options(args: argparse.Namespace) -> dict:
     return {}
 
 
+def _cnn_options(args: argparse.Namespace) -> dict:
+    """HierCNN's --norm, when given (the localizer reads its own)."""
+    return {"norm": args.norm} if hasattr(args, "norm") and args.regressor != "localizer" else {}
+
+
 def _forest_options(args: argparse.Namespace) -> dict:
     """Constructor options of the forests from the train flags (none for the others)."""
     if args.regressor not in FORESTS:
@@ -179,6 +185,9 @@ def train_command(args: argparse.Namespace) -> int:
     if named and args.center is not None:
         raise UsageError(f"handsearch train {args.regressor}: --center has no effect here (it "
                          "chooses the crops a regressor trains on)")  # fmt: skip
+    if hasattr(args, "norm") and args.regressor not in NORM_TRAINED:
+        raise UsageError(f"handsearch train {args.regressor}: --norm is an option of "
+                         f"{', '.join(NORM_TRAINED)} only")  # fmt: skip
     for flag in ("augment", "trees", "min_leaf"):
         if getattr(args, flag) is not None and args.regressor not in FORESTS:
             raise UsageError(f"handsearch train {args.regressor}: --{flag.replace('_', '-')} "
@@ -217,7 +226,7 @@ def train_command(args: argparse.Namespace) -> int:
         seed=args.seed,
         command=command,
         quiet=args.quiet,
-        regressor_options={**_density_options(args), **_forest_options(args)},
+        regressor_options={**_density_options(args), **_forest_options(args), **_cnn_options(args)},
         center=center,
         init=args.init,
         reinforce=reinforce,

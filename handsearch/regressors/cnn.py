@@ -59,32 +59,45 @@ def _pyramid(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]
     return x, F.avg_pool2d(x, 2), F.avg_pool2d(x, 4)
 
 
+def _stage(cin: int, cout: int, kernel: int, pool: bool, norm: bool) -> list[nn.Module]:
+    """Convolution, batch norm if ``norm``, 2×2 max-pool if ``pool``, ReLU.
+
+    Without ``norm`` the layers (and so a saved ``state_dict``'s keys) are the thesis
+    networks' of wave 1.
+    """
+    layers: list[nn.Module] = [nn.Conv2d(cin, cout, kernel, padding=kernel // 2)]
+    if norm:
+        layers.append(nn.BatchNorm2d(cout))
+    if pool:
+        layers.append(nn.MaxPool2d(2))
+    layers.append(nn.ReLU(inplace=True))
+    return layers
+
+
 class MultiResTrunk(nn.Module):
     """Three convolutional branches over the crop at full, half and quarter resolution."""
 
-    def __init__(self, width: int = 8) -> None:
+    def __init__(self, width: int = 8, norm: bool = False) -> None:
         super().__init__()
         w = width
+        first = _stage(1, w, 5, True, norm)
+        self._first = len(first)  # the layers up to the map the refinement stage reads
         self.full_res = nn.Sequential(
-            nn.Conv2d(1, w, 5, padding=2), nn.MaxPool2d(2), nn.ReLU(inplace=True),
-            nn.Conv2d(w, 2 * w, 3, padding=1), nn.MaxPool2d(2), nn.ReLU(inplace=True),
-            nn.Conv2d(2 * w, 4 * w, 3, padding=1), nn.MaxPool2d(2), nn.ReLU(inplace=True),
-        )  # fmt: skip
+            *first, *_stage(w, 2 * w, 3, True, norm), *_stage(2 * w, 4 * w, 3, True, norm)
+        )
         self.half_res = nn.Sequential(
-            nn.Conv2d(1, w, 5, padding=2), nn.MaxPool2d(2), nn.ReLU(inplace=True),
-            nn.Conv2d(w, 2 * w, 3, padding=1), nn.MaxPool2d(2), nn.ReLU(inplace=True),
-        )  # fmt: skip
+            *_stage(1, w, 5, True, norm), *_stage(w, 2 * w, 3, True, norm)
+        )
         self.quarter_res = nn.Sequential(
-            nn.Conv2d(1, w, 3, padding=1), nn.ReLU(),
-            nn.Conv2d(w, 2 * w, 3, padding=1), nn.MaxPool2d(2), nn.ReLU(inplace=True),
-        )  # fmt: skip
+            *_stage(1, w, 3, False, norm), *_stage(w, 2 * w, 3, True, norm)
+        )
         self.features = (4 * w + 2 * w + 2 * w) * 8 * 8
 
     def forward(self, x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Flat features ``(B, features)`` and the first full-resolution feature map."""
         full, half, quarter = _pyramid(x)
-        first = self.full_res[:3](full)  # (B, w, 32, 32), read by the refinement stage
-        f = self.full_res[3:](first)
+        first = self.full_res[: self._first](full)  # (B, w, 32, 32), read by the refinement
+        f = self.full_res[self._first :](first)
         return torch.cat([f.flatten(1), self.half_res(half).flatten(1),
                           self.quarter_res(quarter).flatten(1)], 1), first  # fmt: skip
 
@@ -92,9 +105,9 @@ class MultiResTrunk(nn.Module):
 class _GlobalNet(nn.Module):
     """Trunk + fully connected head: the crop to ``joints`` joints (normalised uvd)."""
 
-    def __init__(self, joints: int, width: int = 8, hidden: int = 256) -> None:
+    def __init__(self, joints: int, width: int = 8, hidden: int = 256, norm: bool = False) -> None:
         super().__init__()
-        self.trunk = MultiResTrunk(width)
+        self.trunk = MultiResTrunk(width, norm)
         self.head = nn.Sequential(nn.Linear(self.trunk.features, hidden), nn.ReLU(),
                                   nn.Linear(hidden, joints * 3))  # fmt: skip
         self.joints = joints
@@ -107,12 +120,13 @@ class _GlobalNet(nn.Module):
 class _PatchNet(nn.Module):
     """A small CNN on ``channels × 16 × 16`` patches plus a one-hot id -> 3 offsets."""
 
-    def __init__(self, channels: int, ids: int, width: int = 8, hidden: int = 128) -> None:
+    def __init__(
+        self, channels: int, ids: int, width: int = 8, hidden: int = 128, norm: bool = False
+    ) -> None:
         super().__init__()
         self.conv = nn.Sequential(
-            nn.Conv2d(channels, width, 3, padding=1), nn.MaxPool2d(2), nn.ReLU(inplace=True),
-            nn.Conv2d(width, 2 * width, 3, padding=1), nn.MaxPool2d(2), nn.ReLU(inplace=True),
-        )  # fmt: skip
+            *_stage(channels, width, 3, True, norm), *_stage(width, 2 * width, 3, True, norm)
+        )
         self.head = nn.Sequential(nn.Linear(2 * width * 16 + ids, hidden), nn.ReLU(),
                                   nn.Linear(hidden, 3))  # fmt: skip
         self.ids = ids
@@ -155,11 +169,13 @@ def refine_by_attention(
 class HierNet(nn.Module):
     """All networks of HierCNN: the palm stage, its refinement, one patch net per layer."""
 
-    def __init__(self, b: tuple[float, float, float], b0: float = 0.15, width: int = 8) -> None:
+    def __init__(
+        self, b: tuple[float, float, float], b0: float = 0.15, width: int = 8, norm: bool = False
+    ) -> None:
         super().__init__()
-        self.palm = _GlobalNet(len(LAYERS[0]), width)
-        self.refine = _PatchNet(width, len(LAYERS[0]), width)
-        self.fingers = nn.ModuleList([_PatchNet(3, 5, width) for _ in range(3)])
+        self.palm = _GlobalNet(len(LAYERS[0]), width, norm=norm)
+        self.refine = _PatchNet(width, len(LAYERS[0]), width, norm=norm)
+        self.fingers = nn.ModuleList([_PatchNet(3, 5, width, norm=norm) for _ in range(3)])
         self.b = tuple(float(x) for x in b)
         self.b0 = float(b0)
 
@@ -293,20 +309,22 @@ class HierCNN(_CNNRegressor):
         seed: int = 0,
         b: tuple[float, float, float] = (0.3, 0.2, 0.2),
         b0: float = 0.15,
+        norm: bool = False,
     ) -> None:
         super().__init__(width=width, seed=seed)
         self.b, self.b0 = tuple(float(x) for x in b), float(b0)
+        self.norm = bool(norm)  # batch norm after every convolution (not in the thesis)
 
     def _meta(self) -> dict:
-        return {**super()._meta(), "b": list(self.b), "b0": self.b0}
+        return {**super()._meta(), "b": list(self.b), "b0": self.b0, "norm": self.norm}
 
     @classmethod
     def _from_meta(cls, meta: dict) -> HierCNN:
         return cls(width=int(meta["width"]), seed=int(meta["seed"]), b=tuple(meta["b"]),
-                   b0=float(meta["b0"]))  # fmt: skip
+                   b0=float(meta["b0"]), norm=bool(meta.get("norm", False)))  # fmt: skip
 
     def _build(self) -> nn.Module:
-        return HierNet(self.b, self.b0, self.width)
+        return HierNet(self.b, self.b0, self.width, self.norm)
 
     @torch.no_grad()
     def propose(self, batch: CropBatch, context: Context) -> Proposal:

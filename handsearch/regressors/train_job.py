@@ -195,6 +195,8 @@ def run_training(
         else:
             config = TrainConfig(epochs=epochs)
         options = {**asdict(config), **(model.get_params() if density else {})}
+        if getattr(model, "norm", False):  # HierCNN's batch norm (off: the thesis' network)
+            options["norm"] = True
         bar = tqdm(total=epochs, desc=f"train {name}", unit="epoch", disable=quiet)
         history: list[list[float]] = []
 

@@ -31,6 +31,8 @@ FORESTS = ("forest", "forest-holistic")
 FOREST_AUGMENT = 1
 #: --augment at most: every copy is another set of crops in memory.
 MAX_AUGMENT = 10
+#: What --norm is an option of: the localizer and the hierarchical CNNs trained from scratch.
+NORM_TRAINED = ("localizer", "cnn", "cnn-ego")
 #: --trees at most: every tree keeps its leaves' training samples in the model file.
 MAX_TREES = 64
 
@@ -84,6 +86,10 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
     add_int(train, "--min-leaf", default=None, low=1, high=100_000,
             help="forest, forest-holistic: training samples a leaf holds at least "
                  "(default 5)")  # fmt: skip
+    train.add_argument("--norm", action=argparse.BooleanOptionalAction, default=argparse.SUPPRESS,
+                       help=f"{', '.join(NORM_TRAINED)}: batch normalisation after every "
+                            "convolution (default: on for the localizer; off for the "
+                            "CNNs, the thesis' networks)")  # fmt: skip
     add_int(train, "--seed", default=0, low=0, high=MAX_SEED, help="random seed")
     add_center(train, default=None)  # None: refined for a regressor, refused for rl or localizer
     train.add_argument("--out", required=True, metavar="FILE", help="model file to write")
@@ -104,8 +110,6 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
             help="channels of the first convolution, then 2×, 4×, 4× (default 16)")  # fmt: skip
     add_int(loc, "--blocks", default=argparse.SUPPRESS, low=1, high=8,
             help="convolutions per resolution after the first (default 2)")  # fmt: skip
-    loc.add_argument("--norm", action=argparse.BooleanOptionalAction, default=argparse.SUPPRESS,
-                     help="batch normalisation after every convolution (default: on)")  # fmt: skip
     rl = train.add_argument_group("rl (PPO, A2C or SAC on an environment; needs the rl extra)")
     rl.add_argument("--algo", default="ppo", choices=RL_ALGOS,
                     help="SB3 algorithm (sac: continuous actions only)")  # fmt: skip
