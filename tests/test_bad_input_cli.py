@@ -85,7 +85,7 @@ USAGE = [
     (["train", "forest", "--augment", "11", "--out", "{root}/m.npz"], 2, ["--augment", "maximum"]),
     (["train", "cnn", "--trees", "4", "--out", "{root}/m.pt"], 2,
      ["train cnn", "--trees", "forest and forest-holistic only"]),
-    (["train", "forest", "--trees", "0", "--out", "{root}/m.npz"], 2, ["--trees", ">= 1"]),
+    (["train", "forest", "--trees", "0", "--out", "{root}/m.npz"], 2, ["--trees", "positive"]),
     (["train", "forest", "--norm", "--out", "{root}/m.npz"], 2,
      ["train forest", "--norm is an option of localizer, cnn, cnn-ego only"]),
     (["train", "cnn", "--augment", "1", "--out", "{root}/m.pt"], 2,
