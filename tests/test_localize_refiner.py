@@ -33,7 +33,7 @@ def small():
     """16 labelled frames with a forearm, both views (seed 21), and a refiner trained on them."""
     frames = [*generate_frames(8, SyntheticConfig(view="third", forearm=True), seed=21),
               *generate_frames(8, SyntheticConfig(view="ego", forearm=True), seed=21)]  # fmt: skip
-    config = LocalizerConfig(epochs=2, batch_size=8, lr=3e-3, width=4, hidden=32)
+    config = LocalizerConfig(epochs=3, batch_size=8, lr=3e-3, width=4, hidden=32)
     return frames, train_localizer(frames, config=config, seed=0)
 
 
@@ -53,7 +53,7 @@ def test_a_tiny_training_run_lowers_the_error_on_its_training_frames(small):
     untrained.net_ = untrained.build().eval()
     before, after = _one_step_error(untrained, train), _one_step_error(result.refiner, train)
     assert after < 0.8 * before, (before, after)
-    assert len(result.log.loss) == 2 and result.log.loss[1] < result.log.loss[0]
+    assert len(result.log.loss) == 3 and result.log.loss[-1] < result.log.loss[0]
     assert result.refined_errors.shape == result.depth_errors.shape == (2,)
 
 

@@ -4,7 +4,10 @@ For every labelled frame the examples are crops at several start centres: the
 depth-only estimate (what the first refinement step sees at inference) and one start
 per ``jitter_mm`` value drawn around the reference point with that standard
 deviation per axis (what the later steps see, and what a poor start looks like), so
-the network learns to converge from both. The target of each is the reference point
+the network learns to converge from both. The widest (120 mm) puts many starts on
+the forearm or beside the hand with little of it in the crop: without it, a network
+precise near the hand walked away from such a start, step after step (a 25,000-frame
+run ended 674 mm off on one egocentric test frame whose depth start was 224 mm off). The target of each is the reference point
 in the crop's normalised uvd (= reference point − current centre, in units of the
 cube half-size). Augmentation: in-plane rotation and scale of the crop about its
 centre, applied to the target's u, v alike. Held-out frames are refined as at
@@ -62,7 +65,7 @@ class LocalizerConfig:
     batch_size: int = 128
     lr: float = 1e-3
     patience: int = 5
-    jitter_mm: tuple[float, ...] = (8.0, 25.0, 60.0)
+    jitter_mm: tuple[float, ...] = (8.0, 25.0, 60.0, 120.0)
     rotate_deg: float = 45.0
     scale: tuple[float, float] = (0.9, 1.1)
     val_fraction: float = 0.1
