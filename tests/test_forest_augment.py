@@ -169,8 +169,9 @@ def test_train_forest_writes_the_copies_into_the_card(tmp_path, capsys):
     card = json.loads((tmp_path / "b.npz.card.json").read_text())
     assert card["options"]["augment"] == 0 and "rotate_deg" not in card["options"]
     assert len(HolisticForest.load(tmp_path / "b.npz").forests_["all"].targets) == 5
-    assert main([*base, "--trees", "2", "--min-leaf", "2", "--out", str(tmp_path / "c.npz")]) == 0
+    flags = ["--trees", "2", "--depth", "4", "--min-leaf", "2"]
+    assert main([*base, *flags, "--out", str(tmp_path / "c.npz")]) == 0
     card = json.loads((tmp_path / "c.npz.card.json").read_text())
-    assert (card["options"]["trees"], card["options"]["min_leaf"]) == (2, 2)
+    assert [card["options"][k] for k in ("trees", "depth", "min_leaf")] == [2, 4, 2]
     model = HolisticForest.load(tmp_path / "c.npz")
-    assert (model.trees, model.min_leaf) == (2, 2)
+    assert (model.trees, model.depth, model.min_leaf) == (2, 4, 2)

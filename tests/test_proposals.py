@@ -1,7 +1,9 @@
 import numpy as np
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
-from handsearch.regressors.proposals import Empirical, Gaussian, GaussianMixture
+from handsearch.regressors.proposals import Empirical, Gaussian, GaussianMixture, _count_below
 
 
 def integral_2d(proposal, lo=-12.0, hi=12.0, n=241):
@@ -79,3 +81,21 @@ def test_independent_blocks_concatenate_and_sum():
     x = p.sample(3, 1)
     np.testing.assert_allclose(p.log_prob(x), a.log_prob(x[..., :3]) + b.log_prob(x[..., 3:]))
     np.testing.assert_allclose(p[1].mean, [0, 0, 0, 1, 1])
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    rows=st.integers(1, 12),
+    n=st.integers(1, 40),
+    m=st.integers(1, 25),
+    zeros=st.floats(0.0, 0.9),
+)
+def test_the_binary_search_draws_exactly_the_samples_of_the_cdf_count(seed, rows, n, m, zeros):
+    rng = np.random.default_rng(seed)
+    weights = rng.random((rows, n)) * (rng.random((rows, n)) >= zeros)  # zero weights: ties
+    weights[:, -1] += 1e-6
+    cdf = np.cumsum(weights / weights.sum(axis=1, keepdims=True), axis=1)
+    u = rng.random((rows, m)) * cdf[:, -1:]
+    u[0, 0] = cdf[0, rng.integers(n)]  # a draw exactly on a step
+    np.testing.assert_array_equal(_count_below(cdf, u), (u[:, :, None] > cdf[:, None, :]).sum(2))

@@ -114,7 +114,7 @@ def _forest_options(args: argparse.Namespace) -> dict:
     if args.regressor not in FORESTS:
         return {}
     options = {"augment": FOREST_AUGMENT if args.augment is None else args.augment}
-    for flag in ("trees", "min_leaf"):
+    for flag in ("trees", "depth", "min_leaf"):
         if getattr(args, flag) is not None:
             options[flag] = getattr(args, flag)
     return options
@@ -188,7 +188,7 @@ def train_command(args: argparse.Namespace) -> int:
     if hasattr(args, "norm") and args.regressor not in NORM_TRAINED:
         raise UsageError(f"handsearch train {args.regressor}: --norm is an option of "
                          f"{', '.join(NORM_TRAINED)} only")  # fmt: skip
-    for flag in ("augment", "trees", "min_leaf"):
+    for flag in ("augment", "trees", "depth", "min_leaf"):
         if getattr(args, flag) is not None and args.regressor not in FORESTS:
             raise UsageError(f"handsearch train {args.regressor}: --{flag.replace('_', '-')} "
                              f"is an option of {' and '.join(FORESTS)} only")  # fmt: skip

@@ -19,6 +19,7 @@ from abc import ABC, abstractmethod
 from collections.abc import Sequence
 from typing import Any
 
+import numba
 import numpy as np
 from scipy.special import logsumexp
 
@@ -223,7 +224,7 @@ class Empirical(Proposal):
         flat_w = self.weights.reshape(-1, n)
         cdf = np.cumsum(flat_w, axis=1)
         u = rng.random((flat_w.shape[0], m)) * cdf[:, -1:]
-        pick = np.minimum((u[:, :, None] > cdf[:, None, :]).sum(axis=2), n - 1)
+        pick = np.minimum(_count_below(cdf, u), n - 1)
         rows = np.arange(flat_w.shape[0])[:, None]
         out = self.samples.reshape(-1, n, self.dim)[rows, pick]
         return out.reshape(*self.batch_shape, m, self.dim)
@@ -236,6 +237,31 @@ class Empirical(Proposal):
         if bw is not None and np.ndim(bw) > 1:
             bw = bw[index]
         return Empirical(self.samples[index], self.weights[index], bw)
+
+
+@numba.njit(cache=True)
+def _count_below(cdf: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Per row, how many entries of the nondecreasing ``cdf`` ``(R, n)`` lie below each ``u``.
+
+    The inverse-CDF index of every draw ``u`` ``(R, m)``, by binary search: the same
+    numbers as counting ``cdf < u`` (the draw's sample), in O(m log n) per row instead
+    of O(m n), which the forests' leaves (hundreds of samples per row) made the cost of
+    drawing.
+    """
+    rows, n = cdf.shape
+    out = np.empty(u.shape, dtype=np.int64)
+    for r in range(rows):
+        for k in range(u.shape[1]):
+            lo, hi = 0, n  # first index whose cdf is >= u
+            value = u[r, k]
+            while lo < hi:
+                mid = (lo + hi) // 2
+                if cdf[r, mid] < value:
+                    lo = mid + 1
+                else:
+                    hi = mid
+            out[r, k] = lo
+    return out
 
 
 class Independent(Proposal):

@@ -83,6 +83,8 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
                  f"{FOREST_AUGMENT}")  # fmt: skip
     add_int(train, "--trees", default=None, low=1, high=MAX_TREES,
             help="forest, forest-holistic: trees per forest (default 3)")  # fmt: skip
+    add_int(train, "--depth", default=None, low=1, high=64,
+            help="forest, forest-holistic: depth of a tree at most (default 15)")  # fmt: skip
     add_int(train, "--min-leaf", default=None, low=1, high=100_000,
             help="forest, forest-holistic: training samples a leaf holds at least "
                  "(default 5)")  # fmt: skip
