@@ -7,10 +7,11 @@ deviation per axis (what the later steps see, and what a poor start looks like),
 the network learns to converge from both. The widest (120 mm) puts many starts on
 the forearm or beside the hand with little of it in the crop: without it, a network
 precise near the hand walked away from such a start, step after step (a 25,000-frame
-run ended 674 mm off on one egocentric test frame whose depth start was 224 mm off). The target of each is the reference point
-in the crop's normalised uvd (= reference point − current centre, in units of the
-cube half-size). Augmentation: in-plane rotation and scale of the crop about its
-centre, applied to the target's u, v alike. Held-out frames are refined as at
+run ended 674 mm off on one egocentric test frame whose depth start was 224 mm off).
+The target of each is the reference point in the crop's normalised uvd
+(= reference point − current centre, in units of the cube half-size).
+Augmentation: in-plane rotation and scale of the crop about its centre, applied to
+the target's u, v alike. Held-out frames are refined as at
 inference — from the depth-only centre, ``iterations`` steps, re-cropping each time —
 and the mean distance of the result from the reference point is the early-stopping
 score (:func:`handsearch.regressors.fit_loop.fit_epochs`, the loop every network
