@@ -8,6 +8,7 @@ import torch
 
 from handsearch.camera import Crop, estimate_hand_center
 from handsearch.data.frame import Frame
+from handsearch.data.sources import load_frames
 from handsearch.data.synthetic import SyntheticConfig, generate_frames
 from handsearch.localize import (
     DEFAULT_LOCALIZER,
@@ -160,3 +161,16 @@ def test_the_shipped_refiner_beats_the_depth_estimate_on_forearm_frames():
     depth_error = np.median(np.linalg.norm(depth - refs, axis=1))
     refined_error = np.median(np.linalg.norm(refined - refs, axis=1))
     assert refined_error < 0.6 * depth_error, (depth_error, refined_error)
+
+
+@shipped
+def test_the_shipped_refiner_finds_realistic_hands_to_a_few_millimetres():
+    """The built-in test sets' first frames (forearm, sensors, backgrounds): issue 13's bar.
+
+    The previous refiner's median on these 60 frames was 8.6 mm, the shipped one's 6.1;
+    its worst 49 mm (a refiner that walks away from the hand ends hundreds off).
+    """
+    frames = [*load_frames("synthetic:third:test", 30), *load_frames("synthetic:ego:test", 30)]
+    refs = reference_point(np.stack([f.joints for f in frames]))
+    errors = np.linalg.norm(RefinedCenters().centers(frames, range(60)) - refs, axis=1)
+    assert np.median(errors) < 8.0 and errors.max() < 150.0, (np.median(errors), errors.max())
