@@ -88,6 +88,8 @@ USAGE = [
     (["train", "forest", "--trees", "0", "--out", "{root}/m.npz"], 2, ["--trees", "positive"]),
     (["train", "forest", "--norm", "--out", "{root}/m.npz"], 2,
      ["train forest", "--norm is an option of localizer, cnn, cnn-ego only"]),
+    (["train", "cnn", "--width", "4", "--out", "{root}/m.pt"], 2,
+     ["train cnn", "--width is an option of localizer only"]),
     (["train", "cnn", "--augment", "1", "--out", "{root}/m.pt"], 2,
      ["train cnn", "--augment", "forest and forest-holistic only"]),
     (["train", "rl", "--augment", "0", "--out", "{root}/p.pt"], 2, ["train rl", "--augment"]),

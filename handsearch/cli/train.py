@@ -105,8 +105,8 @@ def _density_options(args: argparse.Namespace) -> dict:
 
 
 def _cnn_options(args: argparse.Namespace) -> dict:
-    """HierCNN's --norm, when given (the localizer reads its own)."""
-    return {"norm": args.norm} if hasattr(args, "norm") and args.regressor != "localizer" else {}
+    """HierCNN's --norm, when given (a localizer run never gets here)."""
+    return {"norm": args.norm} if hasattr(args, "norm") else {}
 
 
 def _forest_options(args: argparse.Namespace) -> dict:
@@ -185,9 +185,11 @@ def train_command(args: argparse.Namespace) -> int:
     if named and args.center is not None:
         raise UsageError(f"handsearch train {args.regressor}: --center has no effect here (it "
                          "chooses the crops a regressor trains on)")  # fmt: skip
-    if hasattr(args, "norm") and args.regressor not in NORM_TRAINED:
-        raise UsageError(f"handsearch train {args.regressor}: --norm is an option of "
-                         f"{', '.join(NORM_TRAINED)} only")  # fmt: skip
+    for flag, owners in (("norm", NORM_TRAINED), ("width", ("localizer",)),
+                         ("blocks", ("localizer",))):  # fmt: skip
+        if hasattr(args, flag) and args.regressor not in owners:  # absent unless given
+            raise UsageError(f"handsearch train {args.regressor}: --{flag} is an option of "
+                             f"{', '.join(owners)} only")  # fmt: skip
     for flag in ("augment", "trees", "depth", "min_leaf"):
         if getattr(args, flag) is not None and args.regressor not in FORESTS:
             raise UsageError(f"handsearch train {args.regressor}: --{flag.replace('_', '-')} "
