@@ -177,3 +177,14 @@ def test_the_proposal_spread_is_robust_to_the_frames_a_model_gets_wrong():
     assert np.all(residual_spread(residuals, "std") > 0.12)
     with pytest.raises(ValueError, match="unknown spread 'iqr'"):
         TrainConfig(spread="iqr")
+
+
+def test_cli_width_and_norm_reach_the_hiercnn_file(tmp_path, capsys):
+    from handsearch.cli import main
+
+    out = tmp_path / "w.pt"
+    code = main(["train", "cnn", "--frames", "12", "--epochs", "1", "--width", "4", "--norm",
+                 "--out", str(out), "--quiet"])  # fmt: skip
+    assert code == 0, capsys.readouterr().err
+    model = load_regressor("cnn", out)
+    assert (model.width, model.norm) == (4, True)

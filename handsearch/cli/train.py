@@ -19,6 +19,7 @@ from handsearch.cli.parsers.train import (
     NORM_TRAINED,
     RL_FRAMES,
     TRAIN_FRAMES,
+    WIDTH_TRAINED,
 )
 from handsearch.data.sources import load_frames
 from handsearch.localize.training import LocalizerConfig, run_localizer_training
@@ -105,8 +106,8 @@ def _density_options(args: argparse.Namespace) -> dict:
 
 
 def _cnn_options(args: argparse.Namespace) -> dict:
-    """HierCNN's --norm, when given (a localizer run never gets here)."""
-    return {"norm": args.norm} if hasattr(args, "norm") else {}
+    """HierCNN's --norm and --width, when given (a localizer run never gets here)."""
+    return {k: getattr(args, k) for k in ("norm", "width") if hasattr(args, k)}
 
 
 def _forest_options(args: argparse.Namespace) -> dict:
@@ -185,7 +186,7 @@ def train_command(args: argparse.Namespace) -> int:
     if named and args.center is not None:
         raise UsageError(f"handsearch train {args.regressor}: --center has no effect here (it "
                          "chooses the crops a regressor trains on)")  # fmt: skip
-    for flag, owners in (("norm", NORM_TRAINED), ("width", ("localizer",)),
+    for flag, owners in (("norm", NORM_TRAINED), ("width", WIDTH_TRAINED),
                          ("blocks", ("localizer",))):  # fmt: skip
         if hasattr(args, flag) and args.regressor not in owners:  # absent unless given
             raise UsageError(f"handsearch train {args.regressor}: --{flag} is an option of "

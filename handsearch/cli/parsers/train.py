@@ -33,6 +33,8 @@ FOREST_AUGMENT = 1
 MAX_AUGMENT = 10
 #: What --norm is an option of: the localizer and the hierarchical CNNs trained from scratch.
 NORM_TRAINED = ("localizer", "cnn", "cnn-ego")
+#: Regressors whose network width ``--width`` sets.
+WIDTH_TRAINED = NORM_TRAINED
 #: --trees at most: every tree keeps its leaves' training samples in the model file.
 MAX_TREES = 64
 
@@ -106,10 +108,12 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
                     help="the training chains' spread as a multiple of the proposal "
                          "spread (below 1: parents nearer the truth, as HSO's search "
                          "leaves them)")  # fmt: skip
-    loc = train.add_argument_group("localizer (the centre refiner's network)")
+    loc = train.add_argument_group("network size (the localizer; --width also cnn, cnn-ego)")
     # absent unless given: LocalizerConfig's defaults (not imported: it brings torch to --help)
     add_int(loc, "--width", default=argparse.SUPPRESS, low=1, high=256,
-            help="channels of the first convolution, then 2×, 4×, 4× (default 16)")  # fmt: skip
+            help="channels of the first convolution (localizer: then 2×, 4×, 4×; default "
+                 "16); cnn, cnn-ego: of every sub-network's first convolution (default 8, "
+                 "the thesis' size)")  # fmt: skip
     add_int(loc, "--blocks", default=argparse.SUPPRESS, low=1, high=8,
             help="convolutions per resolution after the first (default 2)")  # fmt: skip
     rl = train.add_argument_group("rl (PPO, A2C or SAC on an environment; needs the rl extra)")
