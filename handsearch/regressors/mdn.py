@@ -52,6 +52,7 @@ from handsearch.regressors.base import Context, Regressor
 from handsearch.regressors.inputs import CropBatch
 from handsearch.regressors.mdn_losses import HMDN_LOSSES, hmdn_nll, mixture_nll, sgn_nll
 from handsearch.regressors.occlusion_proposal import OcclusionProposal
+from handsearch.regressors.pooling import max_pool
 from handsearch.regressors.proposals import Gaussian, GaussianMixture, Independent, Proposal
 from handsearch.regressors.weights import loaded_state, stored_state
 from handsearch.safe_load import check_model_header, load_torch
@@ -133,12 +134,12 @@ class UNetTrunk(nn.Module):
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Flat features ``(B, features)`` of images ``(B, 1, 64, 64)``."""
-        e2 = self.enc2(F.max_pool2d(self.stem(x), 2))  # 32×32
-        e3 = self.enc3(F.max_pool2d(e2, 2))  # 16×16
-        b = self.bottom(F.max_pool2d(e3, 2))  # 8×8
+        e2 = self.enc2(max_pool(self.stem(x)))  # 32×32
+        e3 = self.enc3(max_pool(e2))  # 16×16
+        b = self.bottom(max_pool(e3))  # 8×8
         d3 = self.dec3(torch.cat([self.up3(b), e3], 1))  # 16×16
         d2 = self.dec2(torch.cat([self.up2(d3), e2], 1))  # 32×32
-        return self.readout(torch.cat([F.max_pool2d(d2, 4), b], 1)).flatten(1)
+        return self.readout(torch.cat([max_pool(d2, times=2), b], 1)).flatten(1)
 
 
 #: Outputs per joint of each head, for C components.
