@@ -34,6 +34,7 @@ U2, so a batch of one consumes exactly the stream that ``pyswarms`` would (see
 
 from __future__ import annotations
 
+import numba
 import numpy as np
 
 from handsearch.optimizers._validation import check_nonnegative, check_positive, check_positive_int
@@ -41,6 +42,31 @@ from handsearch.optimizers.protocol import BatchProblem, Optimizer
 from handsearch.optimizers.registry import register
 
 __all__ = ["PSO"]
+
+
+@numba.njit(cache=True)
+def _move_swarms(x, v, pbest, gbest, u, w, c1, c2, vclamp, lower, upper, bounded):
+    """Eqs. 5.3-5.4 in place on ``(B, S, d)`` swarms: ``v`` then ``x``.
+
+    The same operations, in the same order, as the NumPy form
+    ``w*v + (c1*U1)*(pbest - x) + (c2*U2)*(gbest - x)``, then the clamps; ``vclamp``,
+    ``lower`` and ``upper`` are ``(B, 1, d)``, ``gbest`` ``(B, d)``.
+    """
+    n_b, n_s, n_d = x.shape
+    for b in range(n_b):
+        for i in range(n_s):
+            for k in range(n_d):
+                xi = x[b, i, k]
+                vi = w * v[b, i, k] + (c1 * u[0, b, i, k]) * (pbest[b, i, k] - xi)
+                vi = vi + (c2 * u[1, b, i, k]) * (gbest[b, k] - xi)
+                vmax = vclamp[b, 0, k]
+                vi = max(vi, -vmax)
+                vi = min(vi, vmax)
+                v[b, i, k] = vi
+                xi = xi + vi
+                if bounded:
+                    xi = min(max(xi, lower[b, 0, k]), upper[b, 0, k])
+                x[b, i, k] = xi
 
 
 @register("pso")
@@ -77,12 +103,10 @@ class PSO(Optimizer):
         self.position_ = np.clip(batch.initial[:, :S], self.lower_, self.upper_)
         self.velocity_ = np.zeros_like(self.position_)
         self.vclamp_ = self.vmax * batch.scale[:, None, :]
-        self._vlow = -self.vclamp_
         self.pbest_x_ = self.position_.copy()
         self.pbest_f_ = np.full(self.position_.shape[:2], np.inf)
         self._moved = True  # the initial swarm is asked as it is
         self._bounded = bool(np.isfinite(self.lower_).any() or np.isfinite(self.upper_).any())
-        self._scratch = np.empty_like(self.position_)
 
     @property
     def gbest_x_(self) -> np.ndarray:
@@ -106,23 +130,13 @@ class PSO(Optimizer):
         Written as in-place ufuncs for speed, in the same floating-point order as
         ``w*v + (c1*U1)*(pbest - y) + (c2*U2)*(gbest - y)``, which is pyswarms' order.
         One ``rng.random((2, B, S, d))`` gives the same numbers as pyswarms' two
-        ``uniform(0, 1, (S, d))`` draws when B = 1.
+        ``uniform(0, 1, (S, d))`` draws when B = 1. One Numba loop does the
+        arithmetic, in NumPy's order and rounding (no fast-math), without temporaries.
         """
-        x, v = self.position_, self.velocity_
-        u1, u2 = self.rng_.random((2, *x.shape))  # U1 then U2, each filled in C order
-        v *= self.w
-        u1 *= self.c1
-        u1 *= np.subtract(self.pbest_x_, x, out=self._scratch)
-        v += u1
-        u2 *= self.c2
-        u2 *= np.subtract(self._best_x[:, None, :], x, out=self._scratch)
-        v += u2
-        np.maximum(v, self._vlow, out=v)
-        np.minimum(v, self.vclamp_, out=v)
-        x += v
-        if self._bounded:
-            np.maximum(x, self.lower_, out=x)
-            np.minimum(x, self.upper_, out=x)
+        x = self.position_
+        u = self.rng_.random((2, *x.shape))  # U1 then U2, each filled in C order
+        _move_swarms(x, self.velocity_, self.pbest_x_, self._best_x, u, self.w, self.c1,
+                     self.c2, self.vclamp_, self.lower_, self.upper_, self._bounded)  # fmt: skip
 
     def _tell_batch(self, X: np.ndarray, F: np.ndarray) -> None:
         k = X.shape[1]  # a prefix of the swarm when the budget ran out
