@@ -294,3 +294,31 @@ def _runs_inside_hso(path) -> None:
               optimizer_options={"policy": str(path)})  # fmt: skip
     for e, f in zip(hso.estimate(frames, rng=0), frames):
         assert np.linalg.norm(e.pose - f.joints, axis=1).mean() < 100
+
+
+def test_chains_of_one_frame_share_the_image_features_and_answer_alike():
+    import torch
+
+    from handsearch.rl.policy import PolicyFile, build_policy
+
+    shipped = load_policy(default_model_path("cnn").parent / "rl.pt")
+    plain = build_policy(shipped.meta)  # the same network without the sharing
+    plain.load_state_dict(shipped.policy.state_dict())
+    plain = PolicyFile(plain.eval(), shipped.meta)
+    rng = np.random.default_rng(0)
+    frames, chains, m = 2, 3, shipped.samples
+    depth = np.repeat(rng.uniform(-1, 1, (frames, 64, 64)), chains, axis=0)
+    obs = encode_observations(depth, rng.uniform(-1, 1, (6, 21, 3)), np.zeros((6, 21)), 1,
+                              rng.uniform(-1, 1, (6, m, 18)), spread=True)  # fmt: skip
+    cnn = shipped.policy.features_extractor.extractors["depth"]
+    seen = []
+    hook = cnn.cnn.register_forward_hook(lambda mod, args, out: seen.append(len(args[0])))
+    try:
+        a = shipped.candidates(obs, 4, np.random.default_rng(1))
+    finally:
+        hook.remove()
+    b = plain.candidates(obs, 4, np.random.default_rng(1))
+    np.testing.assert_allclose(a, b, atol=1e-5)
+    assert seen == [frames]  # one image network pass per distinct frame, not per chain
+    assert list(shipped.policy.state_dict()) == list(plain.policy.state_dict())
+    assert not torch.equal(torch.as_tensor(a[:, 0]), torch.as_tensor(a[:, 1]))

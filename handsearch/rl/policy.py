@@ -37,6 +37,7 @@ __all__ = [
     "load_policy",
     "policy_class",
     "policy_kwargs",
+    "share_image_features",
 ]
 
 FORMAT = "handsearch-policy"
@@ -156,6 +157,39 @@ class PolicyFile:
         return np.tanh(np.concatenate([mean[:, None], mean[:, None] + std[:, None] * noise], 1))
 
 
+def share_image_features(policy: Any) -> None:
+    """Make the policy's image network run once per distinct depth image of a call.
+
+    Inside HSO a call holds one observation per chain, and the N chains of a frame share
+    its depth image: rows equal to the row before them reuse its features (exactly the
+    same numbers), so the convolutions run once per frame instead of once per chain.
+    The module's weights and ``state_dict`` are untouched.
+    """
+    from stable_baselines3.common.torch_layers import CombinedExtractor
+
+    for module in policy.modules():
+        if not isinstance(module, CombinedExtractor) or "depth" not in module.extractors:
+            continue
+        cnn = module.extractors["depth"]
+        if not getattr(cnn, "_shares_rows", False):
+            cnn.forward, cnn._shares_rows = _once_per_distinct_row(cnn.forward), True
+
+
+def _once_per_distinct_row(forward):
+    import torch
+
+    def shared(x):
+        if len(x) < 2:
+            return forward(x)
+        new = torch.ones(len(x), dtype=torch.bool)
+        new[1:] = (x[1:] != x[:-1]).flatten(1).any(1)  # differs from the row before
+        if bool(new.all()):
+            return forward(x)
+        return forward(x[new])[torch.cumsum(new, 0) - 1]
+
+    return shared
+
+
 def load_policy(path: str | Path) -> PolicyFile:
     """Load a policy file written by :meth:`PolicyFile.save`; refuses other files clearly."""
     path = Path(path)
@@ -169,6 +203,7 @@ def load_policy(path: str | Path) -> PolicyFile:
             raise ValueError(f"unknown action form {meta.get('action')!r}")
         policy = build_policy(meta)
         policy.load_state_dict(blob["state"])
+        share_image_features(policy)
     except (KeyError, TypeError, RuntimeError, ValueError) as exc:
         raise ValueError(f"{path}: policy header or weights do not fit ({exc})") from exc
     return PolicyFile(policy.eval(), meta)
