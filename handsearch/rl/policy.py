@@ -179,8 +179,6 @@ def _once_per_distinct_row(forward):
     import torch
 
     def shared(x):
-        if len(x) < 2:
-            return forward(x)
         new = torch.ones(len(x), dtype=torch.bool)
         new[1:] = (x[1:] != x[:-1]).flatten(1).any(1)  # differs from the row before
         if bool(new.all()):
