@@ -5,7 +5,8 @@ test set ``synthetic:VIEW:test`` (seed 7, the realistic recipe: forearm, hand sh
 sensor presets, background; the refiner trains on seed 1): the distance of each
 centre from the hand's reference point (centroid of the wrist and the MCPs), median
 and p90, for the depth-only estimate and the shipped refiner; and the time per frame
-of each, best of ``--repeat`` runs, in batches of
+of each, best of ``--repeat`` runs (a refiner with a fine stage also reports its
+first stage alone, ``first_stage``), in batches of
 ``--batch`` frames (the pipeline's batch, 4 by default) and of all frames at once. The
 refiner's time is its whole iterated refinement from a given depth start
 (``refine_ms``), and with the depth estimate included (``total_ms``); ratios are
@@ -64,6 +65,8 @@ def main() -> None:
         refiner.iterations = args.iterations
     result: dict = {"frames": args.frames, "data": "synthetic:VIEW:test",
                     "torch_threads": args.threads, "iterations": refiner.iterations}  # fmt: skip
+    if refiner.fine is not None:
+        result["fine_iterations"] = refiner.fine.iterations
     for view in ("third", "ego"):
         frames = list(load_frames(f"synthetic:{view}:test", args.frames))
         refs = reference_point(np.stack([f.joints for f in frames]))
@@ -73,6 +76,9 @@ def main() -> None:
             "depth": summary(np.linalg.norm(depth - refs, axis=1)),
             "refined": summary(np.linalg.norm(refined - refs, axis=1)),
         }
+        if refiner.fine is not None:
+            first = refiner.refine(frames, start=depth, fine=False)
+            entry["first_stage"] = summary(np.linalg.norm(first - refs, axis=1))
         for label, size in (("batch", args.batch), ("all", len(frames))):
             chunks = [(frames[i : i + size], depth[i : i + size])
                       for i in range(0, len(frames), size)]  # fmt: skip
@@ -109,6 +115,9 @@ def main() -> None:
         print(f"{view:5}  depth {e['depth']['median_mm']:6.1f} / {e['depth']['p90_mm']:6.1f} mm  "
               f"refined {e['refined']['median_mm']:6.1f} / {e['refined']['p90_mm']:6.1f} mm "
               "(median / p90)")  # fmt: skip
+        if "first_stage" in e:
+            print(f"       first stage alone {e['first_stage']['median_mm']:6.1f} / "
+                  f"{e['first_stage']['p90_mm']:6.1f} mm")  # fmt: skip
         for key, t in e.items():
             if key.startswith("ms_per_frame"):
                 ratio = t["refine_over_depth"]

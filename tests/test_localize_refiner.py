@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import json
+
 import numpy as np
 import pytest
 import torch
@@ -174,3 +176,84 @@ def test_the_shipped_refiner_finds_realistic_hands_to_a_few_millimetres():
     refs = reference_point(np.stack([f.joints for f in frames]))
     errors = np.linalg.norm(RefinedCenters().centers(frames, range(60)) - refs, axis=1)
     assert np.median(errors) < 8.0 and errors.max() < 150.0, (np.median(errors), errors.max())
+
+
+def _untrained(seed: int = 0, **options) -> CenterRefiner:
+    refiner = CenterRefiner(width=4, hidden=16, **options)
+    torch.manual_seed(seed)
+    refiner.net_ = refiner.build().eval()
+    return refiner
+
+
+def test_a_fine_stage_trains_on_top_of_its_base_and_both_travel_in_one_file(tmp_path):
+    base = _untrained(iterations=2)
+    frames = list(RealisticFrames(12, seed=5))
+    config = LocalizerConfig.fine_stage(epochs=1, batch_size=8, width=4, hidden=16)
+    result = train_localizer(frames, config=config, seed=0, base=base)
+    cascade = result.refiner
+    assert base.fine is None and cascade.fine is not None and cascade.net_ is base.net_
+    assert (cascade.fine.cube_mm, cascade.fine.iterations, cascade.fine.max_shift_mm) == (
+        160.0, 2, 30.0)  # fmt: skip
+    first = base.refine(frames)
+    both = cascade.refine(frames)
+    np.testing.assert_array_equal(cascade.refine(frames, fine=False), first)
+    assert np.all(np.linalg.norm(both - first, axis=1) <= 30.0 + 1e-9)  # the fine bound
+    cascade.save(tmp_path / "two.pt")
+    loaded = CenterRefiner.load(tmp_path / "two.pt")
+    assert loaded.meta()["fine"]["cube_mm"] == 160.0 and loaded.fine.max_shift_mm == 30.0
+    np.testing.assert_allclose(loaded.refine(frames), both, atol=0.5)  # float16 in the file
+    with pytest.raises(ValueError, match="already has a fine stage"):
+        train_localizer(frames, config=config, base=cascade)
+
+
+def test_max_shift_bounds_a_stage_s_steps_together():
+    class Right(torch.nn.Module):
+        def forward(self, x):
+            return torch.tensor([[0.5, 0.0, 0.0]]).repeat(len(x), 1)
+
+    bounded = CenterRefiner(iterations=4, max_shift_mm=20.0)
+    bounded.net_ = Right()
+    free = CenterRefiner(iterations=4)
+    free.net_ = Right()
+    frames = list(RealisticFrames(2, seed=5))
+    start = np.stack([estimate_hand_center(f.depth, f.camera) for f in frames])
+    moved = np.linalg.norm(bounded.refine(frames, start=start) - start, axis=1)
+    np.testing.assert_allclose(moved, 20.0)
+    assert np.all(np.linalg.norm(free.refine(frames, start=start) - start, axis=1) > 100.0)
+    with pytest.raises(ValueError, match="max_shift_mm must be > 0"):
+        CenterRefiner(max_shift_mm=0.0)
+    with pytest.raises(ValueError, match="cannot have a fine stage of its own"):
+        CenterRefiner(fine=CenterRefiner(fine=CenterRefiner()))
+
+
+def test_a_file_whose_fine_stage_is_damaged_is_refused_naming_it(tmp_path):
+    cascade = _untrained(fine=_untrained(1, cube_mm=160.0, max_shift_mm=30.0))
+    cascade.save(tmp_path / "two.pt")
+    blob = torch.load(tmp_path / "two.pt", weights_only=True)
+    del blob["fine_state"]["head.2.weight"]
+    torch.save(blob, tmp_path / "broken.pt")
+    with pytest.raises(ValueError, match=r"broken.pt: weights do not fit the localizer fine stage"):
+        CenterRefiner.load(tmp_path / "broken.pt")
+    blob["meta"]["fine"] = "160 mm"
+    torch.save(blob, tmp_path / "header.pt")
+    with pytest.raises(ValueError, match=r"header.pt: localizer fine stage header is incomplete"):
+        CenterRefiner.load(tmp_path / "header.pt")
+
+
+def test_train_localizer_fine_of_writes_both_stages_and_the_first_stage_s_score(tmp_path, capsys):
+    from handsearch.cli.main import main
+
+    base = _untrained(iterations=1)
+    base.save(tmp_path / "base.pt")
+    out = tmp_path / "fine.pt"
+    code = main(["train", "localizer", "--fine-of", str(tmp_path / "base.pt"), "--frames", "12",
+                 "--epochs", "1", "--width", "4", "--out", str(out), "--quiet"])  # fmt: skip
+    assert code == 0 and "first stage alone" in capsys.readouterr().out
+    card = json.loads((tmp_path / "fine.pt.card.json").read_text())
+    assert card["options"]["cube_mm"] == 160.0 and card["fine_stage_of"]["options"]["width"] == 4
+    assert "default_rng([2, i])" in card["training_data"]["data"]  # not the base's frames
+    assert set(card["validation_center_error"]["first_stage_only"]) == {"median_mm", "p90_mm"}
+    assert CenterRefiner.load(out).fine is not None
+    code = main(["train", "localizer", "--fine-of", str(out), "--frames", "12", "--out",
+                 str(tmp_path / "again.pt"), "--quiet"])  # fmt: skip
+    assert code == 2 and "already has a fine stage" in capsys.readouterr().err

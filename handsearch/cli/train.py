@@ -125,10 +125,27 @@ def _localizer_config(args: argparse.Namespace) -> LocalizerConfig:
     """The refiner's training options: --epochs, and the network flags that were given."""
     flags = ("width", "blocks", "norm")
     given = {k: getattr(args, k) for k in flags if hasattr(args, k)}
+    if args.fine_of is not None:
+        return LocalizerConfig.fine_stage(epochs=args.epochs, **given)
     return LocalizerConfig(epochs=args.epochs, **given)
 
 
+def _check_fine_of(path: str) -> None:
+    """``--fine-of`` must be a localizer file without a fine stage of its own."""
+    from handsearch.localize import CenterRefiner
+
+    try:
+        base = CenterRefiner.load(path)
+    except (OSError, ValueError) as exc:
+        raise UsageError(f"handsearch train localizer: --fine-of: {exc}") from None
+    if base.fine is not None:
+        raise UsageError(f"handsearch train localizer: --fine-of {path} already has a fine "
+                         "stage; give its first stage's file")  # fmt: skip
+
+
 def _train_localizer(args: argparse.Namespace) -> int:
+    if args.fine_of is not None:
+        _check_fine_of(args.fine_of)
     frames = _data_frames(args, LOCALIZER_FRAMES)
     if args.data is None and frames < 10:
         raise UsageError("handsearch train localizer: --frames must be >= 10 for synthetic data")
@@ -146,17 +163,20 @@ def _train_localizer(args: argparse.Namespace) -> int:
         card = run_localizer_training(
             args.out, data=args.data, frames=frames, epochs=args.epochs, seed=args.seed,
             command=_command(), on_frame=lambda: bar.update(1), progress=progress,
-            config=_localizer_config(args),
+            config=_localizer_config(args), fine_of=args.fine_of,
         )  # fmt: skip
     finally:
         bar.close()
         epochs.close()
     val = card["validation_center_error"]
+    first = val.get("first_stage_only")
+    first_words = "" if first is None else (
+        f"; first stage alone: {first['median_mm']:.1f}, {first['p90_mm']:.1f}")  # fmt: skip
     print(
         f"wrote {args.out} ({card['size_bytes'] / 1e3:.0f} kB); held-out centre error median "
         f"{val['refined']['median_mm']:.1f} mm, p90 {val['refined']['p90_mm']:.1f} mm (depth "
-        f"only: {val['depth']['median_mm']:.1f}, {val['depth']['p90_mm']:.1f}); card "
-        f"{args.out}.card.json"
+        f"only: {val['depth']['median_mm']:.1f}, {val['depth']['p90_mm']:.1f}{first_words}); "
+        f"card {args.out}.card.json"
     )
     return 0
 
@@ -191,6 +211,9 @@ def train_command(args: argparse.Namespace) -> int:
         if hasattr(args, flag) and args.regressor not in owners:  # absent unless given
             raise UsageError(f"handsearch train {args.regressor}: --{flag} is an option of "
                              f"{', '.join(owners)} only")  # fmt: skip
+    if args.fine_of is not None and args.regressor != "localizer":
+        raise UsageError(f"handsearch train {args.regressor}: --fine-of is an option of "
+                         "localizer only")  # fmt: skip
     for flag in ("augment", "trees", "depth", "min_leaf"):
         if getattr(args, flag) is not None and args.regressor not in FORESTS:
             raise UsageError(f"handsearch train {args.regressor}: --{flag.replace('_', '-')} "

@@ -14,6 +14,14 @@ JSON-able header (``meta``: format ``handsearch-localizer``, version, kind, the
 network's options, the crop it reads); they are read with ``weights_only=True``
 (:func:`handsearch.safe_load.load_torch`) and refused, naming the file, when the header
 is not a localizer's. Training lives in :mod:`handsearch.localize.training`.
+
+A refiner may carry a **fine stage** (``fine``): a second refiner, trained on starts
+near the hand (where the first stage leaves it) and reading a smaller cube, that takes
+over after the first stage's steps. The first stage is trained to converge from far
+starts (the forearm, the space beside the hand), which costs it precision near the
+hand; the fine stage only has to be precise there, and ``max_shift_mm`` bounds how far
+it may move the centre it is given, so a first stage that lost the hand is never
+walked further off by a stage that never saw such a start. Both live in one model file.
 """
 
 from __future__ import annotations
@@ -114,7 +122,10 @@ class CenterRefiner:
 
     ``width`` and ``hidden`` size the network (:class:`CenterNet`); ``cube_mm`` and
     ``size`` are the crop it reads (the regressors' crop by default); ``iterations`` is
-    how many refinement steps :meth:`refine` takes unless told otherwise.
+    how many refinement steps :meth:`refine` takes unless told otherwise;
+    ``max_shift_mm`` (``None``: unbounded) is the furthest its steps together may move
+    a centre from where they started; ``fine`` is a second stage that refines further
+    from this one's result (see the module docstring).
     """
 
     def __init__(
@@ -128,6 +139,8 @@ class CenterRefiner:
         seed: int = 0,
         blocks: int = 1,
         norm: bool = False,
+        max_shift_mm: float | None = None,
+        fine: CenterRefiner | None = None,
     ) -> None:
         if size % 16:
             raise ValueError(f"the refiner's crop size must be a multiple of 16, got {size}")
@@ -139,6 +152,12 @@ class CenterRefiner:
         if blocks < 1:
             raise ValueError(f"blocks must be >= 1, got {blocks}")
         self.blocks, self.norm = int(blocks), bool(norm)
+        if max_shift_mm is not None and not max_shift_mm > 0:
+            raise ValueError(f"max_shift_mm must be > 0 or None, got {max_shift_mm}")
+        self.max_shift_mm = None if max_shift_mm is None else float(max_shift_mm)
+        if fine is not None and fine.fine is not None:
+            raise ValueError("a fine stage cannot have a fine stage of its own")
+        self.fine = fine
         self.net_: CenterNet | None = None
 
     # --- the network ----------------------------------------------------------------
@@ -180,12 +199,14 @@ class CenterRefiner:
         *,
         start: np.ndarray | None = None,
         iterations: int | None = None,
+        fine: bool = True,
     ) -> np.ndarray:
         """Refined hand centres ``(B, 3)`` mm of frames (or of depth images and their camera).
 
         ``start`` ``(B, 3)`` mm is where the refinement begins (default: the depth-only
-        estimate of each frame); ``iterations`` defaults to the model's. A single
-        depth image ``(H, W)`` gives one centre ``(3,)``.
+        estimate of each frame); ``iterations`` (the first stage's steps) defaults to the
+        model's; the fine stage, if any, then takes its own steps (``fine=False``: not).
+        A single depth image ``(H, W)`` gives one centre ``(3,)``.
         """
         single = camera is not None and np.ndim(frames) == 2
         depths, cameras = _depths_and_cameras(frames, camera)
@@ -195,17 +216,45 @@ class CenterRefiner:
             centers = np.stack([estimate_hand_center(d, c) for d, c in zip(depths, cameras)])
         else:
             centers = np.asarray(start, dtype=np.float64).reshape(len(depths), 3)
+        centers = self.walk(depths, cameras, centers, iterations)
+        if fine and self.fine is not None:
+            centers = self.fine.walk(depths, cameras, centers)
+        return centers[0] if single else centers
+
+    def walk(
+        self,
+        depths: Sequence[np.ndarray],
+        cameras: Sequence[Camera],
+        start: np.ndarray,
+        iterations: int | None = None,
+    ) -> np.ndarray:
+        """This stage's steps alone from ``start`` ``(B, 3)`` mm, held within ``max_shift_mm``."""
+        centers = start
         for _ in range(self.iterations if iterations is None else int(iterations)):
             centers = self.step(depths, cameras, centers)
-        return centers[0] if single else centers
+        if self.max_shift_mm is not None:
+            shift = centers - start
+            norm = np.linalg.norm(shift, axis=1, keepdims=True)
+            scale = np.minimum(1.0, self.max_shift_mm / np.maximum(norm, 1e-12))
+            centers = start + shift * scale
+        return centers
 
     # --- files ----------------------------------------------------------------------
     def meta(self) -> dict:
         """The header a model file carries: format, version, kind and the options."""
-        return {
+        meta = {
             "format": FORMAT,
             "version": VERSION,
             "kind": KIND,
+            **self.stage_options(),
+        }
+        if self.fine is not None:
+            meta["fine"] = self.fine.stage_options()
+        return meta
+
+    def stage_options(self) -> dict:
+        """This stage's network and crop options, as the header holds them."""
+        options = {
             "width": self.width,
             "hidden": self.hidden,
             "cube_mm": self.cube_mm,
@@ -216,15 +265,20 @@ class CenterRefiner:
             "norm": self.norm,
             "reference": "centroid of joints 0-5 (wrist and MCPs)",
         }
+        if self.max_shift_mm is not None:
+            options["max_shift_mm"] = self.max_shift_mm
+        return options
 
     def save(self, path: str | Path) -> None:
         """Weights (float16) and header via ``torch.save``, written atomically.
 
         Only the written copy is rounded; the network in hand keeps its float32 weights.
         """
-        net = self._check_fitted()
+        blob = {"meta": self.meta(), "state": stored_state(self._check_fitted())}
+        if self.fine is not None:
+            blob["fine_state"] = stored_state(self.fine._check_fitted())
         buffer = io.BytesIO()
-        torch.save({"meta": self.meta(), "state": stored_state(net)}, buffer)
+        torch.save(blob, buffer)
         atomic_write_bytes(path, buffer.getvalue())
 
     @classmethod
@@ -234,26 +288,40 @@ class CenterRefiner:
         blob = load_torch(path, "handsearch localizer file")
         meta = blob.get("meta") if isinstance(blob, dict) else None
         check_model_header(meta, str(path), FORMAT, VERSION, KIND)
+        model = cls._stage(meta, blob.get("state"), path, "")
+        if meta.get("fine") is not None:
+            model.fine = cls._stage(meta["fine"], blob.get("fine_state"), path, "fine stage ")
+        return model
+
+    @classmethod
+    def _stage(cls, options: object, state: object, path: Path, what: str) -> CenterRefiner:
+        """One stage of a model file: its options from the header, its weights."""
         try:
+            if not isinstance(options, dict):
+                raise TypeError(f"options are a {type(options).__name__}, not a mapping")
+            shift = options.get("max_shift_mm")
             model = cls(
-                width=int(meta["width"]),
-                hidden=int(meta["hidden"]),
-                cube_mm=float(meta["cube_mm"]),
-                size=int(meta["size"]),
-                iterations=int(meta["iterations"]),
-                seed=int(meta.get("seed", 0)),
-                blocks=int(meta.get("blocks", 1)),  # files before blocks/norm: wave 1's net
-                norm=bool(meta.get("norm", False)),
+                width=int(options["width"]),
+                hidden=int(options["hidden"]),
+                cube_mm=float(options["cube_mm"]),
+                size=int(options["size"]),
+                iterations=int(options["iterations"]),
+                seed=int(options.get("seed", 0)),
+                blocks=int(options.get("blocks", 1)),  # files before blocks/norm: wave 1's
+                norm=bool(options.get("norm", False)),
+                max_shift_mm=None if shift is None else float(shift),
             )
         except (KeyError, TypeError, ValueError) as exc:
-            raise ValueError(f"{path}: localizer header is incomplete or wrong ({exc})") from None
+            raise ValueError(
+                f"{path}: localizer {what}header is incomplete or wrong ({exc})"
+            ) from None
         net = model.build()
         try:
-            net.load_state_dict(loaded_state(blob["state"]))
+            net.load_state_dict(loaded_state(state))
         except (RuntimeError, KeyError, AttributeError, TypeError) as exc:
             reason = " ".join(str(exc).split())[:200]
             raise ValueError(
-                f"{path}: weights do not fit the localizer network ({reason})"
+                f"{path}: weights do not fit the localizer {what}network ({reason})"
             ) from None
         model.net_ = net.eval()
         return model

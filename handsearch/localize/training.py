@@ -17,6 +17,13 @@ and the mean distance of the result from the reference point is the early-stoppi
 score (:func:`handsearch.regressors.fit_loop.fit_epochs`, the loop every network
 trainer shares).
 
+A **fine stage** (``base=`` a trained refiner; ``LocalizerConfig.fine_stage()``) is
+trained the same way on other starts: where the base leaves each frame (its full
+refinement from the depth estimate: what the fine stage sees at inference) and the
+reference point jittered by a few millimetres; it reads a smaller cube, and the
+result is the base with this stage as its ``fine`` (one model file; held-out frames
+are scored through both).
+
 :func:`run_localizer_training` is ``handsearch train localizer``: the data (by default
 realistic synthetic frames, third-person and egocentric alternating, seed 1),
 the training run, the model file and its card.
@@ -24,6 +31,7 @@ the training run, the model file and its card.
 
 from __future__ import annotations
 
+import copy
 import json
 import math
 import time
@@ -56,6 +64,9 @@ __all__ = [
 
 #: The training seed of the synthetic sets (never 7, the test seed).
 TRAIN_SEED = 1
+#: The seed of a fine stage's frames: frames the first stage never trained on, so that
+#: its starts are placed as on new frames.
+FINE_SEED = 2
 
 
 @dataclass
@@ -79,6 +90,15 @@ class LocalizerConfig:
     lr_schedule: str = "cosine"
     blocks: int = 2
     norm: bool = True
+    max_shift_mm: float | None = None
+
+    @classmethod
+    def fine_stage(cls, **overrides: object) -> LocalizerConfig:
+        """A fine stage's options: starts a few mm off, a 160 mm cube, 2 steps within 30 mm."""
+        options: dict = dict(
+            jitter_mm=(3.0, 8.0, 16.0), cube_mm=160.0, iterations=2, max_shift_mm=30.0
+        )
+        return cls(**{**options, **overrides})
 
 
 @dataclass
@@ -148,9 +168,12 @@ def _starts(
     ref: np.ndarray,
     cfg: LocalizerConfig,
     rng: np.random.Generator,
+    base: CenterRefiner | None = None,
 ) -> np.ndarray:
-    """The start centres of one frame: the depth-only estimate, then one per jitter."""
-    starts = [estimate_hand_center(depth, camera)]
+    """The start centres of one frame: the depth-only estimate (or where ``base``
+    leaves the frame), then one per jitter."""
+    first = estimate_hand_center(depth, camera)
+    starts = [first if base is None else base.refine(depth, camera, start=first[None])]
     for sigma in cfg.jitter_mm:
         start = ref + rng.normal(0.0, sigma, 3)
         start[2] = max(start[2], 1.0)  # in front of the camera
@@ -205,13 +228,16 @@ def train_localizer(
     checkpoint: str | Path | None = None,
     on_frame: Callable[[], None] | None = None,
     progress: Callable[[int, float, np.ndarray], None] | None = None,
+    base: CenterRefiner | None = None,
 ) -> LocalizerTraining:
     """Train a :class:`CenterRefiner` on labelled frames; see the module docstring.
 
-    Holds out ``val_fraction`` of the frames (at most ``max_val_frames``, at least one);
-    writes the best model so far to ``checkpoint`` after each improvement.
-    ``on_frame()`` is called after each frame is cropped, ``progress(epoch, loss,
-    [median, p90] mm)`` after each epoch. Frames without joint labels are refused by name.
+    With ``base``, the network trained is a fine stage and the result is ``base`` with
+    it as ``fine`` (``base`` itself is left as it is). Holds out ``val_fraction`` of
+    the frames (at most ``max_val_frames``, at least one); writes the best model so far
+    to ``checkpoint`` after each improvement. ``on_frame()`` is called after each frame
+    is cropped, ``progress(epoch, loss, [median, p90] mm)`` after each epoch. Frames
+    without joint labels are refused by name.
     """
     cfg = config or LocalizerConfig()
     rng = np.random.default_rng(seed)
@@ -230,8 +256,16 @@ def train_localizer(
         seed=torch_seed,
         blocks=cfg.blocks,
         norm=cfg.norm,
+        max_shift_mm=cfg.max_shift_mm,
     )
-    size = refiner.size
+    if base is not None:
+        if base.fine is not None:
+            raise ValueError("the base refiner already has a fine stage")
+        stage, refiner = refiner, copy.copy(base)
+        refiner.fine = stage
+    else:
+        stage = refiner
+    size = stage.size
     per = 1 + len(cfg.jitter_mm)
     images = np.empty(((n - n_val) * per, size, size), dtype=np.float16)
     targets = np.empty(((n - n_val) * per, 3), dtype=np.float32)
@@ -250,7 +284,7 @@ def train_localizer(
             val_refs.append(ref)
             val_views.append(frame.meta.get("view"))
         else:
-            for start in _starts(frame.depth, frame.camera, ref, cfg, rng):
+            for start in _starts(frame.depth, frame.camera, ref, cfg, rng, base):
                 crop = Crop(frame.camera, start, cfg.cube_mm, size)
                 images[row] = crop.image(frame.depth)
                 targets[row] = crop.xyz_to_crop(ref)
@@ -259,7 +293,7 @@ def train_localizer(
             on_frame()
     refs = np.stack(val_refs)
     torch.manual_seed(torch_seed)
-    net = refiner.net_ = refiner.build()
+    net = stage.net_ = stage.build()
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     x_all = torch.from_numpy(images)
     y_all = torch.from_numpy(targets)
@@ -323,25 +357,37 @@ def run_localizer_training(
     config: LocalizerConfig | None = None,
     on_frame: Callable[[], None] | None = None,
     progress: Callable[[int, float, np.ndarray], None] | None = None,
+    fine_of: str | Path | None = None,
 ) -> dict:
     """Train the refiner on ``data`` (default :class:`RealisticFrames`), write it and its card.
 
-    ``frames`` <= 0 means all of ``data``. The model is checkpointed after every
+    ``fine_of``: a refiner's model file; a fine stage is trained on top of it (default
+    data: frames of seed ``FINE_SEED``) and written with it. ``frames`` <= 0 means all
+    of ``data``. The model is checkpointed after every
     improvement and, at the end, reloaded from its file so that the card describes
     the float16 weights the file holds. Returns the card (also ``OUT.card.json``).
     """
     out = Path(out)
-    cfg = config or LocalizerConfig(epochs=epochs)
+    base = None if fine_of is None else CenterRefiner.load(fine_of)
+    if config is None:
+        config = (
+            LocalizerConfig(epochs=epochs)
+            if base is None
+            else LocalizerConfig.fine_stage(epochs=epochs)
+        )
+    cfg = config
     if data is None:
-        source = RealisticFrames(max(frames, 0) or 8000)
+        seed_of_data = TRAIN_SEED if base is None else FINE_SEED
+        source = RealisticFrames(max(frames, 0) or 8000, seed=seed_of_data)
         described = {"data": source.describe(), "frames": len(source)}
     else:
         source = load_frames(data, None if frames <= 0 else frames)
         described = {"data": str(data), "frames": len(source)}
     started = time.perf_counter()
     result = train_localizer(
-        source, config=cfg, seed=seed, checkpoint=out, on_frame=on_frame, progress=progress
-    )
+        source, config=cfg, seed=seed, checkpoint=out, on_frame=on_frame, progress=progress,
+        base=base,
+    )  # fmt: skip
     seconds = time.perf_counter() - started
     result.refiner.save(out)
     # The card describes the file: its float16 weights, not the float32 ones in hand.
@@ -354,6 +400,12 @@ def run_localizer_training(
         "depth": _summary(result.depth_errors),
         "refined": _summary(refined),
     }
+    first_only = None
+    if base is not None:  # what the fine stage adds, on the same frames
+        first_only = center_errors(
+            base, result.val_depths, result.val_cameras, result.val_references
+        )
+        validation["first_stage_only"] = _summary(first_only)
     views = np.array([str(v) for v in result.val_views])
     if len(set(views)) > 1:
         validation["per_view"] = {
@@ -361,6 +413,11 @@ def run_localizer_training(
                 "frames": int((views == v).sum()),
                 "depth": _summary(result.depth_errors[views == v]),
                 "refined": _summary(refined[views == v]),
+                **(
+                    {}
+                    if first_only is None
+                    else {"first_stage_only": _summary(first_only[views == v])}
+                ),
             }
             for v in sorted(set(views))
         }
@@ -376,10 +433,15 @@ def run_localizer_training(
         },
         "options": {
             **asdict(cfg),
-            **{k: v for k, v in refiner.meta().items() if k not in ("format", "version", "kind")},
+            **(refiner.stage_options() if base is None else refiner.fine.stage_options()),
             "seed": seed,
-            "init_seed": refiner.seed,  # the network's initialisation, drawn from seed
+            "init_seed": (refiner if base is None else refiner.fine).seed,  # from seed
         },
+        **(
+            {}
+            if fine_of is None
+            else {"fine_stage_of": {"file": str(fine_of), "options": refiner.stage_options()}}
+        ),
         "command": command,
         "best_epoch": result.log.best_epoch + 1,
         "epochs_run": len(result.log.loss),

@@ -116,6 +116,10 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
                  "the thesis' size)")  # fmt: skip
     add_int(loc, "--blocks", default=argparse.SUPPRESS, low=1, high=8,
             help="convolutions per resolution after the first (default 2)")  # fmt: skip
+    loc.add_argument("--fine-of", default=None, metavar="FILE",
+                     help="localizer: train a fine stage (starts a few mm off, a 160 mm "
+                          "cube, 2 steps within 30 mm) on top of the refiner in FILE and "
+                          "write both to --out")  # fmt: skip
     rl = train.add_argument_group("rl (PPO, A2C or SAC on an environment; needs the rl extra)")
     rl.add_argument("--algo", default="ppo", choices=RL_ALGOS,
                     help="SB3 algorithm (sac: continuous actions only)")  # fmt: skip
