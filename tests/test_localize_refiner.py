@@ -169,13 +169,14 @@ def test_the_shipped_refiner_beats_the_depth_estimate_on_forearm_frames():
 def test_the_shipped_refiner_finds_realistic_hands_to_a_few_millimetres():
     """The built-in test sets' first frames (forearm, sensors, backgrounds): issue 13's bar.
 
-    The previous refiner's median on these 60 frames was 8.6 mm, the shipped one's 6.1;
-    its worst 49 mm (a refiner that walks away from the hand ends hundreds off).
+    Wave 1's refiner's median on these 60 frames was 8.6 mm, the first stage of the
+    shipped one's 6.1 (its worst 49 mm; a refiner that walks away from the hand ends
+    hundreds off), and with its fine stage 3.4 (worst 47 mm).
     """
     frames = [*load_frames("synthetic:third:test", 30), *load_frames("synthetic:ego:test", 30)]
     refs = reference_point(np.stack([f.joints for f in frames]))
     errors = np.linalg.norm(RefinedCenters().centers(frames, range(60)) - refs, axis=1)
-    assert np.median(errors) < 8.0 and errors.max() < 150.0, (np.median(errors), errors.max())
+    assert np.median(errors) < 5.0 and errors.max() < 150.0, (np.median(errors), errors.max())
 
 
 def _untrained(seed: int = 0, **options) -> CenterRefiner:

@@ -3,7 +3,8 @@
 Every regressor sees the cube crop around a hand centre. This package is the one home
 of where that centre comes from: :func:`reference_point` (the point of the hand a
 centre should hit), :class:`CenterRefiner` (a small CNN that moves the depth-only
-estimate there, iterated), :func:`train_localizer`, the ``center=`` protocol
+estimate there, iterated, with an optional fine stage that takes over near the hand),
+:func:`train_localizer`, the ``center=`` protocol
 (:func:`resolve_center`: ``depth``, ``refined``, ``gt`` or a centre file) and the check
 that a centre has a hand at it (:func:`check_hand_near`).
 """
