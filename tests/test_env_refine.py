@@ -189,10 +189,14 @@ def test_vector_and_single_env_agree_on_the_same_frame():
     vobs, vinfo = vec._obs(), vec._info()
     np.testing.assert_allclose(vobs["rendered"][0], obs["rendered"], atol=1e-5)
     assert vinfo["golden"][0] == pytest.approx(info["golden"])
+    # The start pose is fitted to the regressor's estimate, one frame or a batch at a
+    # time: the two fits agree to float32 rounding (2.5e-5 on this frame, mm and rad).
+    params_atol = 1e-4
+    np.testing.assert_allclose(vobs["params"][0], obs["params"], atol=params_atol)
     action = np.random.default_rng(0).uniform(-1, 1, (2, 26))
     obs, reward, *_ = env.step(action[0])
     vobs, vreward, *_ = vec.step(action)
-    np.testing.assert_allclose(vobs["params"][0], obs["params"], atol=1e-5)
+    np.testing.assert_allclose(vobs["params"][0], obs["params"], atol=params_atol)
     assert vreward[0] == pytest.approx(reward)
 
 
