@@ -369,13 +369,8 @@ def run_localizer_training(
     """
     out = Path(out)
     base = None if fine_of is None else CenterRefiner.load(fine_of)
-    if config is None:
-        config = (
-            LocalizerConfig(epochs=epochs)
-            if base is None
-            else LocalizerConfig.fine_stage(epochs=epochs)
-        )
-    cfg = config
+    default = LocalizerConfig if base is None else LocalizerConfig.fine_stage
+    cfg = config or default(epochs=epochs)
     if data is None:
         seed_of_data = TRAIN_SEED if base is None else FINE_SEED
         source = RealisticFrames(max(frames, 0) or 8000, seed=seed_of_data)
@@ -392,6 +387,7 @@ def run_localizer_training(
     result.refiner.save(out)
     # The card describes the file: its float16 weights, not the float32 ones in hand.
     refiner = CenterRefiner.load(out)
+    trained = refiner if base is None else refiner.fine  # the stage this run trained
     # the same held-out frames, scored again with the file's weights
     refined = center_errors(refiner, result.val_depths, result.val_cameras, result.val_references)
     validation: dict = {
@@ -433,9 +429,9 @@ def run_localizer_training(
         },
         "options": {
             **asdict(cfg),
-            **(refiner.stage_options() if base is None else refiner.fine.stage_options()),
+            **trained.stage_options(),
             "seed": seed,
-            "init_seed": (refiner if base is None else refiner.fine).seed,  # from seed
+            "init_seed": trained.seed,  # the network's initialisation, drawn from seed
         },
         **(
             {}
