@@ -157,16 +157,19 @@ def test_run_flag_reaches_metrics_config(tmp_path, monkeypatch, capsys):
     out = tmp_path / "run"
     assert main(["run", "--variant", "HS_FO_P", "--frames", "2", "--N", "2", "--M", "6",
                  "--silver-occlusion", "aware", "--silver-behind-cap", "12",
-                 "--out", str(out), "--quiet"]) == 0  # fmt: skip
+                 "--near", "background", "--out", str(out), "--quiet"]) == 0  # fmt: skip
     config = json.loads((out / "metrics.json").read_text())["config"]
-    assert config["silver_options"] == {"occlusion": "aware", "behind_cap_mm": 12.0}
+    assert config["silver_options"] == {"occlusion": "aware", "behind_cap_mm": 12.0,
+                                        "near": "background"}  # fmt: skip
+    assert config["golden_options"] == {"arm": "count", "near": "background"}
 
 
 @pytest.mark.parametrize(
     "flags, named",
     [(["--silver-occlusion", "hidden"], "--silver-occlusion"),
      (["--silver-behind-cap", "-3"], "--silver-behind-cap"),
-     (["--silver-behind-cap", "nan"], "--silver-behind-cap")],
+     (["--silver-behind-cap", "nan"], "--silver-behind-cap"),
+     (["--near", "far"], "--near")],
 )  # fmt: skip
 def test_bad_run_flags_exit_2_naming_the_flag(tmp_path, capsys, flags, named):
     assert main(["run", "--frames", "1", "--out", str(tmp_path / "r"), *flags]) == 2

@@ -94,7 +94,7 @@ def _recipe(args: argparse.Namespace, optimizer: str | None, options: dict,
     common = dict(chains=args.N, samples=args.M, silver=not args.no_silver, options=options,
                   model_path=args.model, center=args.center, silver_options=silver_options,
                   golden_options=golden_options,
-                  recombine_average=args.recombine_average)  # fmt: skip
+                  recombine_average=args.recombine_average, spread=args.spread)  # fmt: skip
     if args.variant:
         return dict(variant=args.variant, select=args.select, **common)
     return dict(regressor=args.regressor or "cnn", optimizer=optimizer, space=args.space,
@@ -117,8 +117,8 @@ def run_command(args: argparse.Namespace) -> int:
     most = args.frames or RUN_FRAMES
     _search_memory("run", min(args.batch, most), chains, 0 if deterministic else args.M, most)
     silver_options = {"occlusion": args.silver_occlusion,
-                      "behind_cap_mm": args.silver_behind_cap}  # fmt: skip
-    golden_options = {"arm": args.golden_arm}
+                      "behind_cap_mm": args.silver_behind_cap, "near": args.near}  # fmt: skip
+    golden_options = {"arm": args.golden_arm, "near": args.near}
     recipe = _recipe(args, optimizer, options, silver_options, golden_options)
     pipeline, variant = build(**{**recipe, "center": center})
     out = check_out_dir("run", args.out, earlier=RUN_FILES, force=args.force)
@@ -148,7 +148,8 @@ def run_command(args: argparse.Namespace) -> int:
               "space": pipeline.space, "options": options, "seed": args.seed,
               "center": args.center, "silver_options": silver_options,
               "golden_options": golden_options, "select": pipeline.select,
-              "recombine_average": pipeline.recombine_average}  # fmt: skip
+              "recombine_average": pipeline.recombine_average,
+              "spread": pipeline.spread}  # fmt: skip
     metrics = summarize_run(frames, result.estimates, result.seconds, variant, config,
                             fps=result.fps, warmup_s=result.first_batch_seconds)  # fmt: skip
     metrics.update(backend=args.backend, jobs=backend.workers)

@@ -189,7 +189,11 @@ class GoldenEnergy:
     the wrist, ``arm_offset_mm`` towards the elbow, across the wrist-to-MCP axis): the
     sphere model has no forearm, and with ``"count"`` (the thesis' energy, the
     default) every hypothesis pays for the forearm alike, except those that stretch
-    a finger over it.
+    a finger over it. ``near`` (:data:`~handsearch.energy.observation.NEAR_MODES`) is
+    what depth measured nearer than the crop cube is: ``"occluder"`` (the default)
+    charges nothing there either way, as for a sensor hole — a hand rendered behind the
+    forearm of an egocentric view is hidden, not contradicted; ``"background"`` charges
+    a hand rendered there as on empty space.
     """
 
     def __init__(
@@ -203,6 +207,7 @@ class GoldenEnergy:
         forearm: bool = False,
         arm: str = "count",
         arm_offset_mm: float = 15.0,
+        near: str = "occluder",
     ) -> None:
         if not (np.isfinite(tau_mm) and tau_mm > 0):
             raise ValueError(f"tau_mm must be positive, got {tau_mm}")
@@ -211,12 +216,13 @@ class GoldenEnergy:
         if not (isinstance(arm_offset_mm, (int, float)) and 0 <= arm_offset_mm <= 100):
             raise ValueError(f"arm_offset_mm must be in [0, 100] mm, got {arm_offset_mm!r}")
         self.arm, self.arm_offset_mm = arm, float(arm_offset_mm)
-        self.observation = Observation.from_frame(frame, space=space, crop=crop)
+        self.observation = Observation.from_frame(frame, space=space, crop=crop, near=near)
+        self.near = near
         self.shape = shape or HandShape.default()
         self.tau_mm = float(tau_mm)
         self.forearm = forearm
         obs = self.observation
-        observed = np.where(obs.holes, _HOLE, obs.depth).astype(np.float64)
+        observed = np.where(obs.holes | obs.occluder, _HOLE, obs.depth).astype(np.float64)
         self._observed = kernel_array(observed, np.float64)
         self._base = self.tau_mm * float(np.count_nonzero(observed > 0))
         if arm == "ignore":  # the observed hand pixels, for each hypothesis' own base cost

@@ -22,13 +22,19 @@ __all__ = [
     "FLAT_RMS_MM",
     "MAX_HAND_FILL",
     "MIN_HAND_PIXELS",
+    "NEAR_MODES",
     "SPACES",
     "Observation",
+    "check_near",
     "hand_problem",
     "hand_problem_at",
 ]
 
 SPACES: tuple[str, ...] = ("crop", "sensor")
+#: What measured depth nearer than the crop cube's front is (``near=``): ``"occluder"``
+#: (something between the camera and the hand — in egocentric views, the forearm — so
+#: the hand may be hidden behind it) or ``"background"`` (as outside the cube; wave 1).
+NEAR_MODES: tuple[str, ...] = ("occluder", "background")
 
 #: Fewest valid depth pixels of the 64×64 crop inside the cube for a hand (synthetic
 #: hands of every view cover 95 to 1150 of the 4096).
@@ -120,7 +126,9 @@ class Observation:
     ``depth`` is 0 where nothing was measured or the measurement lies outside the
     crop cube; ``foreground`` is ``depth > 0``; ``silhouette`` is the foreground
     with small gaps closed and enclosed holes filled; ``holes`` = silhouette pixels
-    without a measurement.
+    without a measurement; ``occluder`` = pixels measured nearer than the cube's front
+    (``near="occluder"``; all False with ``"background"``): whatever the hand does
+    there is hidden, so they neither confirm nor contradict a hypothesis.
     """
 
     depth: np.ndarray
@@ -129,6 +137,7 @@ class Observation:
     space: str
     foreground: np.ndarray
     silhouette: np.ndarray
+    occluder: np.ndarray
 
     @property
     def holes(self) -> np.ndarray:
@@ -144,10 +153,12 @@ class Observation:
         crop: Crop | None = None,
         cube_mm: float = 250.0,
         size: int = 64,
+        near: str = "occluder",
     ) -> Observation:
         """The observation of a frame; the crop is estimated from the depth unless given."""
         if space not in SPACES:
             raise ValueError(f"unknown energy space {space!r}; known spaces: {', '.join(SPACES)}")
+        check_near(near)
         if not frame.has_hand:
             where = frame.meta.get("source", "frame")
             raise ValueError(f"{where}: depth image is empty (no measured pixel): nothing to fit")
@@ -157,6 +168,9 @@ class Observation:
         else:
             depth, camera = np.asarray(frame.depth, dtype=np.float32), frame.camera
         inside = np.abs(depth - crop.center[2]) <= crop.cube_mm / 2
+        occluder = (depth > 0) & (depth < crop.center[2] - crop.cube_mm / 2)
+        if near == "background":
+            occluder = np.zeros_like(occluder)
         depth = np.where((depth > 0) & inside, depth, 0.0).astype(np.float32)
         foreground = depth > 0
         if not foreground.any():
@@ -167,4 +181,11 @@ class Observation:
             )
         closed = ndimage.binary_closing(foreground, structure=np.ones((3, 3)), border_value=0)
         silhouette = ndimage.binary_fill_holes(closed | foreground)
-        return cls(depth, camera, crop, space, foreground, silhouette)
+        return cls(depth, camera, crop, space, foreground, silhouette, occluder)
+
+
+def check_near(near: object) -> str:
+    """``near`` if it is one of :data:`NEAR_MODES`, else a ValueError naming it."""
+    if near not in NEAR_MODES:
+        raise ValueError(f"unknown near-depth mode {near!r}; known: {', '.join(NEAR_MODES)}")
+    return str(near)

@@ -18,7 +18,11 @@ in front of the observed surface is charged the same in every mode.
 
 The observed surface depth at a pixel is that of the nearest measured pixel, so a
 sensor hole inside the hand neither rewards nor punishes a joint that projects into
-it: it is scored like its neighbourhood. Joints projecting outside the image are
+it: it is scored like its neighbourhood. Depth measured nearer than the crop cube
+(``near="occluder"``, the default: an egocentric view's forearm in front of the hand)
+counts as inside the silhouette, its surface at the cube's front, so a joint behind it
+is scored as a joint hidden behind the hand's own surface; ``near="background"``
+scores such pixels as empty space. Joints projecting outside the image are
 scored by their distance to it plus the background distance at the border.
 Everything is precomputed per frame; a call is one pass of a small Numba kernel over
 the ``P × K`` joints (:meth:`SilverEnergy.reference_terms` is the NumPy twin it is
@@ -35,7 +39,7 @@ from scipy import ndimage
 
 from handsearch.camera import Crop
 from handsearch.data.frame import Frame
-from handsearch.energy.observation import Observation
+from handsearch.energy.observation import Observation, check_near
 from handsearch.hand.shape import HandShape
 from handsearch.hand.skeleton import NUM_JOINTS
 
@@ -44,7 +48,7 @@ __all__ = ["OCCLUSION_MODES", "SILVER_OPTIONS", "SilverEnergy", "check_silver_op
 #: How the depth term treats a joint behind the observed surface (see the module doc).
 OCCLUSION_MODES = ("cap", "aware")
 #: The keyword options of :class:`SilverEnergy` a pipeline may pass through.
-SILVER_OPTIONS = ("behind_cap_mm", "occlusion")
+SILVER_OPTIONS = ("behind_cap_mm", "occlusion", "near")
 
 
 def check_silver_options(options: dict | None) -> dict:
@@ -58,6 +62,7 @@ def check_silver_options(options: dict | None) -> dict:
         )
     _check_occlusion(options.get("occlusion", "cap"))
     _check_cap(options.get("behind_cap_mm", 40.0))
+    check_near(options.get("near", "occluder"))
     return options
 
 
@@ -115,7 +120,7 @@ class SilverEnergy:
     64×64 cube crop) or ``"sensor"`` (the full image); ``shape`` gives the joint
     thickness (default hand unless given); ``behind_cap_mm`` and ``occlusion``
     (``"cap"`` or ``"aware"``) shape the depth term's charge for joints behind the
-    observed surface (module doc).
+    observed surface, ``near`` depth nearer than the crop cube (module doc).
     """
 
     def __init__(
@@ -127,17 +132,23 @@ class SilverEnergy:
         shape: HandShape | None = None,
         behind_cap_mm: float = 40.0,
         occlusion: str = "cap",
+        near: str = "occluder",
     ) -> None:
         self.behind_cap_mm = _check_cap(behind_cap_mm)
         self.occlusion = _check_occlusion(occlusion)
-        self.observation = Observation.from_frame(frame, space=space, crop=crop)
+        self.observation = Observation.from_frame(frame, space=space, crop=crop, near=near)
+        self.near = near
         self.shape = shape or HandShape.default()
         obs = self.observation
-        # Background distance in pixels to the nearest silhouette pixel (0 inside).
-        self._bg_px = ndimage.distance_transform_edt(~obs.silhouette).astype(np.float64)
-        # Depth of the nearest measured pixel, for every pixel.
-        _, (iy, ix) = ndimage.distance_transform_edt(~obs.foreground, return_indices=True)
-        self._surface = obs.depth[iy, ix].astype(np.float64)
+        # Background distance in pixels to the nearest silhouette pixel (0 inside); an
+        # occluder in front of the cube may hide the hand, so it counts as inside.
+        self._bg_px = ndimage.distance_transform_edt(~(obs.silhouette | obs.occluder))
+        self._bg_px = self._bg_px.astype(np.float64)
+        # Depth of the nearest measured pixel, for every pixel (an occluder: the cube's front).
+        surface = np.where(obs.occluder, obs.crop.center[2] - obs.crop.cube_mm / 2, obs.depth)
+        measured = obs.foreground | obs.occluder
+        _, (iy, ix) = ndimage.distance_transform_edt(~measured, return_indices=True)
+        self._surface = surface[iy, ix].astype(np.float64)
         cam = obs.camera
         self._cam = (cam.fx, cam.fy, cam.cx, cam.cy, cam.width, cam.height)
 

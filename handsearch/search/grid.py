@@ -37,6 +37,7 @@ import numpy as np
 from handsearch.data.builtin import SyntheticSource, source_digest
 from handsearch.data.shards import atomic_write_bytes
 from handsearch.data.sources import load_frames, open_source
+from handsearch.energy.observation import NEAR_MODES
 from handsearch.localize.centers import resolve_center
 from handsearch.localize.refiner import DEFAULT_LOCALIZER
 from handsearch.metrics import joint_errors
@@ -225,6 +226,10 @@ def _config(
         config["model"] = path
     if spec.optimizer is not None:  # a name can change what it means (cma: package -> batched)
         config["optimizer_class"] = _optimizer_class(spec.optimizer)
+    if spec.sampling:  # what the energies make of depth nearer than the cube (issue 13)
+        config["near"] = NEAR_MODES[0]
+    if spec.spread != 1.0:  # a variant's draws tightened (HSO(spread=))
+        config["spread"] = spec.spread
     if spec.select == "recombine":  # so can the recombination (greedy -> consensus)
         config["recombine_average"] = RECOMBINE_AVERAGE
     if spec.options:

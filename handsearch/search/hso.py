@@ -35,6 +35,7 @@ import numpy as np
 from handsearch.data.frame import Frame
 from handsearch.energy import GoldenEnergy, SilverEnergy
 from handsearch.energy.golden import ARM_MODES
+from handsearch.energy.observation import check_near
 from handsearch.energy.silver import check_silver_options
 from handsearch.hand.skeleton import LAYERS, NUM_JOINTS
 from handsearch.localize.centers import (
@@ -46,6 +47,7 @@ from handsearch.names import DEFAULT_CENTER
 from handsearch.optimizers import BatchProblem, Optimizer, make, minimize_batch
 from handsearch.regressors.base import Context, Regressor, chained_mean
 from handsearch.regressors.inputs import CropBatch
+from handsearch.regressors.proposals import Proposal
 from handsearch.search.bone_space import BoneSpace
 from handsearch.search.recombine import RECOMBINE_AVERAGE, SELECTIONS, recombine, recombine_mean
 
@@ -81,7 +83,7 @@ def _contexts(batch: CropBatch, fixed: np.ndarray, layer: int) -> list[dict[str,
             for b in range(fixed.shape[0]) for c in range(fixed.shape[1])]  # fmt: skip
 
 
-GOLDEN_OPTIONS = ("arm", "arm_offset_mm", "tau_mm")
+GOLDEN_OPTIONS = ("arm", "arm_offset_mm", "tau_mm", "near")
 
 
 def _golden_options(options: dict[str, Any] | None) -> dict[str, Any]:
@@ -94,6 +96,7 @@ def _golden_options(options: dict[str, Any] | None) -> dict[str, Any]:
     arm = options.get("arm", "count")
     if arm not in ARM_MODES:
         raise ValueError(f"unknown golden arm mode {arm!r}; known: {', '.join(ARM_MODES)}")
+    check_near(options.get("near", "occluder"))
     return options
 
 
@@ -112,15 +115,21 @@ class HSO:
     file, or a :class:`~handsearch.localize.CenterSource`); a centre file needs the
     frames' ``indices`` in the data at :meth:`estimate`. ``silver_options`` are passed
     to each frame's :class:`~handsearch.energy.SilverEnergy` (``behind_cap_mm``,
-    ``occlusion``; unknown keys are refused here), ``golden_options`` to its
-    :class:`~handsearch.energy.GoldenEnergy` (``arm``, ``arm_offset_mm``, ``tau_mm``).
+    ``occlusion``, ``near``; unknown keys are refused here), ``golden_options`` to its
+    :class:`~handsearch.energy.GoldenEnergy` (``arm``, ``arm_offset_mm``, ``tau_mm``,
+    ``near``).
     ``select`` is how the answer is chosen among the chains: ``"golden"`` (the
     thesis: the chain of lowest golden energy) or ``"recombine"``: finger by finger from
     the chains, ``recombine_passes`` rounds (:mod:`handsearch.search.recombine`). With
     ``recombine_average`` k > 1 (the default 10) the consensus form: the mean of the k
     chains of lowest golden energy, then each finger the mean of its k best candidates;
     with 1 the greedy form: from the golden pick, each finger from whichever chain
-    lowers the golden energy of the whole pose.
+    lowers the golden energy of the whole pose. ``spread`` scales every draw's distance
+    from its proposal's mean (``x ← μ + spread · (x − μ)``; a Gaussian's standard
+    deviation times ``spread``): the thesis jitters the CNN's estimate "with manually
+    set variance" (Chapter 6.1), and the golden pick gains from tighter draws than the
+    regressor's held-out residuals give, recombination from the full spread (README,
+    *Proposal spread*). 1 (the default) draws the regressor's own distribution.
     """
 
     def __init__(
@@ -142,7 +151,11 @@ class HSO:
         select: str = "golden",
         recombine_passes: int = 2,
         recombine_average: int = RECOMBINE_AVERAGE,
+        spread: float = 1.0,
     ) -> None:
+        if not (isinstance(spread, (int, float)) and np.isfinite(spread) and spread > 0):
+            raise ValueError(f"spread must be a positive number, got {spread!r}")
+        self.spread = float(spread)
         if select not in SELECTIONS:
             raise ValueError(f"unknown selection {select!r}; known: {', '.join(SELECTIONS)}")
         if not (isinstance(recombine_passes, int) and recombine_passes >= 1):
@@ -217,10 +230,10 @@ class HSO:
             times["propose"] += time.perf_counter() - t0
             t0 = time.perf_counter()
             if not self.silver:
-                x = proposal.sample(1, rng)[:, :, 0]
+                x = self._draw(proposal, 1, rng)[:, :, 0]
             else:
                 prior = self.space == "bones" and self.bone_samples == "prior"
-                samples = None if prior else proposal.sample(self.draw, rng)
+                samples = None if prior else self._draw(proposal, self.draw, rng)
                 if self.space == "bones":
                     x, f = self._search_bones(batch, silvers, samples, proposal.mean, fixed,
                                               layer, rng)  # fmt: skip
@@ -253,6 +266,14 @@ class HSO:
         for r in results:
             r.seconds = {k: v / n for k, v in times.items()}
         return results
+
+    def _draw(self, proposal: Proposal, m: int, rng: np.random.Generator) -> np.ndarray:
+        """``m`` draws of each proposal, pulled to its mean by :attr:`spread`."""
+        samples = proposal.sample(m, rng)
+        if self.spread == 1.0:
+            return samples
+        mean = proposal.mean[..., None, :]
+        return mean + self.spread * (samples - mean)
 
     def _samples_to_draw(self) -> int:
         """Samples per chain and layer to draw: what the optimizer reads of its M initial

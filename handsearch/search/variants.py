@@ -46,6 +46,7 @@ class Variant:
     chains: int | None = None  # fixed chain count (None: the caller's N)
     select: str = "golden"  # how the answer is chosen among the chains (HSO(select=))
     options: tuple[tuple[str, Any], ...] = ()  # the optimizer's options (a user's override)
+    spread: float = 1.0  # draws' distance from the proposal mean, scaled (HSO(spread=))
 
     @property
     def regressor_kind(self) -> str:
@@ -109,6 +110,7 @@ def build(
     golden_options: dict[str, Any] | None = None,
     select: str | None = None,
     recombine_average: int = RECOMBINE_AVERAGE,
+    spread: float | None = None,
 ) -> tuple[HSO, Variant]:
     """An HSO pipeline for a named variant, or for any regressor × optimizer pair.
 
@@ -119,7 +121,8 @@ def build(
     ``center`` is where the crops go (:func:`handsearch.localize.resolve_center`);
     ``silver_options`` and ``golden_options`` go to the energies (:class:`HSO`);
     ``select`` overrides the variant's selection (``golden`` or ``recombine``);
-    ``recombine_average`` is the recombination's k (:class:`HSO`; 1: the greedy form).
+    ``recombine_average`` is the recombination's k (:class:`HSO`; 1: the greedy form);
+    ``spread`` overrides the variant's draw spread (:class:`HSO`; None: the variant's).
     """
     if variant is not None:
         if regressor is not None or optimizer is not None:
@@ -143,5 +146,6 @@ def build(
                    center=center, silver_options=silver_options,
                    golden_options=golden_options,
                    select=select or spec.select,
-                   recombine_average=recombine_average)  # fmt: skip
+                   recombine_average=recombine_average,
+                   spread=spec.spread if spread is None else spread)  # fmt: skip
     return pipeline, spec

@@ -31,6 +31,8 @@ RECOMBINE_AVERAGE = 10
 DEFAULT_PAIR_SELECT = "recombine"
 #: --golden-arm's choices (energy.golden.ARM_MODES, kept light to import).
 GOLDEN_ARM = ("count", "ignore")
+#: --near's choices (energy.observation.NEAR_MODES, kept light to import).
+NEAR_MODES = ("occluder", "background")
 #: Frames per pipeline call at most.
 MAX_BATCH = 1024
 
@@ -52,6 +54,17 @@ def _cap_mm(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected mm >= 0, got {text!r}") from None
     if not value >= 0:  # NaN fails too
         raise argparse.ArgumentTypeError(f"expected mm >= 0, got {text}")
+    return value
+
+
+def _spread(text: str) -> float:
+    """An argparse type: a finite number > 0, at most 10 (``--spread``)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}") from None
+    if not 0 < value <= 10:  # NaN and inf fail too
+        raise argparse.ArgumentTypeError(f"expected a number in (0, 10], got {text}")
     return value
 
 
@@ -147,6 +160,10 @@ def _add_run(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter]
     run.add_argument("--silver-behind-cap", type=_cap_mm, default=40.0, metavar="MM",
                      help="most mm the silver depth term charges a joint behind the "
                           "observed surface")  # fmt: skip
+    run.add_argument("--spread", type=_spread, default=None, metavar="S",
+                     help="scale each draw's distance from its proposal's mean by S (a "
+                          "Gaussian's standard deviation times S); default: the variant's "
+                          "own, 1 for --regressor/--optimizer")  # fmt: skip
     run.add_argument(
         "--select", choices=list(SELECTIONS), default=None,
         help="how the answer is chosen among the N chains: golden (the chain of lowest golden "
@@ -164,6 +181,13 @@ def _add_run(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter]
         help="golden energy and the forearm: count (the default, the thesis' energy) charges "
              "observed depth the hand does not explain everywhere; ignore does not charge it "
              "beyond the hypothesis' wrist, on the forearm's side",
+    )  # fmt: skip
+    run.add_argument(
+        "--near", choices=list(NEAR_MODES), default="occluder",
+        help="both energies and depth measured nearer than the crop cube (an egocentric "
+             "view's forearm): occluder (the default) may hide the hand, so a joint or a "
+             "rendered hand behind it is neither confirmed nor contradicted; background "
+             "scores it as empty space",
     )  # fmt: skip
     add_int(run, "--batch", default=4, high=MAX_BATCH,
             help="frames per pipeline call (a backend's task; each batch is seeded from its "
