@@ -21,6 +21,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 
 import numpy as np
 from tqdm import tqdm
@@ -76,7 +77,7 @@ def main(argv: list[str] | None = None) -> dict:
                 row["best_chain"] = gap["best_chain"]
                 row["median_chain"] = gap["median_chain"]
         rows.append(row)
-        tqdm.write(json.dumps({k: round(v, 2) for k, v in row.items()}))
+        tqdm.write(json.dumps({k: round(v, 2) for k, v in row.items()}), file=sys.stderr)
     result = {"variant": args.variant, "model": args.model, "data": args.data,
               "start": args.start, "frames": args.frames, "rows": rows}  # fmt: skip
     print(json.dumps(result, indent=1))

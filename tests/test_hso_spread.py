@@ -10,6 +10,7 @@ from handsearch.data.synthetic import SyntheticConfig, generate_frames
 from handsearch.regressors import CropBatch, HierForest
 from handsearch.regressors.proposals import Empirical, Gaussian
 from handsearch.search import HSO, VARIANTS, build
+from handsearch.search.variants import CNN_SPREAD
 
 
 @pytest.fixture(scope="module")
@@ -65,6 +66,11 @@ def test_build_takes_the_variants_spread_unless_told(setup):
             break
     pipeline, _ = build(regressor=model, optimizer="pso", spread=0.3)
     assert pipeline.spread == 0.3
+    # the CNN's golden-picked rows draw tight; recombination and the RL policy at 1
+    for name in ("HS_CO_N", "HS_CO_P", "HS_CO_C", "HS_CO_PK"):
+        assert VARIANTS[name].spread == CNN_SPREAD < 1
+    for name in ("HS_CO_P+R", "HS_CO_R", "HS_FO_P", "HS_FO_P+R", "HS_MO_P"):
+        assert VARIANTS[name].spread == 1.0
 
 
 def test_run_records_the_spread_and_refuses_a_bad_one(tmp_path, monkeypatch, capsys):

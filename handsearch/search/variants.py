@@ -15,6 +15,11 @@ are HS_CO_P and HS_FO_P whose answer is recombined finger by finger from the cha
 are Chapter 4's other two holistic baselines (:mod:`handsearch.regressors.holistic_cascade`),
 deterministic like ``HolisticCNN``: with ``HierCNN`` (Hier_SA) and ``Hybr_Hier_SA``
 they make Chapter 4's comparison.
+The CNN's golden-picked variants (``HS_CO_N``, ``HS_CO_P``, ``HS_CO_C``, ``HS_CO_PK``)
+draw at :data:`CNN_SPREAD` of the CNN's residual spread: the thesis jitters the CNN's
+estimate "with manually set variance" (Chapter 6.1), and this is the setting chosen on
+held-out training-distribution frames (``benchmarks/spread_experiment.py``); the
+``+R`` rows, the forest's and the RL policy's (trained on the full spread) draw at 1.
 Any other pair composes through :func:`build` with a regressor and an optimizer name.
 """
 
@@ -30,7 +35,13 @@ from handsearch.regressors.zoo import load_regressor
 from handsearch.search.hso import HSO
 from handsearch.search.recombine import RECOMBINE_AVERAGE
 
-__all__ = ["VARIANTS", "Variant", "build"]
+__all__ = ["CNN_SPREAD", "VARIANTS", "Variant", "build"]
+
+#: Draw spread of the CNN variants picked by the golden energy (HSO(spread=)): on 100
+#: frames 200,000+ of synthetic:third:train / :ego:train, HS_CO_P at spread 0.125 /
+#: 0.25 / 0.5 / 1 gave 9.5 / 9.3 / 9.3 / 10.3 mm third-person, 16.2 / 16.3 / 17.0 /
+#: 20.1 egocentric (HierCNN 10.2 / 17.0); recombination is best at 1 third-person.
+CNN_SPREAD = 0.25
 
 
 @dataclass(frozen=True)
@@ -76,16 +87,16 @@ VARIANTS: dict[str, Variant] = {
         _variant("HierCNN", "cnn", None),
         _variant("HS_FO_N", "forest", "naive"),
         _variant("HS_FO_P", "forest", "pso"),
-        _variant("HS_CO_N", "cnn", "naive"),
-        _variant("HS_CO_P", "cnn", "pso"),
+        _variant("HS_CO_N", "cnn", "naive", spread=CNN_SPREAD),
+        _variant("HS_CO_P", "cnn", "pso", spread=CNN_SPREAD),
         _variant("HS_FO_C", "forest", "cma"),
-        _variant("HS_CO_C", "cnn", "cma"),
+        _variant("HS_CO_C", "cnn", "cma", spread=CNN_SPREAD),
         _variant("HS_FO_R", "forest", "rl"),
         _variant("HS_CO_R", "cnn", "rl", options=(("policy", "rl-cnn"),)),
         _variant("HS_MO_N", "hmdn", "naive"),
         _variant("HS_MO_P", "hmdn", "pso"),
         _variant("Hybr_Hier_SA", "cnn", "pso", space="bones", chains=1),
-        _variant("HS_CO_PK", "cnn", "pso", space="bones"),
+        _variant("HS_CO_PK", "cnn", "pso", space="bones", spread=CNN_SPREAD),
         _variant("HS_CO_P+R", "cnn", "pso", select="recombine"),
         _variant("HS_FO_P+R", "forest", "pso", select="recombine"),
         _variant("Holi_Derot", "cnn-holi-derot", None),
