@@ -10,7 +10,7 @@ from handsearch.data.synthetic import SyntheticConfig, generate_frames
 from handsearch.regressors import CropBatch, HierForest
 from handsearch.regressors.proposals import Empirical, Gaussian
 from handsearch.search import HSO, VARIANTS, build
-from handsearch.search.variants import CNN_SPREAD
+from handsearch.search.variants import CNN_SPREAD, FOREST_SPREAD
 
 
 @pytest.fixture(scope="module")
@@ -60,16 +60,16 @@ def test_a_bad_spread_is_refused_naming_it(setup, bad):
 
 def test_build_takes_the_variants_spread_unless_told(setup):
     model, _ = setup
-    for name, spec in VARIANTS.items():
-        if spec.sampling:
-            assert build(name, regressor=None, model_path=None)[0].spread == spec.spread
-            break
+    assert build("HS_FO_N")[0].spread == VARIANTS["HS_FO_N"].spread == FOREST_SPREAD
+    assert build("HS_FO_N", spread=1.0)[0].spread == 1.0
     pipeline, _ = build(regressor=model, optimizer="pso", spread=0.3)
     assert pipeline.spread == 0.3
     # the CNN's golden-picked rows draw tight; recombination and the RL policy at 1
     for name in ("HS_CO_N", "HS_CO_P", "HS_CO_C", "HS_CO_PK"):
         assert VARIANTS[name].spread == CNN_SPREAD < 1
-    for name in ("HS_CO_P+R", "HS_CO_R", "HS_FO_P", "HS_FO_P+R", "HS_MO_P"):
+    for name in ("HS_FO_N", "HS_FO_P", "HS_FO_C"):
+        assert VARIANTS[name].spread == FOREST_SPREAD < 1
+    for name in ("HS_CO_P+R", "HS_CO_R", "HS_FO_R", "HS_FO_P+R", "HS_MO_P"):
         assert VARIANTS[name].spread == 1.0
 
 

@@ -16,10 +16,12 @@ are Chapter 4's other two holistic baselines (:mod:`handsearch.regressors.holist
 deterministic like ``HolisticCNN``: with ``HierCNN`` (Hier_SA) and ``Hybr_Hier_SA``
 they make Chapter 4's comparison.
 The CNN's golden-picked variants (``HS_CO_N``, ``HS_CO_P``, ``HS_CO_C``, ``HS_CO_PK``)
-draw at :data:`CNN_SPREAD` of the CNN's residual spread: the thesis jitters the CNN's
-estimate "with manually set variance" (Chapter 6.1), and this is the setting chosen on
-held-out training-distribution frames (``benchmarks/spread_experiment.py``); the
-``+R`` rows, the forest's and the RL policy's (trained on the full spread) draw at 1.
+draw at :data:`CNN_SPREAD` of the CNN's residual spread, the forest's (``HS_FO_N``,
+``HS_FO_P``, ``HS_FO_C``) at :data:`FOREST_SPREAD` of their leaf samples' distance from
+the leaf mean: the thesis jitters the CNN's estimate "with manually set variance"
+(Chapter 6.1), and these are the settings chosen on held-out training-distribution
+frames (``benchmarks/spread_experiment.py``); the ``+R`` rows and the RL policies'
+(trained on the full spread) draw at 1.
 Any other pair composes through :func:`build` with a regressor and an optimizer name.
 """
 
@@ -35,13 +37,17 @@ from handsearch.regressors.zoo import load_regressor
 from handsearch.search.hso import HSO
 from handsearch.search.recombine import RECOMBINE_AVERAGE
 
-__all__ = ["CNN_SPREAD", "VARIANTS", "Variant", "build"]
+__all__ = ["CNN_SPREAD", "FOREST_SPREAD", "VARIANTS", "Variant", "build"]
 
 #: Draw spread of the CNN variants picked by the golden energy (HSO(spread=)): on 100
 #: frames 200,000+ of synthetic:third:train / :ego:train, HS_CO_P at spread 0.125 /
 #: 0.25 / 0.5 / 1 gave 9.5 / 9.3 / 9.3 / 10.3 mm third-person, 16.2 / 16.3 / 17.0 /
 #: 20.1 egocentric (HierCNN 10.2 / 17.0); recombination is best at 1 third-person.
 CNN_SPREAD = 0.25
+#: The same for the forest's golden-picked variants: HS_FO_P at 0.25 / 0.375 / 0.5 /
+#: 0.75 / 1 gave 15.9 / 15.2 / 15.0 / 15.2 / 16.7 mm (HierForest 20.3), HS_FO_N at
+#: 0.5 / 1 17.1 / 18.4; recombination 12.6 at both 0.5 and 1.
+FOREST_SPREAD = 0.5
 
 
 @dataclass(frozen=True)
@@ -85,11 +91,11 @@ VARIANTS: dict[str, Variant] = {
         _variant("HierForest", "forest", None),
         _variant("HolisticCNN", "cnn-holistic", None),
         _variant("HierCNN", "cnn", None),
-        _variant("HS_FO_N", "forest", "naive"),
-        _variant("HS_FO_P", "forest", "pso"),
+        _variant("HS_FO_N", "forest", "naive", spread=FOREST_SPREAD),
+        _variant("HS_FO_P", "forest", "pso", spread=FOREST_SPREAD),
         _variant("HS_CO_N", "cnn", "naive", spread=CNN_SPREAD),
         _variant("HS_CO_P", "cnn", "pso", spread=CNN_SPREAD),
-        _variant("HS_FO_C", "forest", "cma"),
+        _variant("HS_FO_C", "forest", "cma", spread=FOREST_SPREAD),
         _variant("HS_CO_C", "cnn", "cma", spread=CNN_SPREAD),
         _variant("HS_FO_R", "forest", "rl"),
         _variant("HS_CO_R", "cnn", "rl", options=(("policy", "rl-cnn"),)),
