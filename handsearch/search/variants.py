@@ -11,10 +11,10 @@ shipped residual PPO policies ``rl`` and ``rl-cnn``, one per regressor);
 bone-rotation space under kinematic constraints (one chain); ``HS_CO_PK`` is the same
 search inside HSO with N chains and golden selection. ``HS_CO_P+R`` and ``HS_FO_P+R``
 are HS_CO_P and HS_FO_P whose answer is recombined finger by finger from the chains
-(:mod:`handsearch.search.recombine`; not in the thesis). ``Holi_Derot`` and ``Holi_SA``
-are Chapter 4's other two holistic baselines (:mod:`handsearch.regressors.holistic_cascade`),
-deterministic like ``HolisticCNN``: with ``HierCNN`` (Hier_SA) and ``Hybr_Hier_SA``
-they make Chapter 4's comparison.
+(:mod:`handsearch.search.recombine`; not in the thesis), drawing at the full spread.
+``Holi_Derot`` and ``Holi_SA`` are Chapter 4's other two holistic baselines
+(:mod:`handsearch.regressors.holistic_cascade`), deterministic like ``HolisticCNN``:
+with ``HierCNN`` (Hier_SA) and ``Hybr_Hier_SA`` they make Chapter 4's comparison.
 The CNN's golden-picked variants (``HS_CO_N``, ``HS_CO_P``, ``HS_CO_C``, ``HS_CO_PK``)
 draw at :data:`CNN_SPREAD` of the CNN's residual spread, the forest's (``HS_FO_N``,
 ``HS_FO_P``, ``HS_FO_C``) at :data:`FOREST_SPREAD` of their leaf samples' distance from
