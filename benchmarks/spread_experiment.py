@@ -32,21 +32,6 @@ from handsearch.search import build
 from handsearch.search.run import run_pipeline
 
 
-class _Window:
-    """Frames ``start .. start + count`` of a source, as a sequence from 0."""
-
-    def __init__(self, source, start: int, count: int) -> None:
-        self.source, self.start, self.count = source, start, count
-
-    def __len__(self) -> int:
-        return self.count
-
-    def __getitem__(self, i: int):
-        if not 0 <= i < self.count:
-            raise IndexError(i)
-        return self.source[self.start + i]
-
-
 def main(argv: list[str] | None = None) -> dict:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--variant", default="HS_CO_P", help="HSO variant (default HS_CO_P)")
@@ -58,7 +43,8 @@ def main(argv: list[str] | None = None) -> dict:
                         help="comma-separated spreads S")  # fmt: skip
     parser.add_argument("--seed", type=int, default=0)
     args = parser.parse_args(argv)
-    frames = list(_Window(open_source(args.data), args.start, args.frames))
+    source = open_source(args.data)
+    frames = [source[args.start + i] for i in range(args.frames)]
     truth = np.stack([f.joints for f in frames])
     rows = []
     for spread in tqdm([float(s) for s in args.spreads.split(",")], desc="spreads"):
@@ -68,12 +54,12 @@ def main(argv: list[str] | None = None) -> dict:
                                 spread=spread)  # fmt: skip
             run = run_pipeline(pipeline, frames, len(frames), seed=args.seed)
             done = [i for i, e in enumerate(run.estimates) if e is not None]
-            poses = np.stack([run.estimates[i].pose for i in done])
+            est = [run.estimates[i] for i in done]
+            poses = np.stack([e.pose for e in est])
             row[select] = float(np.linalg.norm(poses - truth[done], axis=-1).mean())
             if select == "golden":
-                est = [run.estimates[i] for i in done]
                 gap = selection_gap([e.chains for e in est], [e.best for e in est],
-                                    [e.pose for e in est], truth[done])  # fmt: skip
+                                    poses, truth[done])  # fmt: skip
                 row["best_chain"] = gap["best_chain"]
                 row["median_chain"] = gap["median_chain"]
         rows.append(row)

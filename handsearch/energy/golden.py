@@ -217,7 +217,6 @@ class GoldenEnergy:
             raise ValueError(f"arm_offset_mm must be in [0, 100] mm, got {arm_offset_mm!r}")
         self.arm, self.arm_offset_mm = arm, float(arm_offset_mm)
         self.observation = Observation.from_frame(frame, space=space, crop=crop, near=near)
-        self.near = near
         self.shape = shape or HandShape.default()
         self.tau_mm = float(tau_mm)
         self.forearm = forearm

@@ -137,7 +137,6 @@ class SilverEnergy:
         self.behind_cap_mm = _check_cap(behind_cap_mm)
         self.occlusion = _check_occlusion(occlusion)
         self.observation = Observation.from_frame(frame, space=space, crop=crop, near=near)
-        self.near = near
         self.shape = shape or HandShape.default()
         obs = self.observation
         # Background distance in pixels to the nearest silhouette pixel (0 inside); an
