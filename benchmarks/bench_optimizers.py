@@ -5,7 +5,7 @@
    cost — of ``minimize("pso", ...)`` against ``pyswarms.single.GlobalBestPSO``, with
    the same swarm (S = 30, initial positions from the same samples), options and
    velocity clamp; energy time is measured around each call and subtracted. Each is
-   the best of ``--repeat`` runs in this process, and ``ratio`` = pso / pyswarms.
+   the best of ``--repeat`` interleaved runs in this process, and ``ratio`` = pso / pyswarms.
    ``pso_batched_us_per_problem_iter`` is the same for ``minimize_batch("pso", ...)``
    over ``--batch`` problems at once (the HSO pipeline's N chains), per problem.
 2. Batched CMA-ES. Microseconds per problem (a whole search), energy time subtracted, of
@@ -102,10 +102,14 @@ def overhead(iters: int, repeat: int, batch: int) -> dict:
         minimize_batch("pso", problems, budget, rng=0, vmax=VMAX, **PSO_OPTIONS)
         return time.perf_counter() - start, energy.seconds
 
-    ours(), theirs()  # warm up imports and caches
-    pso_us = 1e6 * _best_of(repeat, ours) / iters
-    pyswarms_us = 1e6 * _best_of(repeat, theirs) / iters
-    batched_us = 1e6 * _best_of(repeat, batched) / iters / batch
+    ours(), theirs(), batched()  # warm up imports and caches
+    # interleaved, so that a change of load on the machine hits both sides alike
+    best = {run: np.inf for run in (ours, theirs, batched)}
+    for _ in range(repeat):
+        for run in best:
+            best[run] = min(best[run], _best_of(1, run))
+    pso_us, pyswarms_us = 1e6 * best[ours] / iters, 1e6 * best[theirs] / iters
+    batched_us = 1e6 * best[batched] / iters / batch
     return {
         "pso_overhead_us_per_iter": round(pso_us, 2),
         "pyswarms_overhead_us_per_iter": round(pyswarms_us, 2),

@@ -7,6 +7,7 @@ a mistake surfaces where it was made rather than deep inside a search.
 
 from __future__ import annotations
 
+import math
 import numbers
 from collections.abc import Callable
 from typing import Any
@@ -159,7 +160,7 @@ def all_finite(arr: np.ndarray) -> bool:
     NumPy then warns): only then, or when some entry really is NaN or infinite, is the
     elementwise test run.
     """
-    if np.isfinite(np.add.reduce(arr, axis=None)):
+    if math.isfinite(np.add.reduce(arr.ravel())):  # (math, not np: a scalar is faster)
         return True
     return bool(np.isfinite(arr).all())
 

@@ -34,7 +34,13 @@ from handsearch.optimizers._validation import (
     check_budget,
     first_bad,
 )
-from handsearch.optimizers.protocol import BatchProblem, Optimizer, Problem, Result
+from handsearch.optimizers.protocol import (
+    BatchProblem,
+    Optimizer,
+    Problem,
+    Result,
+    _StackedEnergy,
+)
 from handsearch.optimizers.registry import make
 
 __all__ = ["minimize", "minimize_batch"]
@@ -172,13 +178,13 @@ def _run(
 ) -> list[Result]:
     B = batch.size
     remaining = np.full(B, budget, dtype=np.int64)
-    told: list[np.ndarray] = []  # per round: which problems were told
+    told: list[np.ndarray] = []  # per round: how many points each problem was told
     bests: list[np.ndarray] = []  # per round: every problem's best energy after the tell
     pad = np.clip(batch.initial[:, :1, :], batch.lower[:, None], batch.upper[:, None])
     while True:
         stopped = driver.stopped()  # a bool (all problems together) or one per problem
         active = remaining > 0 if stopped is False else (remaining > 0) & ~np.asarray(stopped)
-        if not active.any():
+        if not np.count_nonzero(active):  # (faster than .any() on a tiny array)
             break
         X, counts = driver.ask(active, remaining)
         k = short = int(counts[0])
@@ -193,10 +199,10 @@ def _run(
         F = _evaluate(batch, X, padding, driver.label, single)
         driver.tell(X, F, counts, k)
         remaining -= counts
-        told.append(counts > 0)
+        told.append(counts)  # a fresh array each round
         bests.append(driver.best()[1].copy())
     best_x, best_f = driver.best()
-    told_arr = np.array(told).reshape(-1, B)
+    told_arr = np.array(told).reshape(-1, B) > 0
     bests_arr = np.array(bests).reshape(-1, B)
     return [
         Result(
@@ -214,7 +220,10 @@ def _evaluate(
     batch: BatchProblem, X: np.ndarray, padding: np.ndarray | None, label: str, single: bool
 ) -> np.ndarray:
     """``batch.energy(X)`` checked: shape ``(B, P)``, finite wherever a point is real."""
-    F = as_energies(batch.energy(X), batch.energy)
+    if isinstance(batch.energy, _StackedEnergy):  # it converts and shape-checks each row
+        F = batch.energy(X)
+    else:
+        F = as_energies(batch.energy(X), batch.energy)
     if F.shape != X.shape[:2]:
         expected = f"({X.shape[1]},)" if single else str(X.shape[:2])
         got = F.shape[1:] if single and F.ndim == 2 and F.shape[0] == 1 else F.shape

@@ -46,6 +46,7 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
+import numba
 import numpy as np
 
 from handsearch.optimizers._validation import (
@@ -319,6 +320,23 @@ class Result:
         )
 
 
+@numba.njit(cache=True)
+def _keep_best(X, F, best_x, best_f):
+    """Each problem's best point so far, in place: ``X (B, k, d)``, ``F (B, k)`` finite.
+
+    The first of equal energies wins within a round, and an earlier point wins over a
+    later one of the same energy (strictly lower replaces), as ``argmin`` would do.
+    """
+    for b in range(F.shape[0]):
+        j = 0
+        for i in range(1, F.shape[1]):
+            if F[b, i] < F[b, j]:
+                j = i
+        if F[b, j] < best_f[b]:
+            best_f[b] = F[b, j]
+            best_x[b, :] = X[b, j]
+
+
 # --- optimizer ------------------------------------------------------------------------
 class Optimizer:
     """Base class of every optimizer; see the module docstring for the hooks to write.
@@ -489,7 +507,6 @@ class Optimizer:
         self._asked = 0
         self._best_x = np.array(batch.initial[:, 0])
         self._best_f = np.full(batch.size, np.inf)
-        self._rows = np.arange(batch.size)
         self._bounded = bool(np.isfinite(batch.lower).any() or np.isfinite(batch.upper).any())
 
     def _numbers(self, value: Any, name: str, what: str) -> np.ndarray:
@@ -517,10 +534,10 @@ class Optimizer:
             raise ValueError(
                 f"optimizer {self.label!r} asked something not an array: {exc}"
             ) from None
-        expected = f"({B}, P, {d})" if has_batch_axis else f"(P, {d})"
         ndim = 3 if has_batch_axis else 2
         lead = (B,) if has_batch_axis else ()
         if X.ndim != ndim or X.shape[:-2] != lead or X.shape[-1] != d or X.shape[-2] < 1:
+            expected = f"({B}, P, {d})" if has_batch_axis else f"(P, {d})"
             raise ValueError(
                 f"optimizer {self.label!r} asked points of shape {X.shape}; expected {expected} "
                 "with P >= 1 (an optimizer with nothing more to ask sets stopped instead)"
@@ -564,11 +581,7 @@ class Optimizer:
 
         The loop calls this directly, having checked the energies itself.
         """
-        i = F.argmin(axis=1)
-        fmin = F[self._rows, i]
-        better = fmin < self._best_f
-        np.copyto(self._best_f, fmin, where=better)
-        np.copyto(self._best_x, X[self._rows, i], where=better[:, None])
+        _keep_best(X, F, self._best_x, self._best_f)
         self._asked = 0
         if self.batched:
             self._tell_batch(X, F)

@@ -69,6 +69,20 @@ def _move_swarms(x, v, pbest, gbest, u, w, c1, c2, vclamp, lower, upper, bounded
                 x[b, i, k] = xi
 
 
+@numba.njit(cache=True)
+def _tell_swarms(X, F, x, pbest_x, pbest_f):
+    """The told points ``X (B, k, d)`` become the swarms' first k positions; pbest in place.
+
+    A particle's best is replaced only when the new energy is strictly lower.
+    """
+    for b in range(F.shape[0]):
+        for i in range(F.shape[1]):
+            x[b, i, :] = X[b, i]
+            if F[b, i] < pbest_f[b, i]:
+                pbest_f[b, i] = F[b, i]
+                pbest_x[b, i, :] = X[b, i]
+
+
 @register("pso")
 class PSO(Optimizer):
     """Inertia-weight PSO (eqs. 5.3-5.4), swarm from the proposal samples, velocity clamp."""
@@ -139,10 +153,7 @@ class PSO(Optimizer):
                      self.c2, self.vclamp_, self.lower_, self.upper_, self._bounded)  # fmt: skip
 
     def _tell_batch(self, X: np.ndarray, F: np.ndarray) -> None:
-        k = X.shape[1]  # a prefix of the swarm when the budget ran out
-        self.position_[:, :k] = X
-        improved = F < self.pbest_f_[:, :k]
-        np.copyto(self.pbest_f_[:, :k], F, where=improved)
-        np.copyto(self.pbest_x_[:, :k], X, where=improved[..., None])
+        # X may be a prefix of the swarm when the budget ran out
+        _tell_swarms(X, F, self.position_, self.pbest_x_, self.pbest_f_)
         # gbest is the best point told so far, which the base class already keeps (the
         # first particle on ties, as in pyswarms' Star topology): see `gbest_x_`.

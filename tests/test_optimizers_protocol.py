@@ -356,3 +356,26 @@ def test_package_docstring_example_runs():
     import handsearch.optimizers
 
     assert doctest.testmod(handsearch.optimizers).failed == 0
+
+
+@given(
+    st.integers(1, 4),
+    st.integers(1, 6),
+    st.integers(0, 2**32 - 1),
+)
+def test_the_best_point_is_the_first_lowest_and_survives_equal_later_energies(B, k, seed):
+    """The best-so-far bookkeeping matches argmin's first-on-ties, and is strict across rounds."""
+    from handsearch.optimizers.protocol import _keep_best
+
+    rng = np.random.default_rng(seed)
+    best_x, best_f = np.zeros((B, 2)), np.full(B, np.inf)
+    for _ in range(3):
+        X = rng.normal(size=(B, k, 2))
+        F = rng.integers(0, 3, size=(B, k)).astype(float)  # many ties, within and across rounds
+        i = F.argmin(axis=1)
+        better = F[np.arange(B), i] < best_f
+        want_x = np.where(better[:, None], X[np.arange(B), i], best_x)
+        want_f = np.minimum(best_f, F.min(axis=1))
+        _keep_best(X, F, best_x, best_f)
+        np.testing.assert_array_equal(best_f, want_f)
+        np.testing.assert_array_equal(best_x, want_x)
