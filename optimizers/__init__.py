@@ -31,7 +31,7 @@ from handsearch.optimizers.cma_package import CMAPackage
 from handsearch.optimizers.loop import minimize, minimize_batch
 from handsearch.optimizers.naive import Naive
 from handsearch.optimizers.nevergrad_bridge import NevergradOptimizer
-from handsearch.optimizers.protocol import BatchProblem, Optimizer, Problem, Result
+from handsearch.optimizers.protocol import BatchProblem, BatchResult, Optimizer, Problem, Result
 from handsearch.optimizers.pso import PSO
 from handsearch.optimizers.pso_pyswarms import PyswarmsPSO
 from handsearch.optimizers.random_search import RandomSearch
@@ -52,6 +52,7 @@ __all__ = [
     "ENTRY_POINT_GROUP",
     "PSO",
     "BatchProblem",
+    "BatchResult",
     "CMAPackage",
     "Naive",
     "NevergradOptimizer",

@@ -36,6 +36,7 @@ from handsearch.optimizers._validation import (
 )
 from handsearch.optimizers.protocol import (
     BatchProblem,
+    BatchResult,
     Optimizer,
     Problem,
     Result,
@@ -87,11 +88,13 @@ def minimize_batch(
     budget: int,
     rng: np.random.Generator | int,
     **options: Any,
-) -> list[Result]:
+) -> BatchResult:
     """Minimise each of B independent problems with at most ``budget`` evaluations *each*.
 
     A batched optimizer solves all at once (vectorised); any other is cloned per problem
-    (see the module docstring for the random streams). Returns one Result per problem.
+    (see the module docstring for the random streams). Returns a :class:`BatchResult`:
+    the outcomes as arrays (``x``, ``f``, ``evaluations``), and one Result per problem
+    when indexed or iterated.
     """
     opt = _resolve(optimizer, options)
     budget = check_budget(budget)
@@ -175,7 +178,7 @@ class _Lockstep:
 # --- the loop -------------------------------------------------------------------------
 def _run(
     driver: _Native | _Lockstep, batch: BatchProblem, budget: int, *, single: bool
-) -> list[Result]:
+) -> BatchResult:
     B = batch.size
     remaining = np.full(B, budget, dtype=np.int64)
     told: list[np.ndarray] = []  # per round: how many points each problem was told
@@ -202,18 +205,14 @@ def _run(
         told.append(counts)  # a fresh array each round
         bests.append(driver.best()[1].copy())
     best_x, best_f = driver.best()
-    told_arr = np.array(told).reshape(-1, B) > 0
-    bests_arr = np.array(bests).reshape(-1, B)
-    return [
-        Result(
-            x=best_x[b].copy(),
-            f=float(best_f[b]),
-            evaluations=int(budget - remaining[b]),
-            history=bests_arr[told_arr[:, b], b],
-            optimizer=driver.label,
-        )
-        for b in range(B)
-    ]
+    return BatchResult(
+        x=best_x.copy(),
+        f=best_f.copy(),
+        evaluations=budget - remaining,
+        told=np.array(told).reshape(-1, B) > 0,
+        bests=np.array(bests).reshape(-1, B),
+        optimizer=driver.label,
+    )
 
 
 def _evaluate(

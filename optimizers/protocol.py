@@ -320,6 +320,46 @@ class Result:
         )
 
 
+class BatchResult(Sequence[Result]):
+    """The outcomes of B searches, as arrays and as a sequence of :class:`Result`.
+
+    ``x (B, d)``, ``f (B,)`` and ``evaluations (B,)`` hold every problem's outcome at
+    once (what a caller of many small searches, such as HSO, reads); indexing or
+    iterating gives each problem's :class:`Result`, built when asked for, so
+    ``[r.f for r in minimize_batch(...)]`` reads as it did when a list was returned.
+    """
+
+    def __init__(
+        self,
+        x: np.ndarray,
+        f: np.ndarray,
+        evaluations: np.ndarray,
+        told: np.ndarray,
+        bests: np.ndarray,
+        optimizer: str,
+    ) -> None:
+        self.x, self.f, self.evaluations, self.optimizer = x, f, evaluations, optimizer
+        self._told, self._bests = told, bests  # (rounds, B): told or not, best energy after
+
+    def __len__(self) -> int:
+        return len(self.f)
+
+    def __getitem__(self, index: int | slice) -> Any:
+        if isinstance(index, slice):
+            return [self[b] for b in range(len(self))[index]]
+        b = range(len(self))[index]  # an IndexError names a bad index as a list would
+        return Result(
+            x=self.x[b].copy(),
+            f=float(self.f[b]),
+            evaluations=int(self.evaluations[b]),
+            history=self._bests[self._told[:, b], b],
+            optimizer=self.optimizer,
+        )
+
+    def __repr__(self) -> str:
+        return f"BatchResult(optimizer={self.optimizer!r}, B={len(self)})"
+
+
 @numba.njit(cache=True)
 def _keep_best(X, F, best_x, best_f):
     """Each problem's best point so far, in place: ``X (B, k, d)``, ``F (B, k)`` finite.

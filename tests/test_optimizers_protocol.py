@@ -315,6 +315,23 @@ def test_fallback_pads_problems_that_stopped_or_asked_fewer():
     assert [len(r.history) for r in results] == [1, 3, 2] and energy.calls == 3
 
 
+@pytest.mark.parametrize("name", ["pso", "cma-ref"])
+def test_batch_result_arrays_are_its_results(name):
+    """The arrays and the per-problem Results say the same; it indexes like a list."""
+    bp = ROSENBROCK.batch_problem(4, 3, np.random.default_rng(2), m=10)
+    results = minimize_batch(name, bp, 60, rng=3)
+    assert results.x.shape == (4, 3) and results.f.shape == (4,) == results.evaluations.shape
+    for b, r in enumerate(results):
+        np.testing.assert_array_equal(r.x, results.x[b])
+        assert r.f == results.f[b] and r.evaluations == results.evaluations[b]
+        assert r.optimizer == name and r.history[-1] == r.f
+    assert results[-1].f == results.f[3] and [r.f for r in results[1:3]] == list(results.f[1:3])
+    with pytest.raises(IndexError):
+        results[4]
+    results[0].x[:] = np.nan  # a Result's x is its own copy
+    assert np.isfinite(results.x).all()
+
+
 @pytest.mark.parametrize("name", ["naive", "pso", "random", "cma"])
 def test_native_batch_makes_one_energy_call_per_round(name):
     energy = Counting(ROSENBROCK)

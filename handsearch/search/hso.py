@@ -314,8 +314,8 @@ class HSO:
         problem = BatchProblem(energy=energy, initial=flat, scale=scale, contexts=contexts)
         results = minimize_batch(self.optimizer, problem, self.samples, rng,
                                  **self.optimizer_options)  # fmt: skip
-        x = np.stack([r.x for r in results]).reshape(n, chains, d)
-        f = np.array([r.f for r in results]).reshape(n, chains)
+        x = results.x.reshape(n, chains, d)
+        f = results.f.reshape(n, chains)
         return x, f
 
     def _search_bones(
@@ -355,8 +355,8 @@ class HSO:
         problem = BatchProblem(energy=energy, initial=initial, scale=space.sigma)
         results = minimize_batch(self.optimizer, problem, self.samples, rng,
                                  **self.optimizer_options)  # fmt: skip
-        best = np.stack([r.x for r in results])[:, None]  # (n*N, 1, dim)
+        best = results.x[:, None]  # (n*N, 1, dim)
         joints = space.decode(best).reshape(n, chains, k, 3)
         crop = np.stack([c.xyz_to_crop(j) for c, j in zip(batch.crops, joints)])
-        f = np.array([r.f for r in results]).reshape(n, chains)
+        f = results.f.reshape(n, chains)
         return crop.reshape(n, chains, d), f
