@@ -374,7 +374,8 @@ def _keep_best(X, F, best_x, best_f):
                 j = i
         if F[b, j] < best_f[b]:
             best_f[b] = F[b, j]
-            best_x[b, :] = X[b, j]
+            for k in range(X.shape[2]):
+                best_x[b, k] = X[b, j, k]
 
 
 # --- optimizer ------------------------------------------------------------------------

@@ -75,12 +75,16 @@ def _tell_swarms(X, F, x, pbest_x, pbest_f):
 
     A particle's best is replaced only when the new energy is strictly lower.
     """
+    n_d = X.shape[2]
     for b in range(F.shape[0]):
         for i in range(F.shape[1]):
-            x[b, i, :] = X[b, i]
-            if F[b, i] < pbest_f[b, i]:
+            better = F[b, i] < pbest_f[b, i]
+            if better:
                 pbest_f[b, i] = F[b, i]
-                pbest_x[b, i, :] = X[b, i]
+            for k in range(n_d):  # element loops: slice assignment costs a view per row
+                x[b, i, k] = X[b, i, k]
+                if better:
+                    pbest_x[b, i, k] = X[b, i, k]
 
 
 @register("pso")
