@@ -96,6 +96,34 @@ def test_crop_image_normalises_depth_and_background(third_frames):
     assert np.mean(np.abs(clean - img) < 0.05) > 0.9
 
 
+def _centre_by_points(depth, camera, band_mm=150.0, cube_mm=250.0):
+    """The depth-only centre written as its definition: masks over the point cloud."""
+    points = camera.depth_to_points(np.asarray(depth, dtype=np.float64))
+    center = points[points[:, 2] <= points[:, 2].min() + band_mm].mean(axis=0)
+    inside = np.all(np.abs(points - center) <= cube_mm / 2, axis=1)
+    return points[inside].mean(axis=0) if inside.any() else center
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_hand_centre_kernel_equals_its_definition(third_frames, seed):
+    """The Numba passes give the point-cloud form's centre, with holes, NaN, negatives,
+    integer depth and a far outlier plane; and the real frames' centres exactly."""
+    rng = np.random.default_rng(seed)
+    cam = Camera.preset("icvl")
+    depth = rng.uniform(300, 900, (240, 320)).astype(np.float32)
+    depth[rng.random(depth.shape) < 0.3] = 0
+    depth[rng.random(depth.shape) < 0.05] = np.nan
+    depth[rng.random(depth.shape) < 0.05] = -5
+    np.testing.assert_allclose(estimate_hand_center(depth, cam), _centre_by_points(depth, cam),
+                               rtol=0, atol=1e-9)  # fmt: skip
+    as_int = np.nan_to_num(depth).clip(0).astype(np.uint16)
+    np.testing.assert_allclose(estimate_hand_center(as_int, cam), _centre_by_points(as_int, cam),
+                               rtol=0, atol=1e-9)  # fmt: skip
+    frame = third_frames[seed % len(third_frames)]
+    np.testing.assert_array_equal(estimate_hand_center(frame.depth, frame.camera),
+                                  _centre_by_points(frame.depth, frame.camera))  # fmt: skip
+
+
 def test_hand_centre_estimate_is_near_the_hand(third_frames):
     inside = []
     for frame in third_frames:
