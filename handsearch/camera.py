@@ -10,6 +10,8 @@ in crop space as normalised uvd in [-1, 1]. Everything that works in crop space
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass
 
 import numpy as np
@@ -140,14 +142,65 @@ def estimate_hand_center(
         raise ValueError(f"depth image has shape {depth.shape}, camera expects {camera.shape}")
     if depth.dtype.kind != "f":
         depth = depth.astype(np.float64)
-    from handsearch._depth_center import near_center  # Numba: not imported by `--help`
-
     center = np.empty(3)
-    found = near_center(np.ascontiguousarray(depth), camera.fx, camera.fy, camera.cx,
+    found = _near_center_kernel()(np.ascontiguousarray(depth), camera.fx, camera.fy, camera.cx,
                          camera.cy, float(band_mm), float(cube_mm) / 2, center)  # fmt: skip
     if not found:
         raise ValueError("depth image has no valid pixel (all zero or NaN): no hand to find")
     return center
+
+
+@functools.cache
+def _near_center_kernel() -> Callable[..., bool]:
+    """:func:`_near_center` compiled by Numba (or loaded from its cache) on first use.
+
+    Numba is imported here, not at the top: the command line's ``--help`` imports this
+    module and must not load the numerical stack.
+    """
+    import numba
+
+    return numba.njit(cache=True)(_near_center)
+
+
+def _near_center(depth, fx, fy, cx, cy, band, half, out):
+    """:func:`estimate_hand_center` in three passes, no point array (compiled by Numba).
+
+    Pass 1 finds the nearest valid depth, pass 2 averages the points within ``band``
+    of it, pass 3 the points inside the cube of half-side ``half`` around that mean
+    (kept when the cube holds none). Returns False when no pixel is valid.
+    """
+    h, w = depth.shape
+    zmin = np.inf
+    for v in range(h):
+        for u in range(w):
+            d = np.float64(depth[v, u])
+            if d > 0 and np.isfinite(d) and d < zmin:
+                zmin = d
+    if not np.isfinite(zmin):
+        return False
+    for stage in range(2):
+        sx = sy = sz = 0.0
+        n = 0
+        cx0, cy0, cz0 = out[0], out[1], out[2]
+        for v in range(h):
+            for u in range(w):
+                d = np.float64(depth[v, u])
+                if not (d > 0 and np.isfinite(d)):
+                    continue
+                x = (u - cx) * d / fx
+                y = (v - cy) * d / fy
+                if stage == 0:
+                    keep = d <= zmin + band
+                else:
+                    keep = abs(x - cx0) <= half and abs(y - cy0) <= half and abs(d - cz0) <= half
+                if keep:
+                    sx += x
+                    sy += y
+                    sz += d
+                    n += 1
+        if n > 0:
+            out[0], out[1], out[2] = sx / n, sy / n, sz / n
+    return True
 
 
 @dataclass(frozen=True)
