@@ -140,7 +140,7 @@ def estimate_hand_center(
     depth = np.asarray(depth)
     if depth.shape != camera.shape:
         raise ValueError(f"depth image has shape {depth.shape}, camera expects {camera.shape}")
-    if depth.dtype.kind != "f":
+    if depth.dtype not in (np.float32, np.float64):  # what the kernel is compiled for
         depth = depth.astype(np.float64)
     center = np.empty(3)
     found = _near_center_kernel()(np.ascontiguousarray(depth), camera.fx, camera.fy, camera.cx,

@@ -83,6 +83,8 @@ def as_energies(values: Any, energy: Callable[..., Any]) -> np.ndarray:
     not numbers are refused (NumPy would say only ``could not convert string to float``,
     or drop an imaginary part with a warning).
     """
+    if type(values) is np.ndarray and values.dtype == np.float64:  # the common case, as is
+        return values
     try:
         raw = np.asarray(values)
     except (TypeError, ValueError) as exc:  # ragged lists

@@ -40,7 +40,6 @@ from handsearch.optimizers.protocol import (
     Optimizer,
     Problem,
     Result,
-    _StackedEnergy,
 )
 from handsearch.optimizers.registry import make
 
@@ -219,10 +218,7 @@ def _evaluate(
     batch: BatchProblem, X: np.ndarray, padding: np.ndarray | None, label: str, single: bool
 ) -> np.ndarray:
     """``batch.energy(X)`` checked: shape ``(B, P)``, finite wherever a point is real."""
-    if isinstance(batch.energy, _StackedEnergy):  # it converts and shape-checks each row
-        F = batch.energy(X)
-    else:
-        F = as_energies(batch.energy(X), batch.energy)
+    F = as_energies(batch.energy(X), batch.energy)
     if F.shape != X.shape[:2]:
         expected = f"({X.shape[1]},)" if single else str(X.shape[:2])
         got = F.shape[1:] if single and F.ndim == 2 and F.shape[0] == 1 else F.shape
