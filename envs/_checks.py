@@ -29,8 +29,10 @@ __all__ = [
     "check_choice",
     "check_data",
     "check_frame",
+    "check_frame_indices",
     "check_int",
     "check_real",
+    "check_reset_mask",
     "check_reset_options",
     "resolve_regressor",
 ]
@@ -107,6 +109,34 @@ def check_frame(options: Mapping[str, Any], count: int) -> int | None:
     if index is None:
         return None
     return check_int("options['frame']", index, low=0, high=count - 1)
+
+
+def check_reset_mask(mask: Any, num_envs: int, started: bool) -> np.ndarray:
+    """A vector env's ``options["reset_mask"]``: a bool array ``(num_envs,)`` resetting at
+    least one copy (every copy on the first reset), checked and copied."""
+    if not isinstance(mask, np.ndarray) or mask.dtype != np.bool_ or mask.shape != (num_envs,):
+        raise ValueError(
+            f"options['reset_mask'] must be a bool array of shape ({num_envs},), got {mask!r}"
+        )
+    if not mask.any():
+        raise ValueError("options['reset_mask'] must reset at least one copy")
+    if not started and not mask.all():
+        raise ValueError("the first reset() must reset every copy (no reset_mask)")
+    return mask.copy()
+
+
+def check_frame_indices(frames: Any, count: int, total: int) -> np.ndarray | None:
+    """A vector env's ``options["frame"]``: one index in ``0..total-1`` per copy reset
+    (``count`` of them), as int64 (None: draw them)."""
+    if frames is None:
+        return None
+    array = np.asarray(frames)
+    if array.shape != (count,) or not np.issubdtype(array.dtype, np.integer):
+        raise ValueError(f"options['frame'] must be {count} integer frame indices (one per "
+                         f"copy reset), got {frames!r}")  # fmt: skip
+    if array.min() < 0 or array.max() >= total:
+        raise ValueError(f"options['frame'] must be in 0..{total - 1}, got {frames!r}")
+    return array.astype(np.int64)
 
 
 def as_actions(actions: Any, shape: tuple[int, ...], name: str = "action") -> np.ndarray:

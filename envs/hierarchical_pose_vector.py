@@ -16,7 +16,9 @@ from handsearch.envs._checks import (
     DEFAULT_FRAMES,
     as_actions,
     check_center,
+    check_frame_indices,
     check_int,
+    check_reset_mask,
     check_reset_options,
     resolve_regressor,
 )
@@ -199,8 +201,9 @@ class HierarchicalPoseVectorEnv(VectorEnv):
         options = check_reset_options(options, ("reset_mask", "frame"))
         mask = np.ones(self.num_envs, dtype=bool)
         if options.get("reset_mask") is not None:
-            mask = self._check_mask(options["reset_mask"])
-        self._begin(mask, self._check_frames(options.get("frame"), int(mask.sum())))
+            mask = check_reset_mask(options["reset_mask"], self.num_envs, self._started)
+        frames = check_frame_indices(options.get("frame"), int(mask.sum()), self.count)
+        self._begin(mask, frames)
         self._autoreset[mask] = False
         self._started = True
         return self._obs(), {"frame": self._index.copy(), "_frame": mask}
@@ -283,34 +286,6 @@ class HierarchicalPoseVectorEnv(VectorEnv):
         )
 
     # --- helpers ------------------------------------------------------------------------
-    def _check_mask(self, mask: Any) -> np.ndarray:
-        if (
-            not isinstance(mask, np.ndarray)
-            or mask.dtype != np.bool_
-            or mask.shape != (self.num_envs,)
-        ):
-            raise ValueError(
-                f"options['reset_mask'] must be a bool array of shape ({self.num_envs},), "
-                f"got {mask!r}"
-            )
-        if not mask.any():
-            raise ValueError("options['reset_mask'] must reset at least one copy")
-        if not self._started and not mask.all():
-            raise ValueError("the first reset() must reset every copy (no reset_mask)")
-        return mask.copy()
-
-    def _check_frames(self, frames: Any, count: int) -> np.ndarray | None:
-        """``options["frame"]``: one frame index per copy reset, checked (None: draw them)."""
-        if frames is None:
-            return None
-        array = np.asarray(frames)
-        if array.shape != (count,) or not np.issubdtype(array.dtype, np.integer):
-            raise ValueError(f"options['frame'] must be {count} integer frame indices (one per "
-                             f"copy reset), got {frames!r}")  # fmt: skip
-        if array.min() < 0 or array.max() >= self.count:
-            raise ValueError(f"options['frame'] must be in 0..{self.count - 1}, got {frames!r}")
-        return array.astype(np.int64)
-
     def _begin(self, mask: np.ndarray, frames: np.ndarray | None = None) -> None:
         """Start new episodes in the copies of ``mask``: draw frames (or take ``frames``),
         clear, propose layer 0."""

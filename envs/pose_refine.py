@@ -40,11 +40,11 @@ from handsearch.regressors.base import Regressor, chained_mean
 from handsearch.regressors.inputs import CropBatch
 from handsearch.render import render_poses
 from handsearch.report.canvas import figure_rgb, new_figure
-from handsearch.rl.actions import REFINE_REWARDS, REFINE_TERMS, reward_weights
+from handsearch.rl.actions import REFINE_ACTIONS, REFINE_REWARDS, REFINE_TERMS, reward_weights
 
 __all__ = ["ACTION_SPACES", "PoseRefineEnv", "RefineSetup", "RefineSource"]
 
-ACTION_SPACES = ("params", "joints")
+ACTION_SPACES = REFINE_ACTIONS
 CROP_SIZE = 64  # the crop every regressor and energy works in (docs/design.md)
 CUBE_MM = 250.0
 HALF_CUBE = CUBE_MM / 2

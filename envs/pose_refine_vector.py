@@ -12,7 +12,13 @@ from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from handsearch._resources import check_fits, single_thread
-from handsearch.envs._checks import as_actions, check_int, check_reset_options
+from handsearch.envs._checks import (
+    as_actions,
+    check_frame_indices,
+    check_int,
+    check_reset_mask,
+    check_reset_options,
+)
 from handsearch.envs.pose_refine import (
     CROP_SIZE,
     RefineSetup,
@@ -51,8 +57,11 @@ class PoseRefineVectorEnv(VectorEnv):
     each copy has its own frame. The episode length is ``max_steps`` when given, else
     ``max_episode_steps`` (``gym.make_vec`` passes it when asked to; the id registers
     none), else 10; the environment truncates there itself, an episode's one end.
-    Arguments are checked as the single environment's, and ``num_envs`` too; ``reset``
-    takes no options (a key is refused by name). Copies reset themselves on the step
+    Arguments are checked as the single environment's, and ``num_envs`` too. ``reset``
+    takes two options, as HierarchicalPose-v0's vector env: ``reset_mask`` (a bool array
+    ``(num_envs,)``: reset only those copies) and ``frame`` (one frame index per copy
+    reset, instead of drawn ones: evaluation on fixed frames); other keys are refused
+    by name. Copies reset themselves on the step
     after they end (``AutoresetMode.NEXT_STEP``, as Gymnasium's ``CartPoleVectorEnv``):
     that step ignores their action and returns the first observation of the new
     episode with reward 0. ``info`` holds
@@ -128,9 +137,13 @@ class PoseRefineVectorEnv(VectorEnv):
     # --- gymnasium API ----------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
-        check_reset_options(options, ())
-        self._start(np.arange(self.num_envs))
-        self._prev_done[:] = False
+        options = check_reset_options(options, ("reset_mask", "frame"))
+        mask = np.ones(self.num_envs, dtype=bool)
+        if options.get("reset_mask") is not None:
+            mask = check_reset_mask(options["reset_mask"], self.num_envs, self._started)
+        frames = check_frame_indices(options.get("frame"), int(mask.sum()), self.source.count)
+        self._start(np.flatnonzero(mask), frames)
+        self._prev_done[mask] = False
         self._started = True
         return self._obs(), self._info()
 
@@ -173,9 +186,11 @@ class PoseRefineVectorEnv(VectorEnv):
         return out
 
     # --- helpers ------------------------------------------------------------------------
-    def _start(self, which: np.ndarray) -> None:
-        """New episodes for the copies ``which``: frames drawn with ``self.np_random``."""
-        index = self.np_random.integers(self.source.count, size=len(which))
+    def _start(self, which: np.ndarray, frames: np.ndarray | None = None) -> None:
+        """New episodes for the copies ``which``: on ``frames``, or frames drawn with
+        ``self.np_random``."""
+        index = self.np_random.integers(self.source.count, size=len(which)) if frames is None \
+            else frames  # fmt: skip
         setups = self.source.setups(index)
         for i, k, setup in zip(which, index, setups):
             self._setups[i] = setup

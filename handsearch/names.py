@@ -22,6 +22,7 @@ __all__ = [
     "RL_ACTIONS",
     "RL_ALGOS",
     "RL_ENVS",
+    "RL_REFINE_ACTIONS",
     "SENSOR_PRESETS",
     "SPEC_HELP",
     "VARIANT_NAMES",
@@ -86,11 +87,13 @@ VARIANT_NAMES: tuple[str, ...] = (
 )  # fmt: skip
 
 #: Environments ``handsearch train rl`` trains on.
-RL_ENVS: tuple[str, ...] = ("HierarchicalPose-v0",)
+RL_ENVS: tuple[str, ...] = ("HierarchicalPose-v0", "PoseRefine-v0")
 #: Algorithms ``handsearch train rl --algo`` knows (:data:`handsearch.rl.train.ALGOS`).
 RL_ALGOS: tuple[str, ...] = ("ppo", "a2c", "sac")
 #: Action forms of HierarchicalPose-v0 (:data:`handsearch.rl.actions.ACTIONS`).
 RL_ACTIONS: tuple[str, ...] = ("absolute", "residual", "search")
+#: Action forms of PoseRefine-v0 (:data:`handsearch.rl.actions.REFINE_ACTIONS`).
+RL_REFINE_ACTIONS: tuple[str, ...] = ("params", "joints")
 
 #: Where ``--backend`` runs a command's tasks (:data:`handsearch.scale.BACKENDS`).
 BACKENDS: tuple[str, ...] = ("local", "ray")

@@ -33,9 +33,13 @@ MAX_WIDTH = 18  # actions and proposals are padded to 6 joints x 3
 
 @lru_cache(maxsize=8)
 def _load(path: str):
-    from handsearch.rl.policy import load_policy
+    from handsearch.rl.policy import HIERARCHICAL, load_policy
 
-    return load_policy(path)
+    policy = load_policy(path)
+    if policy.env != HIERARCHICAL:
+        raise ValueError(f"{path}: a {policy.env} policy; the rl optimizer answers HSO's "
+                         f"layers and needs a {HIERARCHICAL} policy")  # fmt: skip
+    return policy
 
 
 def _resolve(policy: str) -> str:

@@ -100,6 +100,13 @@ USAGE = [
     (["train", "rl", "--timesteps", "0", "--out", "{root}/p.pt"], 2, ["--timesteps"]),
     (["train", "rl", "--samples", "100000", "--out", "{root}/p.pt"], 2, ["--samples"]),
     (["train", "rl", "--env", "Nope-v0", "--out", "{root}/p.pt"], 2, ["--env", "Nope-v0"]),
+    (["train", "rl", "--env", "PoseRefine-v0", "--action", "residual", "--out", "{root}/p.pt"], 2,
+     ["train rl", "'residual'", "PoseRefine-v0", "params, joints"]),
+    (["train", "rl", "--action", "joints", "--out", "{root}/p.pt"], 2,
+     ["train rl", "'joints'", "HierarchicalPose-v0"]),
+    (["train", "rl", "--env", "PoseRefine-v0", "--reward", "silver", "--out", "{root}/p.pt"], 2,
+     ["train rl", "unknown reward 'silver'"]),
+    (["train", "rl", "--reward", "silver=x", "--out", "{root}/p.pt"], 2, ["--reward", "silver"]),
     # names: an unknown optimizer or data spec is a usage error
     (["run", "--optimizer", "bogus"], 2, ["--optimizer", "bogus"]),
     (["run", "--optimizer", "pso", "--option", "bogus=1"], 2, ["--option", "bogus"]),

@@ -211,7 +211,12 @@ VECTOR_OPTIONS = [
     ("hier_vec", {"seed": 1}, ValueError, ("'seed'", "reset_mask")),
     ("hier_vec", {"reset_mask": [True, True]}, ValueError, ("reset_mask",)),
     ("refine_vec", "abc", TypeError, ("options",)),
-    ("refine_vec", {"frame": 1}, ValueError, ("'frame'", "accepted: none")),
+    ("refine_vec", {"frame": 1}, ValueError, ("'frame'", "one per copy reset")),
+    ("refine_vec", {"frame": [0, 1.5]}, ValueError, ("'frame'", "integer")),
+    ("refine_vec", {"frame": [0, 12]}, ValueError, ("'frame'", "0..11")),
+    ("refine_vec", {"seed": 1}, ValueError, ("'seed'", "reset_mask")),
+    ("refine_vec", {"reset_mask": np.zeros(2, bool)}, ValueError, ("reset_mask", "at least")),
+    ("refine_vec", {"reset_mask": [True, True]}, ValueError, ("reset_mask",)),
 ]
 
 

@@ -133,10 +133,11 @@ def test_the_parsers_choices_are_the_registries_names():
         RL_ACTIONS,
         RL_ALGOS,
         RL_ENVS,
+        RL_REFINE_ACTIONS,
         VARIANT_NAMES,
     )
     from handsearch.regressors.zoo import REGRESSORS
-    from handsearch.rl.actions import ACTIONS
+    from handsearch.rl.actions import ACTIONS, REFINE_ACTIONS
     from handsearch.rl.train import ALGOS, ENVS
     from handsearch.search.variants import VARIANTS
 
@@ -146,6 +147,7 @@ def test_the_parsers_choices_are_the_registries_names():
     assert tuple(ENVS) == RL_ENVS
     assert tuple(ALGOS) == RL_ALGOS
     assert tuple(ACTIONS) == RL_ACTIONS
+    assert tuple(REFINE_ACTIONS) == RL_REFINE_ACTIONS
 
 
 def test_egocentric_regressors_train_on_egocentric_frames_by_default():

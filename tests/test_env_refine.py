@@ -200,6 +200,24 @@ def test_vector_and_single_env_agree_on_the_same_frame():
     assert vreward[0] == pytest.approx(reward)
 
 
+def test_vector_reset_takes_fixed_frames_and_a_mask():
+    env = make().unwrapped
+    vec = make_vec(3).unwrapped
+    obs, info = vec.reset(seed=0, options={"frame": np.array([5, 0, 11])})
+    assert info["frame"].tolist() == [5, 0, 11]
+    single, _ = env.reset(options={"frame": 11})
+    np.testing.assert_allclose(obs["rendered"][2], single["rendered"], atol=1e-5)
+    for _ in range(2):
+        obs, *_ = vec.step(np.zeros((3, 26)))
+    before = {key: value.copy() for key, value in obs.items()}
+    obs, info = vec.reset(options={"reset_mask": np.array([False, True, False]),
+                                   "frame": np.array([7])})  # fmt: skip
+    assert info["frame"].tolist() == [5, 7, 11]
+    assert obs["step"].tolist() == [2, 0, 2]  # the other copies go on where they were
+    np.testing.assert_array_equal(obs["depth"][[0, 2]], before["depth"][[0, 2]])
+    assert not np.array_equal(obs["depth"][1], before["depth"][1])
+
+
 def test_max_steps_sets_the_episode_length_of_both_envs():
     env = make(max_steps=3, max_episode_steps=3)
     env.reset(seed=0)

@@ -322,3 +322,70 @@ def test_chains_of_one_frame_share_the_image_features_and_answer_alike():
     assert seen == [frames]  # one image network pass per distinct frame, not per chain
     assert list(shipped.policy.state_dict()) == list(plain.policy.state_dict())
     assert not torch.equal(torch.as_tensor(a[:, 0]), torch.as_tensor(a[:, 1]))
+
+
+@pytest.mark.parametrize(("action", "form"), [("params", "image"), ("joints", "flat")])
+def test_a_pose_refine_policy_trains_saves_and_loads(tmp_path, action, form):
+    from handsearch.rl.train import train_ppo
+
+    path = tmp_path / f"refine-{action}.pt"
+    trained = train_ppo(path, env="PoseRefine-v0", timesteps=40, frames=4, n_envs=4,
+                        action=action, form=form, reward="error", eval_frames=4,
+                        eval_every=0, progress=False)  # fmt: skip
+    assert set(trained.references) == {"start"}
+    start = trained.references["start"]
+    assert start.mean_return == pytest.approx(0.0, abs=1e-9)  # no step: no gain, no loss
+    assert 0 < start.error_mm < 100 and len(trained.curve) == 2
+    assert path.with_suffix(".curve.png").is_file()
+    loaded = load_policy(path)
+    assert (loaded.env, loaded.action, loaded.form) == ("PoseRefine-v0", action, form)
+    width = 26 if action == "params" else 63
+    obs = trained.policy.policy.observation_space.sample()
+    batch = {k: v[None] for k, v in obs.items()} if isinstance(obs, dict) else obs[None]
+    a = trained.policy.candidates(batch, 3, np.random.default_rng(0))
+    np.testing.assert_allclose(a, loaded.candidates(batch, 3, np.random.default_rng(0)),
+                               atol=1e-6)  # fmt: skip
+    assert a.shape == (1, 3, width)
+    # a full-pose policy cannot answer HSO's layers, and says so
+    from handsearch.optimizers.rl_policy import RLPolicy
+
+    with pytest.raises(ValueError, match="needs a HierarchicalPose-v0 policy"):
+        RLPolicy(str(path)).initial_needed(100)
+
+
+@pytest.mark.parametrize(("kwargs", "message"), [
+    ({"action": "residual"}, "unknown action form 'residual' for PoseRefine-v0"),
+    ({"reward": "silver"}, "unknown reward 'silver'"),
+    ({"discrete": True}, "no pick-a-proposal form"),
+    ({"env": "CartPole-v1"}, "train rl supports"),
+])  # fmt: skip
+def test_pose_refine_training_refuses_options_of_the_other_env(tmp_path, kwargs, message):
+    from handsearch.rl.train import train_ppo
+
+    with pytest.raises(ValueError, match=message):
+        train_ppo(tmp_path / "x.pt", **{"env": "PoseRefine-v0", **kwargs}, progress=False)
+    assert not (tmp_path / "x.pt").exists()
+
+
+def test_refine_encoding_scales_state_and_stacks_both_crops():
+    import gymnasium as gym
+
+    import handsearch.envs  # noqa: F401
+    from handsearch.rl.observations import depth_to_uint8
+    from handsearch.rl.refine_observations import encode_refine, refine_observation_space
+    from handsearch.rl.vec_env import RefineVecEnv
+
+    env = gym.make_vec("handsearch/PoseRefine-v0", num_envs=2, frames=4)
+    adapter = RefineVecEnv(env)
+    encoded = adapter.reset()
+    assert adapter.observation_space == refine_observation_space("params")
+    assert adapter.observation_space.contains({k: v[0] for k, v in encoded.items()})
+    raw = adapter._raw
+    np.testing.assert_array_equal(encoded["depth"][:, 0], depth_to_uint8(raw["depth"]))
+    np.testing.assert_array_equal(encoded["depth"][:, 1], depth_to_uint8(raw["rendered"]))
+    assert not np.array_equal(encoded["depth"][:, 0], encoded["depth"][:, 1])
+    assert np.all(encoded["state"][:, -1] == 0)  # no step gone yet
+    encoded, *_ = adapter.step(np.zeros((2, 26)))
+    assert np.allclose(encoded["state"][:, -1], 0.1)  # one of ten
+    with pytest.raises(ValueError, match="needs params_bounds"):
+        encode_refine(raw, 10)

@@ -25,8 +25,7 @@ from handsearch.data.sources import load_frames
 from handsearch.localize.training import LocalizerConfig, run_localizer_training
 from handsearch.names import DEFAULT_CENTER, training_view
 from handsearch.regressors.train_job import FINETUNED, run_training
-from handsearch.rl.actions import reward_weights
-from handsearch.rl.train import train_ppo
+from handsearch.rl.train import check_env_options, train_ppo
 
 __all__ = ["train_command"]
 
@@ -46,19 +45,23 @@ def _train_rl(args: argparse.Namespace) -> int:
         raise UsageError("handsearch train rl: --frames must be >= 1")
     frames = _data_frames(args, RL_FRAMES)
     data = args.data or "synthetic:third:train"
-    reward = _reward_option(args.reward)
+    reward = None if args.reward is None else _reward_option(args.reward)
     if not np.isfinite(args.log_std) or not -20 <= args.log_std <= 2:
         raise UsageError(f"handsearch train rl: --log-std must be in -20..2, got {args.log_std}")
-    if args.discrete and args.action != "absolute":
+    if args.discrete and args.action not in (None, "absolute"):
         raise UsageError("handsearch train rl: --discrete picks a proposal; it has no --action "
                          f"{args.action}")  # fmt: skip
     if args.discrete and args.algo == "sac":
         raise UsageError("handsearch train rl: --algo sac acts in continuous spaces; --discrete "
                          "needs ppo or a2c")  # fmt: skip
+    try:
+        action, reward = check_env_options(args.env, args.action, reward, args.discrete)
+    except (TypeError, ValueError) as exc:
+        raise UsageError(f"handsearch train rl: {exc}") from None
     result = train_ppo(
         args.out, env=args.env, timesteps=args.timesteps, regressor=args.proposals,
         samples=args.samples, discrete=args.discrete, data=data, frames=frames,
-        seed=args.seed, progress=not args.quiet, algo=args.algo, action=args.action,
+        seed=args.seed, progress=not args.quiet, algo=args.algo, action=action,
         reward=reward, n_envs=args.envs, eval_frames=args.eval_frames,
         eval_every=args.eval_every, log_std_init=args.log_std,
         search_samples=args.search_samples,
@@ -73,22 +76,18 @@ def _train_rl(args: argparse.Namespace) -> int:
 
 
 def _reward_option(text: str) -> str | dict[str, float]:
-    """``--reward``: a name, or ``term=weight`` pairs; refused with the term named."""
+    """``--reward``: a name, or ``term=weight`` pairs; a weight that is no number is
+    refused with the term named (the names and terms are checked against --env after)."""
     if "=" not in text:
-        value: str | dict[str, float] = text
-    else:
-        value = {}
-        for part in text.split(","):
-            term, _, weight = part.partition("=")
-            try:
-                value[term.strip()] = float(weight)
-            except ValueError:
-                raise UsageError(f"--reward: weight of {term.strip()!r} is not a number: "
-                                 f"{weight!r}") from None  # fmt: skip
-    try:
-        reward_weights(value)
-    except (TypeError, ValueError) as exc:
-        raise UsageError(f"--reward: {exc}") from None
+        return text
+    value: dict[str, float] = {}
+    for part in text.split(","):
+        term, _, weight = part.partition("=")
+        try:
+            value[term.strip()] = float(weight)
+        except ValueError:
+            raise UsageError(f"--reward: weight of {term.strip()!r} is not a number: "
+                             f"{weight!r}") from None  # fmt: skip
     return value
 
 

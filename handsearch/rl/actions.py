@@ -31,6 +31,7 @@ import numpy as np
 
 __all__ = [
     "ACTIONS",
+    "REFINE_ACTIONS",
     "REFINE_REWARDS",
     "REFINE_TERMS",
     "RESIDUAL_SIGMAS",
@@ -44,6 +45,8 @@ __all__ = [
 ]
 
 ACTIONS = ("absolute", "residual", "search")
+#: PoseRefine-v0's action spaces: steps on the 26 kinematic parameters, or on the joints.
+REFINE_ACTIONS = ("params", "joints")
 #: The search form's action: 18 residual offsets, then 18 spread codes.
 SEARCH_WIDTH = 36
 #: The search form's spread multiplier ``m = exp(SEARCH_LOG_CENTER + SEARCH_LOG_HALF · b)``

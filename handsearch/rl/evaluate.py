@@ -1,4 +1,4 @@
-"""Held-out evaluation of an answer rule on HierarchicalPose-v0: return and joint error.
+"""Held-out evaluation of an answer rule on a vector environment: return and joint error.
 
 An *answer rule* maps a vector observation (the native vector environment's ``Dict``)
 to actions, one row per copy. :func:`evaluate_answers` runs one episode on each of a
@@ -8,7 +8,10 @@ non-learning references of the RL protocol:
 
 - :func:`mean_answers` — take the regressor's word: the proposals' mean;
 - :func:`naive_answers` — naive sampling at M silver evaluations per layer: the
-  proposal of least silver energy (what HSO's ``naive`` optimizer does in one chain).
+  proposal of least silver energy (what HSO's ``naive`` optimizer does in one chain);
+
+and, on PoseRefine-v0, against :func:`stay_answers` — no step at all: the pose the
+episode starts from (the regressor's estimate, fitted to the hand model).
 """
 
 from __future__ import annotations
@@ -21,7 +24,7 @@ import numpy as np
 
 from handsearch.hand.skeleton import LAYERS
 
-__all__ = ["Evaluation", "evaluate_answers", "mean_answers", "naive_answers"]
+__all__ = ["Evaluation", "evaluate_answers", "mean_answers", "naive_answers", "stay_answers"]
 
 Answers = Callable[[dict[str, np.ndarray]], np.ndarray]
 
@@ -36,17 +39,21 @@ class Evaluation:
 
 
 def evaluate_answers(env: Any, answers: Answers, frames: int, seed: int = 0) -> Evaluation:
-    """One episode per frame ``0..frames-1`` of a ``HierarchicalPoseVectorEnv``, ``answers``
-    giving the actions; ``env.num_envs`` frames run at a time."""
+    """One episode per frame ``0..frames-1`` of a native vector env (HierarchicalPose-v0's
+    or PoseRefine-v0's), ``answers`` giving the actions; ``env.num_envs`` frames run at a
+    time, all of them until their episodes end."""
     n = env.num_envs
+    count = env.count if hasattr(env, "count") else env.source.count
     returns, errors = [], []
     for start in range(0, frames, n):
-        index = np.arange(start, start + n) % env.count
+        index = np.arange(start, start + n) % count
         obs, _ = env.reset(seed=seed + start, options={"frame": index})
         total = np.zeros(n)
-        for _ in LAYERS:
-            obs, rewards, _, _, info = env.step(answers(obs))
+        done = np.zeros(n, dtype=bool)
+        while not done.all():
+            obs, rewards, terminated, truncated, info = env.step(answers(obs))
             total += rewards
+            done |= terminated | truncated
         keep = min(n, frames - start)
         returns.extend(total[:keep])
         errors.extend(np.nanmean(info["joint_error_mm"], axis=1)[:keep])
@@ -60,6 +67,15 @@ def mean_answers(env: Any) -> Answers:
         if env.action_form == "residual":
             return np.zeros((env.num_envs, obs["proposals"].shape[2]), dtype=np.float32)
         return obs["proposal_mean"]
+
+    return answer
+
+
+def stay_answers(env: Any) -> Answers:
+    """No step (PoseRefine-v0): every action 0, so the episode ends where it started."""
+
+    def answer(obs: dict[str, np.ndarray]) -> np.ndarray:
+        return np.zeros(env.action_space.shape, dtype=np.float32)
 
     return answer
 

@@ -22,7 +22,14 @@ from gymnasium import spaces
 from handsearch.hand.skeleton import NUM_JOINTS
 from handsearch.rl.actions import proposal_spread
 
-__all__ = ["FORMS", "MAX_JOINTS", "encode_observations", "observation_space", "state_width"]
+__all__ = [
+    "FORMS",
+    "MAX_JOINTS",
+    "depth_to_uint8",
+    "encode_observations",
+    "observation_space",
+    "state_width",
+]
 
 MAX_JOINTS = 6  # layer 0 has 6 joints, layers 1-3 have 5; actions are padded to 18 numbers
 LAYERS_N = 4
@@ -91,5 +98,9 @@ def encode_observations(
     state = np.concatenate(parts, axis=1)
     if form == "flat":
         return np.concatenate([depth.reshape(b, -1), state], axis=1)
-    grey = np.rint((np.clip(depth, -1.0, 1.0) + 1.0) * 127.5).astype(np.uint8)
-    return {"depth": grey[:, None], "state": state}
+    return {"depth": depth_to_uint8(depth)[:, None], "state": state}
+
+
+def depth_to_uint8(depth: np.ndarray) -> np.ndarray:
+    """Normalised crop depth in [-1, 1] as SB3's image input: ``round((d + 1) · 127.5)``."""
+    return np.rint((np.clip(depth, -1.0, 1.0) + 1.0) * 127.5).astype(np.uint8)

@@ -25,13 +25,16 @@ import numpy as np
 from gymnasium import spaces
 
 from handsearch.data.shards import atomic_write_bytes
-from handsearch.rl.actions import ACTIONS, SEARCH_WIDTH
+from handsearch.rl.actions import ACTIONS, REFINE_ACTIONS, SEARCH_WIDTH
 from handsearch.rl.observations import MAX_JOINTS, _check_form, observation_space
+from handsearch.rl.refine_observations import refine_action_width, refine_observation_space
 from handsearch.safe_load import check_model_header, load_torch
 
 __all__ = [
     "ALGO_KINDS",
     "FORMAT",
+    "HIERARCHICAL",
+    "REFINE",
     "PolicyFile",
     "build_policy",
     "load_policy",
@@ -43,6 +46,11 @@ __all__ = [
 FORMAT = "handsearch-policy"
 VERSION = 1
 
+
+#: The environment a policy file's ``env`` names when it has none (files before PoseRefine).
+HIERARCHICAL = "HierarchicalPose-v0"
+#: The environment of a PoseRefine-v0 policy (its observation and action differ).
+REFINE = "PoseRefine-v0"
 
 #: The SB3 algorithms whose policies a policy file holds, and the file kind of each.
 ALGO_KINDS = {"ppo": "ppo", "a2c": "ppo", "sac": "sac"}
@@ -72,11 +80,16 @@ def policy_kwargs(meta: dict[str, Any]) -> dict[str, Any]:
 
 def build_policy(meta: dict[str, Any]):
     """A fresh SB3 actor-critic policy network for a header (see :class:`PolicyFile`)."""
-    obs_space = observation_space(int(meta["samples"]), meta["form"],
-                                  spread=bool(meta.get("spread", False)))  # fmt: skip
-    width = SEARCH_WIDTH if meta.get("action") == "search" else MAX_JOINTS * 3
-    action_space = (spaces.Discrete(int(meta["samples"])) if meta["discrete"]
-                    else spaces.Box(-1.0, 1.0, (width,), np.float32))  # fmt: skip
+    if meta.get("env", HIERARCHICAL) == REFINE:
+        obs_space = refine_observation_space(str(meta["action"]), meta["form"])
+        action_space = spaces.Box(-1.0, 1.0, (refine_action_width(str(meta["action"])),),
+                                  np.float32)  # fmt: skip
+    else:
+        obs_space = observation_space(int(meta["samples"]), meta["form"],
+                                      spread=bool(meta.get("spread", False)))  # fmt: skip
+        width = SEARCH_WIDTH if meta.get("action") == "search" else MAX_JOINTS * 3
+        action_space = (spaces.Discrete(int(meta["samples"])) if meta["discrete"]
+                        else spaces.Box(-1.0, 1.0, (width,), np.float32))  # fmt: skip
     return policy_class(meta["form"], str(meta.get("algo", "ppo")))(
         obs_space, action_space, lambda _: 0.0, **policy_kwargs(meta)
     )
@@ -101,8 +114,14 @@ class PolicyFile:
 
     @property
     def action(self) -> str:
-        """How a continuous policy's action is read: ``absolute``, ``residual`` or ``search``."""
+        """How a continuous policy's action is read: ``absolute``, ``residual`` or ``search``
+        (HierarchicalPose-v0), ``params`` or ``joints`` (PoseRefine-v0)."""
         return str(self.meta.get("action", "absolute"))
+
+    @property
+    def env(self) -> str:
+        """The environment the policy was trained on (its observations and actions)."""
+        return str(self.meta.get("env", HIERARCHICAL))
 
     @property
     def spread(self) -> bool:
@@ -128,7 +147,8 @@ class PolicyFile:
     def candidates(self, observations: Any, k: int, rng: np.random.Generator) -> np.ndarray:
         """``k`` candidate answers per observation.
 
-        Continuous: ``(B, k, 18)`` — the deterministic action, then ``k - 1`` samples of
+        Continuous: ``(B, k, A)`` (A: the action's width, 18 on HierarchicalPose-v0) —
+        the deterministic action, then ``k - 1`` samples of
         the action distribution (drawn from ``rng``), clipped to the crop box.
         Discrete: ``(B, k)`` proposal indices, most probable first (``k <= M``).
         """
@@ -197,8 +217,11 @@ def load_policy(path: str | Path) -> PolicyFile:
     check_model_header(meta, str(path), FORMAT, VERSION, ALGO_KINDS.get(algo, "ppo"))
     try:
         _check_form(str(meta["form"]))
-        if meta.get("action", "absolute") not in ACTIONS:
-            raise ValueError(f"unknown action form {meta.get('action')!r}")
+        env = meta.get("env", HIERARCHICAL)
+        if env not in (HIERARCHICAL, REFINE):
+            raise ValueError(f"unknown environment {env!r}")
+        if meta.get("action", "absolute") not in (REFINE_ACTIONS if env == REFINE else ACTIONS):
+            raise ValueError(f"unknown action form {meta.get('action')!r} for {env}")
         policy = build_policy(meta)
         policy.load_state_dict(blob["state"])
         share_image_features(policy)

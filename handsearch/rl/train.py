@@ -1,4 +1,4 @@
-"""Train a policy (Stable-Baselines3 PPO, A2C or SAC) on HierarchicalPose-v0 and save it.
+"""Train a policy (Stable-Baselines3 PPO, A2C or SAC) on an environment and save it.
 
 This is an application on top of the environments (like the command line), so it
 imports :mod:`handsearch.envs`; nothing below it does. ``train_ppo`` builds the native
@@ -10,6 +10,11 @@ set by default) for the mean return and the mean joint error of its final poses.
 writes the policy file (loadable without pickle, see :mod:`handsearch.rl.policy`),
 ``<out>.curve.png`` (training return and held-out error against steps, with the
 proposals' mean and naive sampling as references) and ``<out>.curve.csv``.
+
+On PoseRefine-v0 (``env="PoseRefine-v0"``) the policy steps the regressor's full-pose
+estimate for the environment's 10 steps (``action``: ``params`` or ``joints``, through
+:class:`~handsearch.rl.vec_env.RefineVecEnv`), and the reference is the pose it starts
+from: the curve shows by how much the policy lowers the error of the estimate.
 """
 
 from __future__ import annotations
@@ -28,14 +33,37 @@ import handsearch.envs  # noqa: F401  (registers the environments)
 from handsearch.data.shards import atomic_write_bytes
 from handsearch.report.canvas import new_figure
 from handsearch.report.frames import save_figure
-from handsearch.rl.actions import ACTIONS, reward_weights
-from handsearch.rl.evaluate import Evaluation, evaluate_answers, mean_answers, naive_answers
-from handsearch.rl.policy import ALGO_KINDS, PolicyFile, policy_class, policy_kwargs
-from handsearch.rl.vec_env import NativeVecEnv
+from handsearch.rl.actions import (
+    ACTIONS,
+    REFINE_ACTIONS,
+    REFINE_REWARDS,
+    REFINE_TERMS,
+    reward_weights,
+)
+from handsearch.rl.evaluate import (
+    Answers,
+    Evaluation,
+    evaluate_answers,
+    mean_answers,
+    naive_answers,
+    stay_answers,
+)
+from handsearch.rl.policy import (
+    ALGO_KINDS,
+    HIERARCHICAL,
+    REFINE,
+    PolicyFile,
+    policy_class,
+    policy_kwargs,
+)
+from handsearch.rl.vec_env import NativeVecEnv, RefineVecEnv
 
-__all__ = ["ALGOS", "TrainedPolicy", "train_ppo"]
+__all__ = ["ALGOS", "ENVS", "TrainedPolicy", "check_env_options", "train_ppo"]
 
-ENVS = ("HierarchicalPose-v0",)
+ENVS = (HIERARCHICAL, REFINE)
+#: Each environment's action forms, default first, and its default reward.
+ENV_ACTIONS = {HIERARCHICAL: ACTIONS, REFINE: REFINE_ACTIONS}
+DEFAULT_REWARDS = {HIERARCHICAL: "silver", REFINE: "golden"}
 #: The SB3 algorithms a policy file can hold (:data:`handsearch.rl.policy.ALGO_KINDS`).
 ALGOS = tuple(ALGO_KINDS)
 
@@ -74,10 +102,33 @@ def _vector_env(n: int, data: str, frames: int, regressor: str, samples: int, re
                         search_samples=search_samples)  # fmt: skip
 
 
+def _refine_env(n: int, data: str, frames: int, regressor: str, reward: Any, action: str) -> Any:
+    return gym.make_vec(f"handsearch/{REFINE}", num_envs=n, data=data, frames=frames,
+                        regressor=regressor, reward=reward, action_space=action)  # fmt: skip
+
+
+def check_env_options(env: str, action: str | None, reward: Any, discrete: bool) -> tuple[str, Any]:
+    """The action form and reward for ``env`` (its defaults for None), refused by name."""
+    if env not in ENVS:
+        raise ValueError(f"train rl supports {', '.join(ENVS)}, got {env!r}")
+    action = ENV_ACTIONS[env][0] if action is None else action
+    if action not in ENV_ACTIONS[env]:
+        raise ValueError(f"unknown action form {action!r} for {env}; known: "
+                         f"{', '.join(ENV_ACTIONS[env])}")  # fmt: skip
+    if discrete and env == REFINE:
+        raise ValueError(f"{REFINE} steps a full pose: it has no pick-a-proposal form")
+    reward = DEFAULT_REWARDS[env] if reward is None else reward
+    if env == REFINE:
+        reward_weights(reward, REFINE_REWARDS, REFINE_TERMS)
+    else:
+        reward_weights(reward)
+    return action, reward
+
+
 def train_ppo(
     out: str | Path,
     *,
-    env: str = "HierarchicalPose-v0",
+    env: str = HIERARCHICAL,
     timesteps: int = 20_000,
     regressor: str = "forest",
     samples: int = 16,
@@ -89,8 +140,8 @@ def train_ppo(
     seed: int = 0,
     progress: bool = True,
     algo: str = "ppo",
-    action: str = "absolute",
-    reward: str | Mapping[str, float] = "silver",
+    action: str | None = None,
+    reward: str | Mapping[str, float] | None = None,
     eval_data: str = "synthetic:third:test",
     eval_frames: int = 50,
     eval_every: int | None = None,
@@ -102,21 +153,19 @@ def train_ppo(
     ``eval_every`` (default: a tenth of ``timesteps``) sets how often the policy is
     evaluated on ``eval_frames`` frames of ``eval_data``; 0 evaluates only at the start
     and the end. The residual and search forms observe the proposals' spread; the search
-    form draws ``search_samples`` candidates per step.
+    form draws ``search_samples`` candidates per step. ``action`` and ``reward`` default
+    to the environment's (``absolute`` and ``silver`` on HierarchicalPose-v0, ``params``
+    and ``golden`` on PoseRefine-v0); ``samples`` and ``discrete`` are HierarchicalPose-v0's.
     """
-    if env not in ENVS:
-        raise ValueError(f"train rl supports {', '.join(ENVS)}, got {env!r}")
+    action, reward = check_env_options(env, action, reward, discrete)
     if algo not in ALGOS:
         raise ValueError(f"unknown algorithm {algo!r}; known: {', '.join(ALGOS)}")
-    if action not in ACTIONS:
-        raise ValueError(f"unknown action form {action!r}; known: {', '.join(ACTIONS)}")
     if discrete and action != "absolute":
         raise ValueError("a pick-a-proposal (discrete) policy has no residual form")
     if discrete and algo == "sac":
         raise ValueError("SAC acts in continuous spaces: a pick-a-proposal policy needs ppo or a2c")
     if timesteps < 1 or samples < 1 or n_envs < 1 or eval_frames < 1:
         raise ValueError("timesteps, samples, n_envs and eval_frames must be >= 1")
-    reward_weights(reward)  # refused here, by name, before anything is built
     _require_sb3()
     import torch
     from stable_baselines3 import A2C, PPO, SAC
@@ -125,22 +174,33 @@ def train_ppo(
     from tqdm import tqdm
 
     torch.manual_seed(seed)
-    spread = action != "absolute"
-    train_env = _vector_env(n_envs, data, frames, regressor, samples, reward, action,
-                            search_samples)  # fmt: skip
-    native = NativeVecEnv(train_env, form, spread, discrete)
+    spread = action in ("residual", "search")
+    references: dict[str, tuple[Any, Answers]] = {}
+    if env == REFINE:
+        train_env = _refine_env(n_envs, data, frames, regressor, reward, action)
+        native: NativeVecEnv = RefineVecEnv(train_env, form)
+        eval_env = _refine_env(min(eval_frames, 25), eval_data, eval_frames, regressor, reward,
+                               action)  # fmt: skip
+        references["start"] = (eval_env, stay_answers(eval_env))
+    else:
+        train_env = _vector_env(n_envs, data, frames, regressor, samples, reward, action,
+                                search_samples)  # fmt: skip
+        native = NativeVecEnv(train_env, form, spread, discrete)
+        eval_env = _vector_env(min(eval_frames, 25), eval_data, eval_frames, regressor, samples,
+                               reward, action, search_samples)  # fmt: skip
+        # the references answer with joints, whatever the policy's form
+        ref_env = (
+            eval_env
+            if action == "absolute"
+            else _vector_env(
+                min(eval_frames, 25), eval_data, eval_frames, regressor, samples, reward,
+                "absolute",
+            )
+        )  # fmt: skip
+        references["mean"] = (ref_env, mean_answers(ref_env))
+        references["naive"] = (ref_env, naive_answers(ref_env))
     venv = VecMonitor(native)
     venv.seed(seed)
-    eval_env = _vector_env(min(eval_frames, 25), eval_data, eval_frames, regressor, samples,
-                           reward, action, search_samples)  # fmt: skip
-    # the references answer with joints, whatever the policy's form
-    ref_env = (
-        eval_env
-        if action == "absolute"
-        else _vector_env(
-            min(eval_frames, 25), eval_data, eval_frames, regressor, samples, reward, "absolute"
-        )
-    )
     # exploration starts local (σ = e^-2 ≈ 0.14 of the action range), not over the whole box
     meta = {"form": form, "samples": samples, "discrete": discrete, "net_arch": [64, 64],
             "log_std_init": log_std_init, "features_dim": 128, "env": env,
@@ -175,10 +235,8 @@ def train_ppo(
         result = evaluate_answers(eval_env, policy_answers, eval_frames, seed=seed)
         trained.curve.append((step, result.mean_return, result.error_mm))
 
-    trained.references["mean"] = evaluate_answers(ref_env, mean_answers(ref_env), eval_frames,
-                                                   seed=seed)  # fmt: skip
-    trained.references["naive"] = evaluate_answers(ref_env, naive_answers(ref_env), eval_frames,
-                                                    seed=seed)  # fmt: skip
+    for name, (ref_env, answers) in references.items():
+        trained.references[name] = evaluate_answers(ref_env, answers, eval_frames, seed=seed)
     evaluate(0)
 
     class Progress(BaseCallback):
@@ -243,7 +301,8 @@ def _plot_curve(trained: TrainedPolicy, path: Path, meta: dict[str, Any]) -> Non
     if trained.curve:
         steps, _, errors = zip(*trained.curve)
         right.plot(steps, errors, "o-", label="policy (deterministic)")
-    styles = {"mean": ("--", "proposals' mean"), "naive": (":", "naive (least silver of M)")}
+    styles = {"mean": ("--", "proposals' mean"), "naive": (":", "naive (least silver of M)"),
+              "start": ("--", "the pose it starts from")}  # fmt: skip
     for name, ref in trained.references.items():
         style, label = styles[name]
         right.axhline(ref.error_mm, ls=style, c="grey", label=f"{label}: {ref.error_mm:.1f}")
@@ -252,6 +311,8 @@ def _plot_curve(trained: TrainedPolicy, path: Path, meta: dict[str, Any]) -> Non
     right.grid(alpha=0.3)
     right.legend(fontsize=8)
     kind = "pick-a-proposal" if meta["discrete"] else meta.get("action", "absolute")
-    fig.suptitle(f"{meta.get('algo', 'ppo').upper()} on {meta['env']} ({kind}, {meta['regressor']} "
-                 f"proposals, M={meta['samples']})", fontsize=9)  # fmt: skip
+    what = (f"{meta['regressor']} estimates" if meta["env"] == REFINE
+            else f"{meta['regressor']} proposals, M={meta['samples']}")  # fmt: skip
+    fig.suptitle(f"{meta.get('algo', 'ppo').upper()} on {meta['env']} ({kind}, {what})",
+                 fontsize=9)  # fmt: skip
     save_figure(fig, path)

@@ -1,4 +1,4 @@
-"""Stable-Baselines3's ``VecEnv`` over the native vector HierarchicalPose-v0.
+"""Stable-Baselines3's ``VecEnv`` over the native vector environments.
 
 SB3 steps a ``VecEnv``; without this adapter it would wrap single environments in a
 ``DummyVecEnv`` and step them one by one, while
@@ -9,7 +9,9 @@ proposal draw per layer for all of them). The adapter encodes observations as
 pick-a-proposal action into the proposal it picks, and resets finished copies in the
 same step, as SB3 expects: the last observation of an episode goes into the copy's
 ``info["terminal_observation"]``, with ``info["joint_error_mm"]`` (mean error of its
-final pose, mm) and ``info["golden"]`` beside it.
+final pose, mm) and ``info["golden"]`` beside it. :class:`RefineVecEnv` does the same
+for :class:`~handsearch.envs.PoseRefineVectorEnv`, encoding as
+:func:`~handsearch.rl.refine_observations.encode_refine`.
 """
 
 from __future__ import annotations
@@ -26,8 +28,9 @@ except ImportError:  # pragma: no cover - exercised only where SB3 is not instal
     VecEnv = object  # type: ignore[assignment,misc]
 
 from handsearch.rl.observations import encode_observations, observation_space
+from handsearch.rl.refine_observations import encode_refine, refine_observation_space
 
-__all__ = ["NativeVecEnv"]
+__all__ = ["NativeVecEnv", "RefineVecEnv"]
 
 
 class NativeVecEnv(VecEnv):
@@ -105,6 +108,29 @@ class NativeVecEnv(VecEnv):
         """The vector env's ``Dict`` observation as the policy reads it (batched)."""
         return encode_observations(obs["depth"], obs["pose"], obs["fixed"], obs["layer"],
                                    obs["proposals"], self.form, self.spread)  # fmt: skip
+
+
+class RefineVecEnv(NativeVecEnv):
+    """All copies of a ``PoseRefineVectorEnv`` as one SB3 ``VecEnv``."""
+
+    def __init__(self, env: Any, form: str = "image") -> None:
+        if VecEnv is object:
+            raise RuntimeError("RefineVecEnv needs Stable-Baselines3: pip install 'handsearch[rl]'")
+        self.env, self.form, self.spread, self.discrete = env, form, False, False
+        single = env.single_observation_space
+        self.action_form = "params" if "params" in single.spaces else "joints"
+        self._bounds = (single["params"].low, single["params"].high) if "params" in single.spaces \
+            else None  # fmt: skip
+        self.max_steps = int(env.max_steps)
+        size = int(single["depth"].shape[0])
+        VecEnv.__init__(self, env.num_envs, refine_observation_space(self.action_form, form, size),
+                        env.single_action_space)  # fmt: skip
+        self._raw = None
+        self._actions = None
+
+    def encode(self, obs: dict[str, np.ndarray]) -> Any:
+        """The vector env's ``Dict`` observation as the policy reads it (batched)."""
+        return encode_refine(obs, self.max_steps, self.form, self._bounds)
 
 
 def _row(encoded: Any, i: int) -> Any:

@@ -5,7 +5,13 @@ from __future__ import annotations
 import argparse
 
 from handsearch.cli.common import MAX_SEED, add_center, add_int
-from handsearch.names import REGRESSOR_NAMES, RL_ACTIONS, RL_ALGOS, RL_ENVS
+from handsearch.names import (
+    REGRESSOR_NAMES,
+    RL_ACTIONS,
+    RL_ALGOS,
+    RL_ENVS,
+    RL_REFINE_ACTIONS,
+)
 
 __all__ = [
     "FORESTS",
@@ -124,7 +130,8 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
     rl.add_argument("--algo", default="ppo", choices=RL_ALGOS,
                     help="SB3 algorithm (sac: continuous actions only)")  # fmt: skip
     rl.add_argument("--env", default="HierarchicalPose-v0", choices=RL_ENVS,
-                    help="environment to train on")  # fmt: skip
+                    help="environment to train on: HSO's layers, or PoseRefine-v0 (10 "
+                         "steps on the regressor's full-pose estimate)")  # fmt: skip
     add_int(rl, "--timesteps", default=20000, high=10**9, help="environment steps")
     rl.add_argument("--proposals", choices=sorted(REGRESSOR_NAMES), default="forest",
                     help="regressor whose proposals the environment observes")  # fmt: skip
@@ -132,17 +139,20 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
             help="M, proposal samples per observation (cnn-pg: chains per crop, >= 2)")  # fmt: skip
     rl.add_argument("--discrete", action="store_true",
                     help="pick-a-proposal actions instead of joint positions")  # fmt: skip
-    rl.add_argument("--action", default="absolute", choices=RL_ACTIONS,
-                    help="continuous actions as joints (absolute), as offsets from the "
-                         "proposals' mean in units of their spread, ±3σ (residual), or as a "
-                         "search distribution whose least-silver candidate answers "
-                         "(search)")  # fmt: skip
+    rl.add_argument("--action", default=None, choices=RL_ACTIONS + RL_REFINE_ACTIONS,
+                    help="HierarchicalPose-v0: continuous actions as joints (absolute, the "
+                         "default), as offsets from the proposals' mean in units of their "
+                         "spread, ±3σ (residual), or as a search distribution whose "
+                         "least-silver candidate answers (search); PoseRefine-v0: steps on "
+                         "the 26 kinematic parameters (params, the default) or on the "
+                         "joints (joints)")  # fmt: skip
     add_int(rl, "--search-samples", default=16, high=100_000,
             help="search: candidates drawn per step")  # fmt: skip
-    rl.add_argument("--reward", default="silver", metavar="NAME|TERM=W,...",
-                    help="silver, golden, both, error (privileged: decrease of the joint "
-                         "error against the labels, over the proposals' mean) or weights "
-                         "such as error=1,silver=0.1")  # fmt: skip
+    rl.add_argument("--reward", default=None, metavar="NAME|TERM=W,...",
+                    help="silver (HierarchicalPose-v0's default), golden (PoseRefine-v0's), "
+                         "both, error (privileged: decrease of the joint error against the "
+                         "labels) or weights such as error=1,silver=0.1 (PoseRefine-v0: "
+                         "golden and error terms)")  # fmt: skip
     add_int(rl, "--envs", default=8, high=4096, help="copies of the native vector environment")
     rl.add_argument("--log-std", type=float, default=-2.0, metavar="S",
                     help="initial log standard deviation of a continuous policy's actions "
