@@ -185,6 +185,30 @@ class PoseRefineVectorEnv(VectorEnv):
             out.append(draw(setup.image, self._rendered[i], joints))
         return out
 
+    # --- what-if queries (search baselines) ----------------------------------------------
+    def candidate_joints(self, actions: Any) -> np.ndarray:
+        """The joints ``(N, K, 21, 3)`` mm each copy would reach with each of ``K``
+        candidate actions ``(N, K, D)``, as :meth:`step` would move it; nothing moves."""
+        if not self._started:
+            raise RuntimeError("candidate_joints() called before reset()")
+        actions = np.asarray(actions, dtype=np.float64)
+        n, width = self.num_envs, self.single_action_space.shape[0]
+        if actions.ndim != 3 or actions.shape[0] != n or actions.shape[2] != width:
+            raise ValueError(f"candidate actions must have shape ({n}, K, {width}), "
+                             f"got {actions.shape}")  # fmt: skip
+        if not np.isfinite(actions).all():
+            raise ValueError("candidate actions must be finite (NaN or inf found)")
+        k = actions.shape[1]
+        _, joints = self._reach(np.repeat(np.arange(n), k), actions.reshape(n * k, width))
+        return joints.reshape(n, k, NUM_JOINTS, 3)
+
+    def candidate_golden(self, actions: Any) -> np.ndarray:
+        """The golden energy ``(N, K)`` of each copy's pose after each candidate action
+        (:meth:`candidate_joints`); nothing moves."""
+        joints = self.candidate_joints(actions)
+        with single_thread():
+            return np.stack([setup.golden(j) for setup, j in zip(self._setups, joints)])
+
     # --- helpers ------------------------------------------------------------------------
     def _start(self, which: np.ndarray, frames: np.ndarray | None = None) -> None:
         """New episodes for the copies ``which``: on ``frames``, or frames drawn with
@@ -213,17 +237,22 @@ class PoseRefineVectorEnv(VectorEnv):
 
     def _move(self, which: np.ndarray, actions: np.ndarray) -> None:
         """Apply the actions ``(k, D)`` to the copies ``which``."""
-        if self.mode == "params":
-            params = step_params(self._params[which], actions, self.steps, self._centers[which])
+        params, joints = self._reach(which, actions)
+        if params is not None:
             self._params[which] = params
-            self._joints[which] = pose_joints(params, self._scale[which])
-        else:
-            moved = (
-                self._joints[which]
-                + np.clip(actions, -1.0, 1.0).reshape(len(which), NUM_JOINTS, 3) * self.joint_step
-            )
-            for j, i in enumerate(which):
-                self._joints[i] = clip_to_crop(moved[j], self._setups[i].crop)
+        self._joints[which] = joints
+
+    def _reach(self, rows: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
+        """Parameters (``params`` mode; else None) and joints after the actions ``(k, D)``
+        from the copies ``rows`` (a copy may repeat), without moving any."""
+        if self.mode == "params":
+            params = step_params(self._params[rows], actions, self.steps, self._centers[rows])
+            return params, pose_joints(params, self._scale[rows])
+        moved = (
+            self._joints[rows]
+            + np.clip(actions, -1.0, 1.0).reshape(len(rows), NUM_JOINTS, 3) * self.joint_step
+        )
+        return None, np.stack([clip_to_crop(m, self._setups[i].crop) for i, m in zip(rows, moved)])
 
     def _obs(self) -> dict[str, np.ndarray]:
         crops = [setup.crop for setup in self._setups]

@@ -218,6 +218,24 @@ def test_vector_reset_takes_fixed_frames_and_a_mask():
     assert not np.array_equal(obs["depth"][1], before["depth"][1])
 
 
+@pytest.mark.parametrize("action_space", ["params", "joints"])
+def test_candidate_queries_predict_the_step_and_move_nothing(action_space):
+    vec = make_vec(2, action_space=action_space).unwrapped
+    vec.reset(seed=0)
+    width = vec.single_action_space.shape[0]
+    steps = np.random.default_rng(0).uniform(-1.5, 1.5, (2, 3, width))  # beyond the box too
+    joints, golden = vec.candidate_joints(steps), vec.candidate_golden(steps)
+    assert joints.shape == (2, 3, 21, 3) and golden.shape == (2, 3)
+    assert not np.allclose(joints[:, 0], joints[:, 1])
+    _, _, _, _, info = vec.step(steps[:, 1])
+    np.testing.assert_allclose(vec._joints, joints[:, 1], atol=1e-9)
+    np.testing.assert_allclose(info["golden"], golden[:, 1], rtol=1e-9)
+    with pytest.raises(ValueError, match=r"shape \(2, K, " + str(width)):
+        vec.candidate_joints(steps[0])
+    with pytest.raises(ValueError, match="finite"):
+        vec.candidate_golden(np.full((2, 1, width), np.nan))
+
+
 def test_max_steps_sets_the_episode_length_of_both_envs():
     env = make(max_steps=3, max_episode_steps=3)
     env.reset(seed=0)

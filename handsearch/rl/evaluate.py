@@ -10,8 +10,13 @@ non-learning references of the RL protocol:
 - :func:`naive_answers` — naive sampling at M silver evaluations per layer: the
   proposal of least silver energy (what HSO's ``naive`` optimizer does in one chain);
 
-and, on PoseRefine-v0, against :func:`stay_answers` — no step at all: the pose the
-episode starts from (the regressor's estimate, fitted to the hand model).
+and, on PoseRefine-v0, against
+
+- :func:`stay_answers` — no step at all: the pose the episode starts from (the
+  regressor's estimate, fitted to the hand model);
+- :func:`golden_search_answers` — greedy random search: at each step the one of K
+  candidate steps (no step, and K − 1 uniform in the action box) whose pose has the
+  least golden energy.
 """
 
 from __future__ import annotations
@@ -24,7 +29,14 @@ import numpy as np
 
 from handsearch.hand.skeleton import LAYERS
 
-__all__ = ["Evaluation", "evaluate_answers", "mean_answers", "naive_answers", "stay_answers"]
+__all__ = [
+    "Evaluation",
+    "evaluate_answers",
+    "golden_search_answers",
+    "mean_answers",
+    "naive_answers",
+    "stay_answers",
+]
 
 Answers = Callable[[dict[str, np.ndarray]], np.ndarray]
 
@@ -76,6 +88,22 @@ def stay_answers(env: Any) -> Answers:
 
     def answer(obs: dict[str, np.ndarray]) -> np.ndarray:
         return np.zeros(env.action_space.shape, dtype=np.float32)
+
+    return answer
+
+
+def golden_search_answers(env: Any, candidates: int = 64, seed: int = 0) -> Answers:
+    """The step of least golden energy of ``candidates`` (PoseRefine-v0's vector env)."""
+    if candidates < 1:
+        raise ValueError(f"golden_search_answers needs >= 1 candidate, got {candidates}")
+    rng = np.random.default_rng(seed)
+
+    def answer(obs: dict[str, np.ndarray]) -> np.ndarray:
+        n, width = env.action_space.shape
+        tried = rng.uniform(-1.0, 1.0, (n, candidates - 1, width))
+        steps = np.concatenate([np.zeros((n, 1, width)), tried], axis=1)
+        best = np.argmin(env.candidate_golden(steps), axis=1)
+        return steps[np.arange(n), best].astype(np.float32)
 
     return answer
 

@@ -13,8 +13,10 @@ proposals' mean and naive sampling as references) and ``<out>.curve.csv``.
 
 On PoseRefine-v0 (``env="PoseRefine-v0"``) the policy steps the regressor's full-pose
 estimate for the environment's 10 steps (``action``: ``params`` or ``joints``, through
-:class:`~handsearch.rl.vec_env.RefineVecEnv`), and the reference is the pose it starts
-from: the curve shows by how much the policy lowers the error of the estimate.
+:class:`~handsearch.rl.vec_env.RefineVecEnv`). Its references are the pose it starts
+from and a greedy golden-energy search over the same steps: the curve shows by how
+much the policy lowers the error of the estimate, and whether it beats a search that
+learns nothing.
 """
 
 from __future__ import annotations
@@ -44,6 +46,7 @@ from handsearch.rl.evaluate import (
     Answers,
     Evaluation,
     evaluate_answers,
+    golden_search_answers,
     mean_answers,
     naive_answers,
     stay_answers,
@@ -64,6 +67,8 @@ ENVS = (HIERARCHICAL, REFINE)
 #: Each environment's action forms, default first, and its default reward.
 ENV_ACTIONS = {HIERARCHICAL: ACTIONS, REFINE: REFINE_ACTIONS}
 DEFAULT_REWARDS = {HIERARCHICAL: "silver", REFINE: "golden"}
+#: Candidate steps per step of the PoseRefine-v0 reference search (least golden energy).
+SEARCH_CANDIDATES = 64
 #: The SB3 algorithms a policy file can hold (:data:`handsearch.rl.policy.ALGO_KINDS`).
 ALGOS = tuple(ALGO_KINDS)
 
@@ -182,6 +187,7 @@ def train_ppo(
         eval_env = _refine_env(min(eval_frames, 25), eval_data, eval_frames, regressor, reward,
                                action)  # fmt: skip
         references["start"] = (eval_env, stay_answers(eval_env))
+        references["search"] = (eval_env, golden_search_answers(eval_env, SEARCH_CANDIDATES, seed))
     else:
         train_env = _vector_env(n_envs, data, frames, regressor, samples, reward, action,
                                 search_samples)  # fmt: skip
@@ -302,7 +308,8 @@ def _plot_curve(trained: TrainedPolicy, path: Path, meta: dict[str, Any]) -> Non
         steps, _, errors = zip(*trained.curve)
         right.plot(steps, errors, "o-", label="policy (deterministic)")
     styles = {"mean": ("--", "proposals' mean"), "naive": (":", "naive (least silver of M)"),
-              "start": ("--", "the pose it starts from")}  # fmt: skip
+              "start": ("--", "the pose it starts from"),
+              "search": (":", f"golden search ({SEARCH_CANDIDATES} tried per step)")}  # fmt: skip
     for name, ref in trained.references.items():
         style, label = styles[name]
         right.axhline(ref.error_mm, ls=style, c="grey", label=f"{label}: {ref.error_mm:.1f}")
