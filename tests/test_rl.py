@@ -324,14 +324,15 @@ def test_chains_of_one_frame_share_the_image_features_and_answer_alike():
     assert not torch.equal(torch.as_tensor(a[:, 0]), torch.as_tensor(a[:, 1]))
 
 
-@pytest.mark.parametrize(("action", "form"), [("params", "image"), ("joints", "flat")])
-def test_a_pose_refine_policy_trains_saves_and_loads(tmp_path, action, form):
+@pytest.mark.parametrize(("action", "form", "share"),
+                         [("params", "image", False), ("joints", "flat", True)])  # fmt: skip
+def test_a_pose_refine_policy_trains_saves_and_loads(tmp_path, action, form, share):
     from handsearch.rl.train import train_ppo
 
     path = tmp_path / f"refine-{action}.pt"
     trained = train_ppo(path, env="PoseRefine-v0", timesteps=40, frames=4, n_envs=4,
                         action=action, form=form, reward="error", eval_frames=4,
-                        eval_every=0, progress=False)  # fmt: skip
+                        eval_every=0, progress=False, share_features=share)  # fmt: skip
     assert set(trained.references) == {"start", "search"}
     start = trained.references["start"]
     assert start.mean_return == pytest.approx(0.0, abs=1e-9)  # no step: no gain, no loss
@@ -340,6 +341,7 @@ def test_a_pose_refine_policy_trains_saves_and_loads(tmp_path, action, form):
     assert path.with_suffix(".curve.png").is_file()
     loaded = load_policy(path)
     assert (loaded.env, loaded.action, loaded.form) == ("PoseRefine-v0", action, form)
+    assert loaded.policy.share_features_extractor is share
     width = 26 if action == "params" else 63
     obs = trained.policy.policy.observation_space.sample()
     batch = {k: v[None] for k, v in obs.items()} if isinstance(obs, dict) else obs[None]

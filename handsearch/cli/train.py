@@ -64,7 +64,7 @@ def _train_rl(args: argparse.Namespace) -> int:
         seed=args.seed, progress=not args.quiet, algo=args.algo, action=action,
         reward=reward, n_envs=args.envs, eval_frames=args.eval_frames,
         eval_every=args.eval_every, log_std_init=args.log_std,
-        search_samples=args.search_samples,
+        search_samples=args.search_samples, share_features=not args.separate_features,
     )  # fmt: skip
     last = np.mean(result.returns[-50:]) if result.returns else float("nan")
     curve = Path(args.out).with_suffix(".curve.png")

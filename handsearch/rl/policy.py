@@ -71,6 +71,8 @@ def policy_class(form: str, algo: str = "ppo"):
 def policy_kwargs(meta: dict[str, Any]) -> dict[str, Any]:
     """The SB3 ``policy_kwargs`` a header describes (network sizes)."""
     kwargs: dict[str, Any] = {"net_arch": [int(x) for x in meta.get("net_arch", [64, 64])]}
+    if meta.get("algo", "ppo") != "sac":  # SAC's actor and critics never share one
+        kwargs["share_features_extractor"] = bool(meta.get("share_features", True))
     if not meta["discrete"]:
         kwargs["log_std_init"] = float(meta.get("log_std_init", 0.0))
     if meta["form"] == "image":

@@ -152,6 +152,7 @@ def train_ppo(
     eval_every: int | None = None,
     log_std_init: float = -2.0,
     search_samples: int = 16,
+    share_features: bool = True,
 ) -> TrainedPolicy:
     """Train for ``timesteps`` environment steps and write the policy file ``out``.
 
@@ -161,6 +162,8 @@ def train_ppo(
     form draws ``search_samples`` candidates per step. ``action`` and ``reward`` default
     to the environment's (``absolute`` and ``silver`` on HierarchicalPose-v0, ``params``
     and ``golden`` on PoseRefine-v0); ``samples`` and ``discrete`` are HierarchicalPose-v0's.
+    ``share_features=False`` gives PPO's and A2C's actor and critic an image network
+    each, so that the value loss does not move the actions.
     """
     action, reward = check_env_options(env, action, reward, discrete)
     if algo not in ALGOS:
@@ -214,7 +217,7 @@ def train_ppo(
             "frames": frames, "algo": algo, "action": action, "spread": spread,
             "reward": reward if isinstance(reward, str) else dict(reward),
             "eval_data": eval_data, "eval_frames": eval_frames,
-            "search_samples": search_samples}  # fmt: skip
+            "search_samples": search_samples, "share_features": bool(share_features)}  # fmt: skip
     common = {"policy": policy_class(form, algo), "env": venv, "learning_rate": 3e-4,
               "gamma": 0.99, "seed": seed, "device": "cpu", "verbose": 0,
               "policy_kwargs": policy_kwargs(meta)}  # fmt: skip
