@@ -209,6 +209,14 @@ class PoseRefineVectorEnv(VectorEnv):
         with single_thread():
             return np.stack([setup.golden(j) for setup, j in zip(self._setups, joints)])
 
+    def candidate_errors(self, actions: Any) -> np.ndarray:
+        """The mean joint error ``(N, K)`` mm against the labels of each copy's pose after
+        each candidate action (privileged: an oracle's view, for references only)."""
+        if any(setup.truth is None for setup in self._setups):
+            raise ValueError("candidate_errors needs labelled frames; some copy has none")
+        truth = np.stack([setup.truth for setup in self._setups])[:, None]
+        return np.linalg.norm(self.candidate_joints(actions) - truth, axis=-1).mean(-1)
+
     # --- helpers ------------------------------------------------------------------------
     def _start(self, which: np.ndarray, frames: np.ndarray | None = None) -> None:
         """New episodes for the copies ``which``: on ``frames``, or frames drawn with

@@ -333,11 +333,12 @@ def test_a_pose_refine_policy_trains_saves_and_loads(tmp_path, action, form, sha
     trained = train_ppo(path, env="PoseRefine-v0", timesteps=40, frames=4, n_envs=4,
                         action=action, form=form, reward="error", eval_frames=4,
                         eval_every=0, progress=False, share_features=share)  # fmt: skip
-    assert set(trained.references) == {"start", "search"}
+    assert set(trained.references) == {"start", "search", "oracle"}
     start = trained.references["start"]
     assert start.mean_return == pytest.approx(0.0, abs=1e-9)  # no step: no gain, no loss
     assert 0 < start.error_mm < 100 and len(trained.curve) == 2
     assert np.isfinite(trained.references["search"].error_mm)
+    assert trained.references["oracle"].error_mm < start.error_mm  # the headroom
     assert path.with_suffix(".curve.png").is_file()
     loaded = load_policy(path)
     assert (loaded.env, loaded.action, loaded.form) == ("PoseRefine-v0", action, form)
@@ -374,11 +375,11 @@ def test_the_golden_search_reference_never_raises_the_golden_energy():
     import gymnasium as gym
 
     import handsearch.envs  # noqa: F401
-    from handsearch.rl.evaluate import golden_search_answers
+    from handsearch.rl.evaluate import search_answers
 
     env = gym.make_vec("handsearch/PoseRefine-v0", num_envs=3, frames=3).unwrapped
     env.reset(seed=0, options={"frame": np.arange(3)})
-    answer = golden_search_answers(env, candidates=8)
+    answer = search_answers(env, candidates=8)
     energies = [env._golden.copy()]
     for _ in range(4):
         env.step(answer(None))
@@ -386,7 +387,14 @@ def test_the_golden_search_reference_never_raises_the_golden_energy():
     assert np.all(np.diff(energies, axis=0) <= 1e-12)  # "no step" is always a candidate
     assert np.any(energies[-1] < energies[0])
     with pytest.raises(ValueError, match=">= 1 candidate"):
-        golden_search_answers(env, candidates=0)
+        search_answers(env, candidates=0)
+    with pytest.raises(ValueError, match="by must be"):
+        search_answers(env, by="silver")
+    env.reset(seed=0, options={"frame": np.arange(3)})
+    oracle, errors = search_answers(env, candidates=8, by="error"), []
+    for _ in range(4):
+        errors.append(env.step(oracle(None))[4]["joint_error_mm"].mean(1))
+    assert np.all(np.diff(errors, axis=0) <= 1e-9)
 
 
 def test_refine_encoding_scales_state_and_stacks_both_crops():

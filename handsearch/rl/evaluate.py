@@ -14,9 +14,11 @@ and, on PoseRefine-v0, against
 
 - :func:`stay_answers` — no step at all: the pose the episode starts from (the
   regressor's estimate, fitted to the hand model);
-- :func:`golden_search_answers` — greedy random search: at each step the one of K
+- :func:`search_answers` — greedy random search: at each step the one of K
   candidate steps (no step, and K − 1 uniform in the action box) whose pose has the
-  least golden energy.
+  least golden energy;
+- the same search choosing by the true error (``by="error"``, privileged): not a
+  method but the headroom, how far the K steps tried can take the pose.
 """
 
 from __future__ import annotations
@@ -32,9 +34,9 @@ from handsearch.hand.skeleton import LAYERS
 __all__ = [
     "Evaluation",
     "evaluate_answers",
-    "golden_search_answers",
     "mean_answers",
     "naive_answers",
+    "search_answers",
     "stay_answers",
 ]
 
@@ -92,17 +94,21 @@ def stay_answers(env: Any) -> Answers:
     return answer
 
 
-def golden_search_answers(env: Any, candidates: int = 64, seed: int = 0) -> Answers:
-    """The step of least golden energy of ``candidates`` (PoseRefine-v0's vector env)."""
+def search_answers(env: Any, candidates: int = 64, seed: int = 0, by: str = "golden") -> Answers:
+    """The step of least golden energy (``by="error"``: of least true error) of
+    ``candidates`` (PoseRefine-v0's vector env)."""
     if candidates < 1:
-        raise ValueError(f"golden_search_answers needs >= 1 candidate, got {candidates}")
+        raise ValueError(f"search_answers needs >= 1 candidate, got {candidates}")
+    if by not in ("golden", "error"):
+        raise ValueError(f"search_answers: by must be 'golden' or 'error', got {by!r}")
+    score = env.candidate_golden if by == "golden" else env.candidate_errors
     rng = np.random.default_rng(seed)
 
     def answer(obs: dict[str, np.ndarray]) -> np.ndarray:
         n, width = env.action_space.shape
         tried = rng.uniform(-1.0, 1.0, (n, candidates - 1, width))
         steps = np.concatenate([np.zeros((n, 1, width)), tried], axis=1)
-        best = np.argmin(env.candidate_golden(steps), axis=1)
+        best = np.argmin(score(steps), axis=1)
         return steps[np.arange(n), best].astype(np.float32)
 
     return answer

@@ -46,9 +46,9 @@ from handsearch.rl.evaluate import (
     Answers,
     Evaluation,
     evaluate_answers,
-    golden_search_answers,
     mean_answers,
     naive_answers,
+    search_answers,
     stay_answers,
 )
 from handsearch.rl.policy import (
@@ -190,7 +190,9 @@ def train_ppo(
         eval_env = _refine_env(min(eval_frames, 25), eval_data, eval_frames, regressor, reward,
                                action)  # fmt: skip
         references["start"] = (eval_env, stay_answers(eval_env))
-        references["search"] = (eval_env, golden_search_answers(eval_env, SEARCH_CANDIDATES, seed))
+        for name, by in (("search", "golden"), ("oracle", "error")):
+            answers = search_answers(eval_env, SEARCH_CANDIDATES, seed, by)
+            references[name] = (eval_env, answers)
     else:
         train_env = _vector_env(n_envs, data, frames, regressor, samples, reward, action,
                                 search_samples)  # fmt: skip
@@ -312,7 +314,8 @@ def _plot_curve(trained: TrainedPolicy, path: Path, meta: dict[str, Any]) -> Non
         right.plot(steps, errors, "o-", label="policy (deterministic)")
     styles = {"mean": ("--", "proposals' mean"), "naive": (":", "naive (least silver of M)"),
               "start": ("--", "the pose it starts from"),
-              "search": (":", f"golden search ({SEARCH_CANDIDATES} tried per step)")}  # fmt: skip
+              "search": (":", f"golden search ({SEARCH_CANDIDATES} tried per step)"),
+              "oracle": ("-.", "the same choosing by the true error")}  # fmt: skip
     for name, ref in trained.references.items():
         style, label = styles[name]
         right.axhline(ref.error_mm, ls=style, c="grey", label=f"{label}: {ref.error_mm:.1f}")
