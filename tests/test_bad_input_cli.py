@@ -107,6 +107,8 @@ USAGE = [
     (["train", "rl", "--env", "PoseRefine-v0", "--reward", "silver", "--out", "{root}/p.pt"], 2,
      ["train rl", "unknown reward 'silver'"]),
     (["train", "rl", "--reward", "silver=x", "--out", "{root}/p.pt"], 2, ["--reward", "silver"]),
+    (["train", "rl", "--learning-rate", "0", "--out", "{root}/p.pt"], 2, ["--learning-rate"]),
+    (["train", "rl", "--learning-rate", "nan", "--out", "{root}/p.pt"], 2, ["--learning-rate"]),
     # names: an unknown optimizer or data spec is a usage error
     (["run", "--optimizer", "bogus"], 2, ["--optimizer", "bogus"]),
     (["run", "--optimizer", "pso", "--option", "bogus=1"], 2, ["--option", "bogus"]),

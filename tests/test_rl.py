@@ -332,7 +332,8 @@ def test_a_pose_refine_policy_trains_saves_and_loads(tmp_path, action, form, sha
     path = tmp_path / f"refine-{action}.pt"
     trained = train_ppo(path, env="PoseRefine-v0", timesteps=40, frames=4, n_envs=4,
                         action=action, form=form, reward="error", eval_frames=4,
-                        eval_every=0, progress=False, share_features=share)  # fmt: skip
+                        eval_every=0, progress=False, share_features=share,
+                        learning_rate=1e-4)  # fmt: skip
     assert set(trained.references) == {"start", "search", "oracle"}
     start = trained.references["start"]
     assert start.mean_return == pytest.approx(0.0, abs=1e-9)  # no step: no gain, no loss
@@ -343,6 +344,7 @@ def test_a_pose_refine_policy_trains_saves_and_loads(tmp_path, action, form, sha
     loaded = load_policy(path)
     assert (loaded.env, loaded.action, loaded.form) == ("PoseRefine-v0", action, form)
     assert loaded.policy.share_features_extractor is share
+    assert loaded.meta["learning_rate"] == 1e-4
     width = 26 if action == "params" else 63
     obs = trained.policy.policy.observation_space.sample()
     batch = {k: v[None] for k, v in obs.items()} if isinstance(obs, dict) else obs[None]

@@ -46,6 +46,9 @@ def _train_rl(args: argparse.Namespace) -> int:
     frames = _data_frames(args, RL_FRAMES)
     data = args.data or "synthetic:third:train"
     reward = None if args.reward is None else _reward_option(args.reward)
+    if not np.isfinite(args.learning_rate) or not 0 < args.learning_rate <= 1:
+        raise UsageError("handsearch train rl: --learning-rate must be in (0, 1], got "
+                         f"{args.learning_rate}")  # fmt: skip
     if not np.isfinite(args.log_std) or not -20 <= args.log_std <= 2:
         raise UsageError(f"handsearch train rl: --log-std must be in -20..2, got {args.log_std}")
     if args.discrete and args.action not in (None, "absolute"):
@@ -65,6 +68,7 @@ def _train_rl(args: argparse.Namespace) -> int:
         reward=reward, n_envs=args.envs, eval_frames=args.eval_frames,
         eval_every=args.eval_every, log_std_init=args.log_std,
         search_samples=args.search_samples, share_features=not args.separate_features,
+        learning_rate=args.learning_rate,
     )  # fmt: skip
     last = np.mean(result.returns[-50:]) if result.returns else float("nan")
     curve = Path(args.out).with_suffix(".curve.png")

@@ -153,6 +153,7 @@ def train_ppo(
     log_std_init: float = -2.0,
     search_samples: int = 16,
     share_features: bool = True,
+    learning_rate: float = 3e-4,
 ) -> TrainedPolicy:
     """Train for ``timesteps`` environment steps and write the policy file ``out``.
 
@@ -163,7 +164,8 @@ def train_ppo(
     to the environment's (``absolute`` and ``silver`` on HierarchicalPose-v0, ``params``
     and ``golden`` on PoseRefine-v0); ``samples`` and ``discrete`` are HierarchicalPose-v0's.
     ``share_features=False`` gives PPO's and A2C's actor and critic an image network
-    each, so that the value loss does not move the actions.
+    each, so that the value loss does not move the actions. ``learning_rate`` is the
+    optimiser's (Adam) step size.
     """
     action, reward = check_env_options(env, action, reward, discrete)
     if algo not in ALGOS:
@@ -172,6 +174,8 @@ def train_ppo(
         raise ValueError("a pick-a-proposal (discrete) policy has no residual form")
     if discrete and algo == "sac":
         raise ValueError("SAC acts in continuous spaces: a pick-a-proposal policy needs ppo or a2c")
+    if not (np.isfinite(learning_rate) and 0 < learning_rate <= 1):
+        raise ValueError(f"learning_rate must be in (0, 1], got {learning_rate}")
     if timesteps < 1 or samples < 1 or n_envs < 1 or eval_frames < 1:
         raise ValueError("timesteps, samples, n_envs and eval_frames must be >= 1")
     _require_sb3()
@@ -219,8 +223,9 @@ def train_ppo(
             "frames": frames, "algo": algo, "action": action, "spread": spread,
             "reward": reward if isinstance(reward, str) else dict(reward),
             "eval_data": eval_data, "eval_frames": eval_frames,
-            "search_samples": search_samples, "share_features": bool(share_features)}  # fmt: skip
-    common = {"policy": policy_class(form, algo), "env": venv, "learning_rate": 3e-4,
+            "search_samples": search_samples, "share_features": bool(share_features),
+            "learning_rate": float(learning_rate)}  # fmt: skip
+    common = {"policy": policy_class(form, algo), "env": venv, "learning_rate": learning_rate,
               "gamma": 0.99, "seed": seed, "device": "cpu", "verbose": 0,
               "policy_kwargs": policy_kwargs(meta)}  # fmt: skip
     if algo == "ppo":

@@ -154,6 +154,8 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
                          "labels) or weights such as error=1,silver=0.1 (PoseRefine-v0: "
                          "golden and error terms)")  # fmt: skip
     add_int(rl, "--envs", default=8, high=4096, help="copies of the native vector environment")
+    rl.add_argument("--learning-rate", type=float, default=3e-4, metavar="LR",
+                    help="the optimiser's (Adam) step size")  # fmt: skip
     rl.add_argument("--separate-features", action="store_true",
                     help="ppo, a2c: an image network for the actor and one for the critic "
                          "(default: one shared), so the value loss cannot move the "
