@@ -419,5 +419,11 @@ def test_refine_encoding_scales_state_and_stacks_both_crops():
     assert np.all(encoded["state"][:, -1] == 0)  # no step gone yet
     encoded, *_ = adapter.step(np.zeros((2, 26)))
     assert np.allclose(encoded["state"][:, -1], 0.1)  # one of ten
+    for _ in range(9):
+        encoded, _, done, infos = adapter.step(np.zeros((2, 26)))
+    assert done.all() and np.all(encoded["state"][:, -1] == 0)  # new episodes
+    # the 10 steps are the task: the end is terminal for the learner, not a cut
+    assert [info["TimeLimit.truncated"] for info in infos] == [False, False]
+    assert infos[0]["terminal_observation"]["state"][-1] == 1.0
     with pytest.raises(ValueError, match="needs params_bounds"):
         encode_refine(raw, 10)

@@ -36,6 +36,10 @@ __all__ = ["NativeVecEnv", "RefineVecEnv"]
 class NativeVecEnv(VecEnv):
     """All copies of a ``HierarchicalPoseVectorEnv`` as one SB3 ``VecEnv``."""
 
+    #: Whether SB3 should bootstrap a truncated episode's last reward with the critic's
+    #: value of its final observation (``info["TimeLimit.truncated"]``).
+    bootstrap_truncation = True
+
     def __init__(self, env: Any, form: str = "image", spread: bool = False,
                  discrete: bool = False) -> None:  # fmt: skip
         if VecEnv is object:
@@ -75,7 +79,8 @@ class NativeVecEnv(VecEnv):
             errors = np.nanmean(info["joint_error_mm"], axis=1)
             for i in np.flatnonzero(done):
                 infos[i]["terminal_observation"] = _row(last, i)
-                infos[i]["TimeLimit.truncated"] = bool(truncated[i] and not terminated[i])
+                cut = bool(truncated[i] and not terminated[i])
+                infos[i]["TimeLimit.truncated"] = cut and self.bootstrap_truncation
                 infos[i]["joint_error_mm"] = float(errors[i])
                 if info.get("_golden", np.zeros(0, bool))[i]:
                     infos[i]["golden"] = float(info["golden"][i])
@@ -111,7 +116,15 @@ class NativeVecEnv(VecEnv):
 
 
 class RefineVecEnv(NativeVecEnv):
-    """All copies of a ``PoseRefineVectorEnv`` as one SB3 ``VecEnv``."""
+    """All copies of a ``PoseRefineVectorEnv`` as one SB3 ``VecEnv``.
+
+    PoseRefine-v0 truncates after its ``max_steps``, but those steps are the task: the
+    step is observed and nothing follows. So the end is terminal for the learner (no
+    ``TimeLimit.truncated``): SB3 does not add the critic's value of a final
+    observation, a state it never trains on, to the last reward.
+    """
+
+    bootstrap_truncation = False
 
     def __init__(self, env: Any, form: str = "image") -> None:
         if VecEnv is object:
