@@ -134,6 +134,11 @@ class PoseRefineVectorEnv(VectorEnv):
         self._prev_done = np.zeros(n, dtype=bool)
         self._started = False
 
+    @property
+    def count(self) -> int:
+        """How many frames the copies draw their episodes from (``options["frame"]``'s range)."""
+        return self.source.count
+
     # --- gymnasium API ----------------------------------------------------------------
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
@@ -141,7 +146,7 @@ class PoseRefineVectorEnv(VectorEnv):
         mask = np.ones(self.num_envs, dtype=bool)
         if options.get("reset_mask") is not None:
             mask = check_reset_mask(options["reset_mask"], self.num_envs, self._started)
-        frames = check_frame_indices(options.get("frame"), int(mask.sum()), self.source.count)
+        frames = check_frame_indices(options.get("frame"), int(mask.sum()), self.count)
         self._start(np.flatnonzero(mask), frames)
         self._prev_done[mask] = False
         self._started = True
@@ -221,8 +226,7 @@ class PoseRefineVectorEnv(VectorEnv):
     def _start(self, which: np.ndarray, frames: np.ndarray | None = None) -> None:
         """New episodes for the copies ``which``: on ``frames``, or frames drawn with
         ``self.np_random``."""
-        index = self.np_random.integers(self.source.count, size=len(which)) if frames is None \
-            else frames  # fmt: skip
+        index = self.np_random.integers(self.count, size=len(which)) if frames is None else frames
         setups = self.source.setups(index)
         for i, k, setup in zip(which, index, setups):
             self._setups[i] = setup

@@ -57,10 +57,9 @@ def evaluate_answers(env: Any, answers: Answers, frames: int, seed: int = 0) -> 
     or PoseRefine-v0's), ``answers`` giving the actions; ``env.num_envs`` frames run at a
     time, all of them until their episodes end."""
     n = env.num_envs
-    count = env.count if hasattr(env, "count") else env.source.count
     returns, errors = [], []
     for start in range(0, frames, n):
-        index = np.arange(start, start + n) % count
+        index = np.arange(start, start + n) % env.count
         obs, _ = env.reset(seed=seed + start, options={"frame": index})
         total = np.zeros(n)
         done = np.zeros(n, dtype=bool)

@@ -42,14 +42,20 @@ class NativeVecEnv(VecEnv):
 
     def __init__(self, env: Any, form: str = "image", spread: bool = False,
                  discrete: bool = False) -> None:  # fmt: skip
-        if VecEnv is object:
-            raise RuntimeError("NativeVecEnv needs Stable-Baselines3: pip install 'handsearch[rl]'")
-        self.env, self.form, self.spread, self.discrete = env, form, bool(spread), discrete
         samples = int(env.single_observation_space["proposals"].shape[0])
         size = int(env.single_observation_space["depth"].shape[0])
         action_space = spaces.Discrete(samples) if discrete else env.single_action_space
-        super().__init__(env.num_envs, observation_space(samples, form, size, self.spread),
-                         action_space)  # fmt: skip
+        self._adapt(env, form, observation_space(samples, form, size, bool(spread)), action_space,
+                    spread, discrete)  # fmt: skip
+
+    def _adapt(self, env: Any, form: str, obs_space: spaces.Space, action_space: spaces.Space,
+               spread: bool = False, discrete: bool = False) -> None:  # fmt: skip
+        """Wrap ``env`` with SB3's spaces ``obs_space`` and ``action_space``."""
+        if VecEnv is object:
+            raise RuntimeError(f"{type(self).__name__} needs Stable-Baselines3: "
+                               "pip install 'handsearch[rl]'")  # fmt: skip
+        self.env, self.form, self.spread, self.discrete = env, form, bool(spread), discrete
+        VecEnv.__init__(self, env.num_envs, obs_space, action_space)
         self._raw: dict[str, np.ndarray] | None = None
         self._actions: np.ndarray | None = None
 
@@ -127,19 +133,14 @@ class RefineVecEnv(NativeVecEnv):
     bootstrap_truncation = False
 
     def __init__(self, env: Any, form: str = "image") -> None:
-        if VecEnv is object:
-            raise RuntimeError("RefineVecEnv needs Stable-Baselines3: pip install 'handsearch[rl]'")
-        self.env, self.form, self.spread, self.discrete = env, form, False, False
         single = env.single_observation_space
-        self.action_form = "params" if "params" in single.spaces else "joints"
-        self._bounds = (single["params"].low, single["params"].high) if "params" in single.spaces \
-            else None  # fmt: skip
+        params = single.spaces.get("params")
+        self.action_form = "joints" if params is None else "params"
+        self._bounds = None if params is None else (params.low, params.high)
         self.max_steps = int(env.max_steps)
         size = int(single["depth"].shape[0])
-        VecEnv.__init__(self, env.num_envs, refine_observation_space(self.action_form, form, size),
-                        env.single_action_space)  # fmt: skip
-        self._raw = None
-        self._actions = None
+        self._adapt(env, form, refine_observation_space(self.action_form, form, size),
+                    env.single_action_space)  # fmt: skip
 
     def encode(self, obs: dict[str, np.ndarray]) -> Any:
         """The vector env's ``Dict`` observation as the policy reads it (batched)."""
