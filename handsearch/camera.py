@@ -320,5 +320,54 @@ class Crop:
         return out
 
     def image(self, depth: np.ndarray) -> np.ndarray:
-        """The normalised crop ``(size, size)`` float32 of a sensor depth image (background 1)."""
-        return self.normalize_depth(self.crop_depth_mm(depth))
+        """The normalised crop ``(size, size)`` float32 of a sensor depth image (background 1).
+
+        ``normalize_depth(crop_depth_mm(depth))`` in one compiled pass: every regressor
+        and the centre refiner read their crops through here, several per frame.
+        """
+        depth = np.asarray(depth)
+        if depth.shape != self.camera.shape:
+            raise ValueError(
+                f"depth image has shape {depth.shape}, camera expects {self.camera.shape}"
+            )
+        if depth.dtype not in (np.float32, np.float64):  # what the kernel is compiled for
+            depth = depth.astype(np.float64)
+        uc, vc = self.center_uv
+        hu, hv = self.half_extent_px
+        out = np.empty((self.size, self.size), dtype=np.float32)
+        _crop_image_kernel()(np.ascontiguousarray(depth), float(uc), float(vc), float(hu),
+                             float(hv), float(self.center[2]), self.cube_mm / 2, out)  # fmt: skip
+        return out
+
+
+@functools.cache
+def _crop_image_kernel() -> Callable[..., None]:
+    """:func:`_crop_image` compiled by Numba (or loaded from its cache) on first use."""
+    import numba
+
+    return numba.njit(cache=True)(_crop_image)
+
+
+def _crop_image(depth, uc, vc, hu, hv, cz, half, out):
+    """:meth:`Crop.image` into ``out`` ``(S, S)``: the same pixels, the same float64 arithmetic.
+
+    Crop pixel ``(i, j)`` reads sensor pixel ``(floor(vc + n_i hv + 0.5), floor(uc + n_j
+    hu + 0.5))`` with ``n_k = (k + 0.5) 2 / S - 1``; outside the image, a hole or a depth
+    outside the cube reads as background (1).
+    """
+    h, w = depth.shape
+    size = out.shape[0]
+    cols = np.empty(size, dtype=np.int64)
+    for j in range(size):
+        cols[j] = np.int64(np.floor(uc + ((j + 0.5) * 2 / size - 1) * hu + 0.5))
+    for i in range(size):
+        row = np.int64(np.floor(vc + ((i + 0.5) * 2 / size - 1) * hv + 0.5))
+        for j in range(size):
+            col = cols[j]
+            value = 1.0
+            if 0 <= row < h and 0 <= col < w:
+                d = np.float64(np.float32(depth[row, col]))
+                rel = (d - cz) / half
+                if np.isfinite(d) and d > 0 and abs(rel) <= 1:
+                    value = rel
+            out[i, j] = value

@@ -227,6 +227,67 @@ def test_max_shift_bounds_a_stage_s_steps_together():
         CenterRefiner(fine=CenterRefiner(fine=CenterRefiner()))
 
 
+class _RightWhereDepth(torch.nn.Module):
+    """Steps right (0.1 of the half-cube) where the crop holds depth, stays where it holds none."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.batches: list[int] = []
+
+    def forward(self, x):
+        self.batches.append(len(x))
+        seen = (x < 1).flatten(1).any(1).float()
+        return torch.stack([0.1 * seen, 0 * seen, 0 * seen], 1)
+
+
+def test_a_frame_stops_walking_once_its_step_is_below_stop_mm(tmp_path):
+    from handsearch.camera import Camera
+
+    camera = Camera(200.0, 200.0, 80.0, 60.0, 160, 120)
+    depth = np.stack([np.zeros((120, 160)), np.full((120, 160), 500.0)])  # empty, a wall
+    start = np.array([[0.0, 0.0, 500.0], [0.0, 0.0, 500.0]])
+    for stop, batches in ((None, [2] * 5), (10.0, [2, 2, 1, 1, 1]), (20.0, [2, 2])):
+        refiner = CenterRefiner(iterations=5, stop_mm=stop, min_iterations=2)
+        refiner.net_ = net = _RightWhereDepth()
+        moved = np.linalg.norm(refiner.refine(depth, camera, start=start) - start, axis=1)
+        assert net.batches == batches, (stop, net.batches)
+        assert moved[0] == 0.0 and moved[1] == pytest.approx(12.5 * len(batches))
+    _untrained(stop_mm=20.0, min_iterations=2).save(tmp_path / "stop.pt")
+    loaded = CenterRefiner.load(tmp_path / "stop.pt")
+    assert (loaded.stop_mm, loaded.min_iterations) == (20.0, 2)
+    assert loaded.meta()["stop_mm"] == 20.0
+    loaded.stop_mm = None  # a file written without a stop: every frame takes every step
+    loaded.save(tmp_path / "all.pt")
+    assert CenterRefiner.load(tmp_path / "all.pt").stop_mm is None
+    with pytest.raises(ValueError, match="stop_mm must be > 0"):
+        CenterRefiner(stop_mm=0.0)
+    with pytest.raises(ValueError, match="min_iterations must be >= 0"):
+        CenterRefiner(min_iterations=-1)
+
+
+@shipped
+def test_the_shipped_refiner_stops_most_frames_early_and_is_as_precise_as_every_step():
+    """Its first stage stops a frame once a step moves it < 10 mm (after 2 of at most 6)."""
+    refiner = load_localizer()
+    assert (refiner.stop_mm, refiner.min_iterations, refiner.iterations) == (10.0, 2, 6)
+    frames = list(load_frames("synthetic:ego:test", 40))
+    refs = reference_point(np.stack([f.joints for f in frames]))
+    start = np.stack([estimate_hand_center(f.depth, f.camera) for f in frames])
+    every = CenterRefiner.load(DEFAULT_LOCALIZER)
+    every.stop_mm = None
+    calls: list[int] = []
+    hook = refiner.net_.register_forward_hook(lambda m, i, o: calls.append(len(i[0])))
+    try:
+        early = refiner.refine(frames, start=start, fine=False)
+    finally:
+        hook.remove()
+    assert sum(calls) < 0.6 * 6 * len(frames), calls  # steps taken, against every step
+    e_early = np.linalg.norm(refiner.fine.walk(
+        [f.depth for f in frames], [f.camera for f in frames], early) - refs, axis=1)  # fmt: skip
+    e_every = np.linalg.norm(every.refine(frames, start=start) - refs, axis=1)
+    assert np.median(e_early) < np.median(e_every) + 0.5, (np.median(e_early), np.median(e_every))
+
+
 def test_a_file_whose_fine_stage_is_damaged_is_refused_naming_it(tmp_path):
     cascade = _untrained(fine=_untrained(1, cube_mm=160.0, max_shift_mm=30.0))
     cascade.save(tmp_path / "two.pt")

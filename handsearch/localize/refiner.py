@@ -7,7 +7,10 @@ the crop every regressor sees) goes through a small CNN that predicts where the
 reference point of the hand (:func:`~handsearch.localize.reference.reference_point`)
 lies, in the crop's normalised uvd (units of the cube half-size: u, v of the crop box,
 d of the cube's depth range), and the centre moves there. Each step is one batched
-network call for all frames.
+network call for all frames. With ``stop_mm`` a frame stops once a step has moved
+it less than that (after ``min_iterations`` steps): most frames are near the hand after
+two steps and then only jitter by a few mm, while a frame whose start lay on the forearm
+keeps walking (up to ``iterations`` steps).
 
 Model files hold the weights as float16 (:mod:`handsearch.regressors.weights`) and a
 JSON-able header (``meta``: format ``handsearch-localizer``, version, kind, the
@@ -125,7 +128,9 @@ class CenterRefiner:
     how many refinement steps :meth:`refine` takes unless told otherwise;
     ``max_shift_mm`` (``None``: unbounded) is the furthest its steps together may move
     a centre from where they started; ``fine`` is a second stage that refines further
-    from this one's result (see the module docstring).
+    from this one's result (see the module docstring). ``stop_mm`` (``None``: every
+    frame takes all ``iterations`` steps) stops a frame once a step moved it less than
+    that, after at least ``min_iterations`` steps; ``iterations`` is then the most.
     """
 
     def __init__(
@@ -141,6 +146,8 @@ class CenterRefiner:
         norm: bool = False,
         max_shift_mm: float | None = None,
         fine: CenterRefiner | None = None,
+        stop_mm: float | None = None,
+        min_iterations: int = 1,
     ) -> None:
         if size % 16:
             raise ValueError(f"the refiner's crop size must be a multiple of 16, got {size}")
@@ -155,6 +162,12 @@ class CenterRefiner:
         if max_shift_mm is not None and not max_shift_mm > 0:
             raise ValueError(f"max_shift_mm must be > 0 or None, got {max_shift_mm}")
         self.max_shift_mm = None if max_shift_mm is None else float(max_shift_mm)
+        if stop_mm is not None and not stop_mm > 0:
+            raise ValueError(f"stop_mm must be > 0 or None, got {stop_mm}")
+        if min_iterations < 0:
+            raise ValueError(f"min_iterations must be >= 0, got {min_iterations}")
+        self.stop_mm = None if stop_mm is None else float(stop_mm)
+        self.min_iterations = int(min_iterations)
         if fine is not None and fine.fine is not None:
             raise ValueError("a fine stage cannot have a fine stage of its own")
         self.fine = fine
@@ -170,10 +183,12 @@ class CenterRefiner:
             raise ValueError("CenterRefiner is not trained; train it or load a model")
         return self.net_
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict_offsets(self, images: np.ndarray) -> np.ndarray:
         """The reference point ``(B, 3)`` in normalised crop uvd of crops ``(B, S, S)``."""
-        net = self._check_fitted().eval()
+        net = self._check_fitted()
+        if net.training:  # once; eval() walks every module, which costs a step's tenth
+            net.eval()
         x = torch.from_numpy(np.ascontiguousarray(images, dtype=np.float32))[:, None]
         return net(x).numpy().astype(np.float64)
 
@@ -228,10 +243,22 @@ class CenterRefiner:
         start: np.ndarray,
         iterations: int | None = None,
     ) -> np.ndarray:
-        """This stage's steps alone from ``start`` ``(B, 3)`` mm, held within ``max_shift_mm``."""
-        centers = start
-        for _ in range(self.iterations if iterations is None else int(iterations)):
-            centers = self.step(depths, cameras, centers)
+        """This stage's steps alone from ``start`` ``(B, 3)`` mm, held within ``max_shift_mm``.
+
+        With ``stop_mm``, a frame takes no more steps once one moved it less than that
+        (after ``min_iterations``); the others go on, in one network call per step.
+        """
+        centers = np.array(start, dtype=np.float64)
+        walking = np.arange(len(centers))
+        for k in range(self.iterations if iterations is None else int(iterations)):
+            moved = self.step([depths[i] for i in walking], [cameras[i] for i in walking],
+                              centers[walking])  # fmt: skip
+            shift = np.linalg.norm(moved - centers[walking], axis=1)
+            centers[walking] = moved
+            if self.stop_mm is not None and k + 1 >= self.min_iterations:
+                walking = walking[shift >= self.stop_mm]
+                if not len(walking):
+                    break
         if self.max_shift_mm is not None:
             shift = centers - start
             norm = np.linalg.norm(shift, axis=1, keepdims=True)
@@ -267,6 +294,9 @@ class CenterRefiner:
         }
         if self.max_shift_mm is not None:
             options["max_shift_mm"] = self.max_shift_mm
+        if self.stop_mm is not None:
+            options["stop_mm"] = self.stop_mm
+            options["min_iterations"] = self.min_iterations
         return options
 
     def save(self, path: str | Path) -> None:
@@ -299,7 +329,7 @@ class CenterRefiner:
         try:
             if not isinstance(options, dict):
                 raise TypeError(f"options are a {type(options).__name__}, not a mapping")
-            shift = options.get("max_shift_mm")
+            shift, stop = options.get("max_shift_mm"), options.get("stop_mm")
             model = cls(
                 width=int(options["width"]),
                 hidden=int(options["hidden"]),
@@ -310,6 +340,8 @@ class CenterRefiner:
                 blocks=int(options.get("blocks", 1)),  # files before blocks/norm: wave 1's
                 norm=bool(options.get("norm", False)),
                 max_shift_mm=None if shift is None else float(shift),
+                stop_mm=None if stop is None else float(stop),  # files before it: every step
+                min_iterations=int(options.get("min_iterations", 1)),
             )
         except (KeyError, TypeError, ValueError) as exc:
             raise ValueError(

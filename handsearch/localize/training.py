@@ -91,13 +91,17 @@ class LocalizerConfig:
     blocks: int = 2
     norm: bool = True
     max_shift_mm: float | None = None
+    #: a frame stops once a step moved it less than this (after ``min_iterations``)
+    stop_mm: float | None = 10.0
+    min_iterations: int = 2
 
     @classmethod
     def fine_stage(cls, **overrides: object) -> LocalizerConfig:
         """A fine stage's options: starts a few mm off, a 160 mm cube, 2 steps within 30 mm."""
         options: dict = dict(
-            jitter_mm=(3.0, 8.0, 16.0), cube_mm=160.0, iterations=2, max_shift_mm=30.0
-        )
+            jitter_mm=(3.0, 8.0, 16.0), cube_mm=160.0, iterations=2, max_shift_mm=30.0,
+            stop_mm=None,
+        )  # fmt: skip
         return cls(**{**options, **overrides})
 
 
@@ -257,6 +261,8 @@ def train_localizer(
         blocks=cfg.blocks,
         norm=cfg.norm,
         max_shift_mm=cfg.max_shift_mm,
+        stop_mm=cfg.stop_mm,
+        min_iterations=cfg.min_iterations,
     )
     if base is not None:
         if base.fine is not None:
