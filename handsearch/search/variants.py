@@ -27,6 +27,7 @@ Any other pair composes through :func:`build` with a regressor and an optimizer 
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 from typing import Any
 
@@ -128,6 +129,7 @@ def build(
     select: str | None = None,
     recombine_average: int = RECOMBINE_AVERAGE,
     spread: float | None = None,
+    rotations: int = 1,
 ) -> tuple[HSO, Variant]:
     """An HSO pipeline for a named variant, or for any regressor × optimizer pair.
 
@@ -139,7 +141,12 @@ def build(
     ``silver_options`` and ``golden_options`` go to the energies (:class:`HSO`);
     ``select`` overrides the variant's selection (``golden`` or ``recombine``);
     ``recombine_average`` is the recombination's k (:class:`HSO`; 1: the greedy form);
-    ``spread`` overrides the variant's draw spread (:class:`HSO`; None: the variant's).
+    ``spread`` overrides the variant's draw spread (:class:`HSO`; None: the variant's);
+    ``rotations`` > 1 averages a hierarchical CNN's estimates over that many in-plane
+    turns of its input (:class:`~handsearch.regressors.cnn.HierCNN`; others refuse it):
+    every layer's for the CNN alone, the palm's only in a search, whose N chains would
+    make the fingers' turns cost K times the network's time (for HS_CO_P on 100 test
+    frames, 10.1 mm either way, at 2.4 times the time with the fingers turned).
     """
     if variant is not None:
         if regressor is not None or optimizer is not None:
@@ -157,6 +164,15 @@ def build(
         model = regressor
     else:
         model = load_regressor(spec.regressor, model_path)
+    if rotations != 1:
+        if not hasattr(model, "rotations"):
+            raise ValueError(
+                f"rotations = {rotations}: the {model.name} regressor has no test-time "
+                "rotations (the hierarchical CNNs have: cnn, cnn-ego, cnn-pg)"
+            )
+        model = copy.copy(model)  # the loaded model is shared; the network is not copied
+        model.rotations = rotations
+        model.rotate_fingers = spec.optimizer is None
     options = {**dict(spec.options), **(options or {})} or None
     pipeline = HSO(model, spec.optimizer, chains=spec.chains or chains, samples=samples,
                    silver=silver, optimizer_options=options, space=spec.space,

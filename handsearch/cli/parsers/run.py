@@ -164,6 +164,11 @@ def _add_run(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter]
                      help="scale each draw's distance from its proposal's mean by S (a "
                           "Gaussian's standard deviation times S); default: the variant's "
                           "own, 1 for --regressor/--optimizer")  # fmt: skip
+    add_int(run, "--rotations", default=1, low=1, high=9, metavar="K",
+            help="hierarchical CNNs (cnn, cnn-ego, cnn-pg): average K estimates, the crop "
+                 "turned in-plane over +-10 degrees for the palm and, for the CNN alone, the "
+                 "finger patches too (a search's N chains would make those cost K times; "
+                 "not in the thesis)")  # fmt: skip
     run.add_argument(
         "--select", choices=list(SELECTIONS), default=None,
         help="how the answer is chosen among the N chains: golden (the chain of lowest golden "
