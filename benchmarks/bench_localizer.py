@@ -11,6 +11,8 @@ first stage alone, ``first_stage``), in batches of
 refiner's time is its whole iterated refinement from a given depth start
 (``refine_ms``), and with the depth estimate included (``total_ms``); ratios are
 against the depth estimate timed in the same run. Torch runs with ``--threads``.
+``--every-step`` turns the file's per-frame stop off (every frame takes all the first
+stage's steps, as files before ``stop_mm`` did), for the comparison in the same session.
 
     python benchmarks/bench_localizer.py --json
 """
@@ -57,24 +59,36 @@ def main() -> None:
     parser.add_argument("--model", default=None, help="refiner model (default: the shipped one)")
     parser.add_argument("--iterations", type=int, default=None,
                         help="refinement steps (default: the model file's)")  # fmt: skip
+    parser.add_argument("--every-step", action="store_true",
+                        help="no per-frame stop: every frame takes every step")  # fmt: skip
     args = parser.parse_args()
     torch.set_num_threads(args.threads)
     refiner = load_localizer(args.model)
-    if args.iterations is not None:
+    if args.iterations is not None or args.every_step:
         refiner = copy.copy(refiner)  # the cached one stays as its file says
-        refiner.iterations = args.iterations
+        if args.iterations is not None:
+            refiner.iterations = args.iterations
+        if args.every_step:
+            refiner.stop_mm = None
     result: dict = {"frames": args.frames, "data": "synthetic:VIEW:test",
-                    "torch_threads": args.threads, "iterations": refiner.iterations}  # fmt: skip
+                    "torch_threads": args.threads, "iterations": refiner.iterations,
+                    "stop_mm": refiner.stop_mm}  # fmt: skip
     if refiner.fine is not None:
         result["fine_iterations"] = refiner.fine.iterations
     for view in ("third", "ego"):
         frames = list(load_frames(f"synthetic:{view}:test", args.frames))
         refs = reference_point(np.stack([f.joints for f in frames]))
         depth = np.stack([estimate_hand_center(f.depth, f.camera) for f in frames])
+        seen: list[int] = []  # the first stage's batch at each step: frames still walking
+        refiner.step = lambda d, c, x, seen=seen, step=refiner.step: (
+            seen.append(len(x)) or step(d, c, x)
+        )
         refined = refiner.refine(frames, start=depth)
+        del refiner.step  # the method again
         entry: dict = {
             "depth": summary(np.linalg.norm(depth - refs, axis=1)),
             "refined": summary(np.linalg.norm(refined - refs, axis=1)),
+            "first_stage_steps_per_frame": round(sum(seen) / len(frames), 2),
         }
         if refiner.fine is not None:
             first = refiner.refine(frames, start=depth, fine=False)
@@ -114,7 +128,8 @@ def main() -> None:
         e = result[view]
         print(f"{view:5}  depth {e['depth']['median_mm']:6.1f} / {e['depth']['p90_mm']:6.1f} mm  "
               f"refined {e['refined']['median_mm']:6.1f} / {e['refined']['p90_mm']:6.1f} mm "
-              "(median / p90)")  # fmt: skip
+              f"(median / p90), {e['first_stage_steps_per_frame']:.2f} first-stage steps "
+              "per frame")  # fmt: skip
         if "first_stage" in e:
             print(f"       first stage alone {e['first_stage']['median_mm']:6.1f} / "
                   f"{e['first_stage']['p90_mm']:6.1f} mm")  # fmt: skip

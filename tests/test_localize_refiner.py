@@ -265,6 +265,32 @@ def test_a_frame_stops_walking_once_its_step_is_below_stop_mm(tmp_path):
         CenterRefiner(min_iterations=-1)
 
 
+def test_the_folded_inference_network_is_the_network_and_follows_its_weights():
+    refiner = _untrained(norm=True, blocks=2)
+    net = refiner.net_
+    torch.manual_seed(3)
+    with torch.no_grad():  # batch statistics that are not the identity
+        for module in net.modules():
+            if isinstance(module, torch.nn.BatchNorm2d):
+                module.running_mean.uniform_(-0.5, 0.5)
+                module.running_var.uniform_(0.5, 2.0)
+    images = np.random.default_rng(0).uniform(-1, 1, (5, 64, 64)).astype(np.float32)
+    with torch.no_grad():
+        plain = net(torch.from_numpy(images)[:, None]).numpy()
+    np.testing.assert_allclose(refiner.predict_offsets(images), plain, atol=1e-5)
+    folded = refiner._inference_net()
+    assert not any(isinstance(m, torch.nn.BatchNorm2d) for m in folded.modules())
+    with torch.no_grad():
+        net.head[-1].bias.add_(1.0)  # the weights change: the folded copy follows
+    np.testing.assert_allclose(refiner.predict_offsets(images), plain + 1.0, atol=1e-5)
+    net.train()  # a training run's epoch, then its held-out frames
+    with torch.no_grad():
+        net.conv[0].weight.mul_(2.0)
+        expected = net.eval()(torch.from_numpy(images)[:, None]).numpy()
+    net.train()
+    np.testing.assert_allclose(refiner.predict_offsets(images), expected, atol=1e-5)
+
+
 @shipped
 def test_the_shipped_refiner_stops_most_frames_early_and_is_as_precise_as_every_step():
     """Its first stage stops a frame once a step moves it < 10 mm (after 2 of at most 6)."""

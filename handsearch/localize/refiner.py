@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 import torch
 from torch import nn
+from torch.nn.utils.fusion import fuse_conv_bn_eval
 
 from handsearch.camera import Camera, Crop, estimate_hand_center
 from handsearch.data.frame import Frame
@@ -98,6 +99,21 @@ class CenterNet(nn.Module):
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         """Crops ``(B, 1, S, S)`` -> offsets ``(B, 3)`` in normalised crop uvd."""
         return self.head(self.conv(x).flatten(1))
+
+
+def _fold_batch_norm(net: CenterNet) -> nn.Module:
+    """``net`` for inference: each convolution with the batch normalisation after it in one.
+
+    The same function to float rounding, with a third fewer layers to call; the head
+    is shared, not copied.
+    """
+    layers: list[nn.Module] = []
+    for layer in net.conv:
+        if isinstance(layer, nn.BatchNorm2d) and layers and isinstance(layers[-1], nn.Conv2d):
+            layers[-1] = fuse_conv_bn_eval(layers[-1], layer)
+        else:
+            layers.append(layer)
+    return nn.Sequential(*layers, nn.Flatten(1), net.head).eval()
 
 
 def _depths_and_cameras(
@@ -172,6 +188,8 @@ class CenterRefiner:
             raise ValueError("a fine stage cannot have a fine stage of its own")
         self.fine = fine
         self.net_: CenterNet | None = None
+        #: (network, its tensors, their versions, the folded network): _inference_net
+        self._folded: tuple[nn.Module, list, tuple, nn.Module] | None = None
 
     # --- the network ----------------------------------------------------------------
     def build(self) -> CenterNet:
@@ -186,11 +204,29 @@ class CenterRefiner:
     @torch.inference_mode()
     def predict_offsets(self, images: np.ndarray) -> np.ndarray:
         """The reference point ``(B, 3)`` in normalised crop uvd of crops ``(B, S, S)``."""
+        net = self._inference_net()
+        x = torch.from_numpy(np.ascontiguousarray(images, dtype=np.float32))[:, None]
+        return net(x).numpy().astype(np.float64)
+
+    def _inference_net(self) -> nn.Module:
+        """The network in eval mode, each batch normalisation folded into its convolution.
+
+        Built again whenever a parameter or buffer has been written since (their
+        version counters): a training run that scores its held-out frames between epochs
+        sees its current weights.
+        """
         net = self._check_fitted()
         if net.training:  # once; eval() walks every module, which costs a step's tenth
             net.eval()
-        x = torch.from_numpy(np.ascontiguousarray(images, dtype=np.float32))[:, None]
-        return net(x).numpy().astype(np.float64)
+        cached = self._folded
+        if cached is not None and cached[0] is net:
+            tensors, versions, folded = cached[1:]
+            if tuple(t._version for t in tensors) == versions:
+                return folded
+        tensors = [*net.parameters(), *net.buffers()]
+        folded = _fold_batch_norm(net) if isinstance(net, CenterNet) else net
+        self._folded = (net, tensors, tuple(t._version for t in tensors), folded)
+        return folded
 
     def crops(self, cameras: Sequence[Camera], centers: np.ndarray) -> list[Crop]:
         """The refiner's crop at each centre."""
