@@ -78,7 +78,7 @@ def test_one_rotation_is_the_plain_network_and_three_are_more_accurate(test_crop
     np.testing.assert_array_equal(_copy(1).predict(batch), plain)
     errors = {k: np.linalg.norm(batch.to_xyz(_copy(k).predict(batch)) - truth, axis=-1).mean()
               for k in (1, 3)}  # fmt: skip
-    assert errors[3] < errors[1] - 0.2, errors  # 11.7 -> 10.9 mm on the first 100 frames
+    assert errors[3] < errors[1] - 0.2, errors  # 10.9 -> 10.4 mm on the first 100 frames
 
 
 def test_bad_rotations_are_refused_by_name():

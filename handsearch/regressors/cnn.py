@@ -25,9 +25,9 @@ the palm stage reads the crop turned by each angle and its joints are turned bac
 ``rotate_fingers``, the finger stages read their patches at each angle added to θ. The
 network was trained on crops turned by up to ±30°, so each turned estimate is as good
 as the plain one, and their errors partly cancel (the first 100 built-in third-person
-test frames: HierCNN 11.7 -> 10.9 mm with K = 3). The palm stage runs once per frame;
-the finger stages once per chain, so in a search of N chains their turns cost K times
-the network's time there.
+test frames: HierCNN 10.9 -> 10.4 mm with K = 3, the shipped model). The palm stage
+runs once per frame, the finger stages once per chain, so in a search of N chains
+their turns cost K times the network's time there.
 
 Models are saved as a ``state_dict`` (float16, see :mod:`handsearch.regressors.weights`)
 plus plain metadata and loaded with ``torch.load(weights_only=True)``. Training lives

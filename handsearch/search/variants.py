@@ -146,7 +146,8 @@ def build(
     turns of its input (:class:`~handsearch.regressors.cnn.HierCNN`; others refuse it):
     every layer's for the CNN alone, the palm's only in a search, whose N chains would
     make the fingers' turns cost K times the network's time (for HS_CO_P on 100 test
-    frames, 10.1 mm either way, at 2.4 times the time with the fingers turned).
+    frames with the 8-wide CNN, 10.1 mm either way, at 2.4 times the time with the
+    fingers turned).
     """
     if variant is not None:
         if regressor is not None or optimizer is not None:
