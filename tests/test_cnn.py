@@ -1,3 +1,4 @@
+import json
 from functools import partial
 
 import numpy as np
@@ -188,3 +189,5 @@ def test_cli_width_and_norm_reach_the_hiercnn_file(tmp_path, capsys):
     assert code == 0, capsys.readouterr().err
     model = load_regressor("cnn", out)
     assert (model.width, model.norm) == (4, True)
+    card = json.loads(out.with_name(out.name + ".card.json").read_text())
+    assert (card["options"]["width"], card["options"]["norm"]) == (4, True)

@@ -197,6 +197,8 @@ def run_training(
         options = {**asdict(config), **(model.get_params() if density else {})}
         if getattr(model, "norm", False):  # HierCNN's batch norm (off: the thesis' network)
             options["norm"] = True
+        if getattr(model, "width", 8) != 8:  # the CNNs' width (8: the thesis' size)
+            options["width"] = int(model.width)
         bar = tqdm(total=epochs, desc=f"train {name}", unit="epoch", disable=quiet)
         history: list[list[float]] = []
 
