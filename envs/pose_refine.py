@@ -53,6 +53,9 @@ HALF_CUBE = CUBE_MM / 2
 # --- pieces the single and the vector environment share ---------------------------------
 #: About the bytes each frame costs the per-frame cache (crops, energy, renderings).
 FRAME_BYTES = 2**16
+#: Frames prepared together (:meth:`RefineSource.setups`): consecutive indices in fixed
+#: blocks, so a frame's start pose does not depend on the frames asked for with it.
+SETUP_BLOCK = 8
 
 
 @dataclass
@@ -84,7 +87,10 @@ class RefineSource:
     The starting point is the regressor's deterministic hierarchical estimate (layer
     by layer the proposal's mean, as ``HSO(regressor, optimizer=None)``), and the
     26-DoF model fitted to it by :func:`handsearch.hand.fitting.fit_labels` on the
-    default hand with a fitted uniform scale.
+    default hand with a fitted uniform scale. Frames are prepared in fixed blocks of
+    ``SETUP_BLOCK`` consecutive indices, whichever env asks first: the refined centre
+    and the regressor's batch then never depend on which frames were asked for together
+    (their float rounding does, and a forest's estimate can jump with it).
     """
 
     def __init__(
@@ -103,15 +109,17 @@ class RefineSource:
         self.frames = load_frames(data, frames, default=DEFAULT_FRAMES)
         self.count = len(self.frames)
         self._cache: dict[int, RefineSetup] = {}
+        self._blocks: set[int] = set()  # the SETUP_BLOCK-frame blocks prepared so far
 
     def setups(self, indices: Sequence[int]) -> list[RefineSetup]:
-        """The setup of each frame index; the missing ones in one regressor batch."""
-        missing = sorted({int(i) for i in indices} - self._cache.keys())
-        if missing:
+        """The setup of each frame index; each missing block of frames in one regressor batch."""
+        for block in sorted({int(i) // SETUP_BLOCK for i in indices} - self._blocks):
+            missing = list(range(block * SETUP_BLOCK, min((block + 1) * SETUP_BLOCK, self.count)))
             frames = [self.frames[i] for i in missing]
             with single_thread():
                 for i, setup in zip(missing, self._prepare(frames, missing)):
                     self._cache[i] = setup
+            self._blocks.add(block)
         return [self._cache[int(i)] for i in indices]
 
     def _prepare(self, frames: list[Frame], indices: list[int]) -> list[RefineSetup]:

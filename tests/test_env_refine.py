@@ -303,3 +303,16 @@ def test_the_regressor_may_be_a_model_file_or_an_instance(tmp_path):
     assert make(regressor=instance).unwrapped.source.regressor is instance
     vec = make_vec(2, regressor=str(copy)).unwrapped
     assert isinstance(vec.source.regressor, HierForest)
+
+
+def test_a_frame_s_start_does_not_depend_on_the_frames_asked_for_with_it():
+    """Frames are prepared in fixed blocks: the forest's estimate, which a centre's last
+    float bit can move by millimetres, is the same whichever frames an env asks for."""
+    from handsearch.envs.pose_refine import SETUP_BLOCK, RefineSource
+
+    alone, together = (RefineSource("synthetic:third:test", 12, "forest") for _ in range(2))
+    first = alone.setups([10])[0]
+    assert set(alone._cache) == set(range(SETUP_BLOCK, 12))  # its block, no more
+    mixed = together.setups([3, 10, 7])[1]
+    np.testing.assert_array_equal(first.params, mixed.params)
+    np.testing.assert_array_equal(first.joints, mixed.joints)
