@@ -83,8 +83,10 @@ def main() -> None:
         refiner.step = lambda d, c, x, seen=seen, step=refiner.step: (
             seen.append(len(x)) or step(d, c, x)
         )
-        refined = refiner.refine(frames, start=depth)
-        del refiner.step  # the method again
+        try:
+            refined = refiner.refine(frames, start=depth)
+        finally:
+            del refiner.step  # the method again
         entry: dict = {
             "depth": summary(np.linalg.norm(depth - refs, axis=1)),
             "refined": summary(np.linalg.norm(refined - refs, axis=1)),

@@ -109,17 +109,17 @@ class RefineSource:
         self.frames = load_frames(data, frames, default=DEFAULT_FRAMES)
         self.count = len(self.frames)
         self._cache: dict[int, RefineSetup] = {}
-        self._blocks: set[int] = set()  # the SETUP_BLOCK-frame blocks prepared so far
 
     def setups(self, indices: Sequence[int]) -> list[RefineSetup]:
         """The setup of each frame index; each missing block of frames in one regressor batch."""
-        for block in sorted({int(i) // SETUP_BLOCK for i in indices} - self._blocks):
+        for block in sorted({int(i) // SETUP_BLOCK for i in indices}):
+            if block * SETUP_BLOCK in self._cache:  # blocks are prepared whole
+                continue
             missing = list(range(block * SETUP_BLOCK, min((block + 1) * SETUP_BLOCK, self.count)))
             frames = [self.frames[i] for i in missing]
             with single_thread():
                 for i, setup in zip(missing, self._prepare(frames, missing)):
                     self._cache[i] = setup
-            self._blocks.add(block)
         return [self._cache[int(i)] for i in indices]
 
     def _prepare(self, frames: list[Frame], indices: list[int]) -> list[RefineSetup]:

@@ -304,13 +304,18 @@ class Crop:
             rows[:, None], (self.size, self.size)
         )
 
-    def crop_depth_mm(self, depth: np.ndarray) -> np.ndarray:
-        """The crop of a sensor depth image in mm (nearest-neighbour; 0 outside the image)."""
+    def _sensor_depth(self, depth: np.ndarray) -> np.ndarray:
+        """``depth`` as an array, refused unless it has the camera's image shape."""
         depth = np.asarray(depth)
         if depth.shape != self.camera.shape:
             raise ValueError(
                 f"depth image has shape {depth.shape}, camera expects {self.camera.shape}"
             )
+        return depth
+
+    def crop_depth_mm(self, depth: np.ndarray) -> np.ndarray:
+        """The crop of a sensor depth image in mm (nearest-neighbour; 0 outside the image)."""
+        depth = self._sensor_depth(depth)
         cols, rows = self.sample_pixels()
         inside = (
             (cols >= 0) & (cols < self.camera.width) & (rows >= 0) & (rows < self.camera.height)
@@ -325,11 +330,7 @@ class Crop:
         ``normalize_depth(crop_depth_mm(depth))`` in one compiled pass: every regressor
         and the centre refiner read their crops through here, several per frame.
         """
-        depth = np.asarray(depth)
-        if depth.shape != self.camera.shape:
-            raise ValueError(
-                f"depth image has shape {depth.shape}, camera expects {self.camera.shape}"
-            )
+        depth = self._sensor_depth(depth)
         if depth.dtype not in (np.float32, np.float64):  # what the kernel is compiled for
             depth = depth.astype(np.float64)
         uc, vc = self.center_uv
