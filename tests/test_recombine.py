@@ -62,7 +62,9 @@ def forest_and_frames():
 
 def test_hso_recombination_lowers_the_golden_energy_of_the_pick(forest_and_frames):
     model, frames = forest_and_frames
-    kwargs = {"chains": 12, "samples": 8, "center": "depth"}
+    golden = {"tau_mm": 25.0, "background_mm": 15.0}  # HSO's, its thickness not fitted
+    kwargs = {"chains": 12, "samples": 8, "center": "depth",
+              "golden_options": {**golden, "thickness": "default"}}  # fmt: skip
     picked = HSO(model, "naive", **kwargs).estimate(frames, rng=3)
     mixed = HSO(model, "naive", select="recombine", recombine_average=1, **kwargs).estimate(
         frames, rng=3
@@ -70,13 +72,13 @@ def test_hso_recombination_lowers_the_golden_energy_of_the_pick(forest_and_frame
     consensus = HSO(model, "naive", select="recombine", **kwargs).estimate(frames, rng=3)
     for a, c, frame in zip(picked, consensus, frames):  # the same chains, averaged
         np.testing.assert_array_equal(a.chains, c.chains)
-        energy = GoldenEnergy(frame, crop=CropBatch.from_frames([frame]).crops[0])
+        energy = GoldenEnergy(frame, crop=CropBatch.from_frames([frame]).crops[0], **golden)
         expected, _ = recombine_mean(energy, a.chains, k=RECOMBINE_AVERAGE, passes=2)
         np.testing.assert_allclose(c.pose, expected)
     for a, b, frame in zip(picked, mixed, frames):
         np.testing.assert_array_equal(a.chains, b.chains)  # the same search, another answer
         assert a.best == b.best
-        energy = GoldenEnergy(frame, crop=CropBatch.from_frames([frame]).crops[0])
+        energy = GoldenEnergy(frame, crop=CropBatch.from_frames([frame]).crops[0], **golden)
         assert energy(b.pose[None])[0] <= energy(a.pose[None])[0] + 1e-9
     with pytest.raises(ValueError, match="unknown selection 'vote'"):
         HSO(model, "naive", select="vote")

@@ -157,11 +157,13 @@ def test_run_flag_reaches_metrics_config(tmp_path, monkeypatch, capsys):
     out = tmp_path / "run"
     assert main(["run", "--variant", "HS_FO_P", "--frames", "2", "--N", "2", "--M", "6",
                  "--silver-occlusion", "aware", "--silver-behind-cap", "12",
-                 "--near", "background", "--out", str(out), "--quiet"]) == 0  # fmt: skip
+                 "--near", "background", "--golden-tau", "30", "--golden-background", "10",
+                 "--golden-thickness", "default", "--out", str(out), "--quiet"]) == 0  # fmt: skip
     config = json.loads((out / "metrics.json").read_text())["config"]
     assert config["silver_options"] == {"occlusion": "aware", "behind_cap_mm": 12.0,
                                         "near": "background"}  # fmt: skip
-    assert config["golden_options"] == {"arm": "count", "near": "background"}
+    assert config["golden_options"] == {"arm": "count", "near": "background", "tau_mm": 30.0,
+                                        "background_mm": 10.0, "thickness": "default"}  # fmt: skip
 
 
 @pytest.mark.parametrize(

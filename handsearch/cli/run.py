@@ -119,7 +119,9 @@ def run_command(args: argparse.Namespace) -> int:
     _search_memory("run", min(args.batch, most), chains, 0 if deterministic else args.M, most)
     silver_options = {"occlusion": args.silver_occlusion,
                       "behind_cap_mm": args.silver_behind_cap, "near": args.near}  # fmt: skip
-    golden_options = {"arm": args.golden_arm, "near": args.near}
+    golden_options = {"arm": args.golden_arm, "near": args.near, "tau_mm": args.golden_tau,
+                      "background_mm": args.golden_background,
+                      "thickness": args.golden_thickness}  # fmt: skip
     recipe = _recipe(args, optimizer, options, silver_options, golden_options)
     pipeline, variant = build(**{**recipe, "center": center})
     out = check_out_dir("run", args.out, earlier=RUN_FILES, force=args.force)
@@ -176,6 +178,12 @@ def _print_summary(data, name, pipeline, metrics, result, out: Path) -> None:
             f"chains hold    pick {gap['pick']:.1f}  best chain {gap['best_chain']:.1f}  "
             f"best fingers {gap['best_fingers']:.1f}  best joints {gap['best_joints']:.1f} mm"
         )
+    if metrics.get("config", {}).get("golden_options", {}).get("thickness") == "fit" and (
+        "thickness_scale" in metrics
+    ):
+        t = metrics["thickness_scale"]
+        print(f"hand thickness {t['mean']:.2f} x the default hand's on average, fitted per frame "
+              f"({t['min']:.1f}-{t['max']:.1f})")  # fmt: skip
     first = f"first batch {result.first_batch_seconds:.1f} s incl. compilation"
     how = f"steady; {first}" if result.steady else f"one batch only: {first}"
     print(f"speed          {metrics['fps']:.1f} frames/s ({metrics['ms_per_frame']:.0f} ms/frame, "

@@ -2,9 +2,11 @@
 
 For each full-pose hypothesis the sphere model is rendered and compared with the
 observed depth, pixel by pixel: where both are hand, the absolute depth difference
-truncated at ``tau_mm``; where exactly one is hand, the fixed cost ``tau_mm``; where
-neither, 0. Sensor holes inside the observed silhouette carry no information and
-cost nothing either way. The energy is the mean over the image's pixels (mm).
+truncated at ``tau_mm``; observed hand the hypothesis leaves unexplained costs
+``tau_mm``, hypothesis hand on observed background ``background_mm`` (``tau_mm``
+unless given); where neither is hand, 0. Sensor holes inside the observed silhouette
+carry no information and cost nothing either way. The energy is the mean over the
+image's pixels (mm).
 
 Rendering and comparison are fused in one Numba kernel: each worker renders one
 hypothesis into a scratch z-buffer, scores it and moves on, so P hypotheses never
@@ -13,6 +15,8 @@ the renderer's images, for tests.
 """
 
 from __future__ import annotations
+
+import copy
 
 import numba
 import numpy as np
@@ -58,14 +62,14 @@ def _blend_and_box(jp, idx, wts, radii, fx, fy, cx, cy, width, height, c, box):
 
 @numba.njit(parallel=True, cache=True, fastmath=False)
 def _golden_kernel(joints, idx, wts, radii, labels, a, b, fx, fy, cx, cy, observed, base, tau,
-                   cbuf, zbuf, boxes, out):  # fmt: skip
+                   background, cbuf, zbuf, boxes, out):  # fmt: skip
     """Build, render and score each hypothesis in a worker's scratch buffers.
 
     Sphere centres are blended from the pose's joints on the fly (``idx``, ``wts``),
     so no ``(P, S, 3)`` array is made. Only the bounding box of the rendered hand is
     visited: ``base`` is the cost of rendering nothing (``tau`` per observed hand
     pixel), and each rendered pixel corrects it — to the truncated difference on
-    observed hand, to ``tau`` on observed background, to 0 on a hole.
+    observed hand, to ``background`` on observed background, to 0 on a hole.
     """
     n_hyp = joints.shape[0]
     height, width = observed.shape
@@ -95,7 +99,7 @@ def _golden_kernel(joints, idx, wts, radii, labels, a, b, fx, fy, cx, cy, observ
                             if o > 0.0:
                                 total += min(abs(r - o), tau) - tau
                             elif o == 0.0:
-                                total += tau
+                                total += background
             out[p] = total / (height * width)
 
 
@@ -126,7 +130,7 @@ def _arm_line(jp, offset, fx, fy, cx, cy):
 
 @numba.njit(parallel=True, cache=True, fastmath=False)
 def _golden_arm_kernel(joints, idx, wts, radii, labels, a, b, fx, fy, cx, cy, observed, ou, ov,
-                       tau, offset, cbuf, zbuf, boxes, out):  # fmt: skip
+                       tau, background, offset, cbuf, zbuf, boxes, out):  # fmt: skip
     """:func:`_golden_kernel` where observed depth on the arm's side of the wrist line
     costs nothing unless the hypothesis renders there (``arm="ignore"``).
 
@@ -170,7 +174,7 @@ def _golden_arm_kernel(joints, idx, wts, radii, labels, a, b, fx, fy, cx, cy, ob
                                 if (u - qu) * du + (v - qv) * dv >= 0.0:
                                     total -= tau
                             elif o == 0.0:
-                                total += tau
+                                total += background
             out[p] = total / (height * width)
 
 
@@ -183,11 +187,16 @@ class GoldenEnergy:
 
     ``space`` is ``"crop"`` (default: render directly in the 64×64 cube crop) or
     ``"sensor"`` (the full image, slower); ``shape`` is the hand shape of the sphere
-    model (the default hand unless given); ``tau_mm`` the truncation and the cost of
-    a silhouette mismatch. ``arm="ignore"`` drops the cost of observed depth that the
-    hypothesis does not explain on the arm's side of its wrist (beyond a line through
-    the wrist, ``arm_offset_mm`` towards the elbow, across the wrist-to-MCP axis): the
-    sphere model has no forearm, and with ``"count"`` (the thesis' energy, the
+    model (the default hand unless given; only its thickness matters, the spheres'
+    centres come from the pose); ``tau_mm`` the truncation and the cost of observed
+    hand left unexplained; ``background_mm`` the cost of hypothesis hand on observed
+    background (``tau_mm`` unless given). The defaults, τ = 50 mm for both, are the
+    energy as wave 1 built it, which the environments' rewards use; HSO selects with
+    its own calibration (:data:`handsearch.search.hso.SELECTION_GOLDEN`).
+    ``arm="ignore"`` drops the cost of observed depth that the hypothesis does not
+    explain on the arm's side of its wrist (beyond a line through the wrist,
+    ``arm_offset_mm`` towards the elbow, across the wrist-to-MCP axis): the sphere
+    model has no forearm, and with ``"count"`` (the thesis' energy, the
     default) every hypothesis pays for the forearm alike, except those that stretch
     a finger over it. ``near`` (:data:`~handsearch.energy.observation.NEAR_MODES`) is
     what depth measured nearer than the crop cube is: ``"occluder"`` (the default)
@@ -208,9 +217,15 @@ class GoldenEnergy:
         arm: str = "count",
         arm_offset_mm: float = 15.0,
         near: str = "occluder",
+        background_mm: float | None = None,
     ) -> None:
         if not (np.isfinite(tau_mm) and tau_mm > 0):
             raise ValueError(f"tau_mm must be positive, got {tau_mm}")
+        background_mm = tau_mm if background_mm is None else background_mm
+        if not (isinstance(background_mm, (int, float)) and np.isfinite(background_mm)
+                and background_mm >= 0):  # fmt: skip
+            raise ValueError(f"background_mm must be a number >= 0, got {background_mm!r}")
+        self.background_mm = float(background_mm)
         if arm not in ARM_MODES:
             raise ValueError(f"unknown golden arm mode {arm!r}; known: {', '.join(ARM_MODES)}")
         if not (isinstance(arm_offset_mm, (int, float)) and 0 <= arm_offset_mm <= 100):
@@ -232,7 +247,15 @@ class GoldenEnergy:
         self._layout = sparse_layout(forearm=forearm)
         _, radius_weights, labels = sphere_layout(forearm=forearm)
         self._labels = kernel_array(labels, np.int8)  # unused by the depth-only z-buffer
+        self._radius_weights = radius_weights
         self._radii = kernel_array(radius_weights @ (self.shape.thickness / 2), np.float64)
+
+    def with_shape(self, shape: HandShape) -> GoldenEnergy:
+        """The same energy for a sphere model of another hand shape (the observation shared)."""
+        other = copy.copy(self)
+        other.shape = shape
+        other._radii = kernel_array(self._radius_weights @ (shape.thickness / 2), np.float64)
+        return other
 
     @property
     def crop(self) -> Crop:
@@ -266,13 +289,13 @@ class GoldenEnergy:
         if self.arm == "ignore":
             _golden_arm_kernel(
                 poses, idx, wts, self._radii, self._labels, *self._rays, cam.fx, cam.fy, cam.cx,
-                cam.cy, self._observed, self._obs_u, self._obs_v, self.tau_mm, self.arm_offset_mm,
-                cbuf, zbuf, boxes, out,
+                cam.cy, self._observed, self._obs_u, self._obs_v, self.tau_mm, self.background_mm,
+                self.arm_offset_mm, cbuf, zbuf, boxes, out,
             )  # fmt: skip
             return out
         _golden_kernel(
             poses, idx, wts, self._radii, self._labels, *self._rays, cam.fx, cam.fy, cam.cx, cam.cy,
-            self._observed, self._base, self.tau_mm, cbuf, zbuf, boxes, out,
+            self._observed, self._base, self.tau_mm, self.background_mm, cbuf, zbuf, boxes, out,
         )  # fmt: skip
         return out
 
@@ -298,7 +321,8 @@ class GoldenEnergy:
         obs = self._observed[None]
         hand_r, hand_o = rendered > 0, obs > 0
         cost = np.where(hand_r & hand_o, np.minimum(np.abs(rendered - obs), self.tau_mm), 0.0)
-        cost = np.where(hand_r ^ hand_o, self.tau_mm, cost)
+        cost = np.where(hand_o & ~hand_r, self.tau_mm, cost)
+        cost = np.where(hand_r & ~hand_o, self.background_mm, cost)
         cost = np.where(obs == _HOLE, 0.0, cost)
         if self.arm == "ignore":  # unexplained depth beyond the wrist line costs nothing
             cost = np.where(hand_o & ~hand_r & ~self.finger_side(poses), 0.0, cost)

@@ -37,6 +37,7 @@ from handsearch.energy import GoldenEnergy, SilverEnergy
 from handsearch.energy.golden import ARM_MODES
 from handsearch.energy.observation import check_near
 from handsearch.energy.silver import check_silver_options
+from handsearch.energy.thickness import fit_thickness
 from handsearch.hand.skeleton import LAYERS, NUM_JOINTS
 from handsearch.localize.centers import (
     CenterSource,
@@ -51,7 +52,7 @@ from handsearch.regressors.proposals import Proposal
 from handsearch.search.bone_space import BoneSpace
 from handsearch.search.recombine import RECOMBINE_AVERAGE, SELECTIONS, recombine, recombine_mean
 
-__all__ = ["HSO", "Estimate"]
+__all__ = ["GOLDEN_OPTIONS", "HSO", "SELECTION_GOLDEN", "THICKNESS_MODES", "Estimate"]
 
 
 @dataclass
@@ -61,7 +62,9 @@ class Estimate:
     ``pose`` ``(21, 3)`` mm (camera frame), ``chains`` ``(N, 21, 3)`` mm, ``silver``
     ``(N, 4)`` the best silver energy each chain reached per layer (NaN where no
     search ran), ``golden`` ``(N,)``, ``best`` the chosen chain, ``seconds`` the time
-    per stage for the batch this frame was in, divided by its frame count.
+    per stage for the batch this frame was in, divided by its frame count;
+    ``thickness`` the scale of the default hand's thickness the golden energy
+    selected with (fitted per frame by default, :mod:`handsearch.energy.thickness`).
     """
 
     pose: np.ndarray
@@ -70,6 +73,7 @@ class Estimate:
     golden: np.ndarray
     best: int
     seconds: dict[str, float] = field(default_factory=dict)
+    thickness: float = 1.0
 
 
 def _contexts(batch: CropBatch, fixed: np.ndarray, layer: int) -> list[dict[str, Any]]:
@@ -83,19 +87,45 @@ def _contexts(batch: CropBatch, fixed: np.ndarray, layer: int) -> list[dict[str,
             for b in range(fixed.shape[0]) for c in range(fixed.shape[1])]  # fmt: skip
 
 
-GOLDEN_OPTIONS = ("arm", "arm_offset_mm", "tau_mm", "near")
+#: The golden-energy options HSO takes (``golden_options=``): the energy's own and
+#: ``thickness``, how the sphere model's thickness is chosen per frame.
+GOLDEN_OPTIONS = ("arm", "arm_offset_mm", "tau_mm", "background_mm", "near", "thickness")
+#: ``thickness``: ``"fit"`` (:func:`~handsearch.energy.thickness.fit_thickness` on the
+#: frame's chains) or ``"default"`` (the default hand's).
+THICKNESS_MODES = ("fit", "default")
+#: How HSO's golden energy selects unless ``golden_options`` say otherwise, for the
+#: golden pick and the recombination alike: depth differences truncated at 25 mm
+#: (wave 1: 50), hypothesis hand on observed background charged 15 mm a pixel
+#: (wave 1: 50), the sphere model's thickness fitted per frame (wave 1: the default
+#: hand's). Chosen on 100 held-out third-person frames (frames 200,000 on of
+#: ``synthetic:third:train``), on which they lowered the recombined answer of ``run
+#: --regressor cnn --optimizer pso`` from 6.69 to 6.13 mm and HS_CO_P's golden pick
+#: from 8.35 to 8.09 (README, *Selection*). ``{"tau_mm": 50, "background_mm": 50,
+#: "thickness": "default"}`` is wave 1's energy.
+SELECTION_GOLDEN: dict[str, Any] = {"tau_mm": 25.0, "background_mm": 15.0, "thickness": "fit"}
 
 
 def _golden_options(options: dict[str, Any] | None) -> dict[str, Any]:
-    """Golden-energy options, checked now (unknown keys, bad values) rather than mid-run."""
+    """Golden-energy options over :data:`SELECTION_GOLDEN`, checked now (unknown keys,
+    bad values) rather than mid-run."""
     options = dict(options or {})
     unknown = sorted(set(options) - set(GOLDEN_OPTIONS))
     if unknown:
         raise ValueError(f"unknown golden option(s) {', '.join(unknown)}; known: "
                          f"{', '.join(GOLDEN_OPTIONS)}")  # fmt: skip
+    options = {**SELECTION_GOLDEN, **options}
     arm = options.get("arm", "count")
     if arm not in ARM_MODES:
         raise ValueError(f"unknown golden arm mode {arm!r}; known: {', '.join(ARM_MODES)}")
+    if options["thickness"] not in THICKNESS_MODES:
+        raise ValueError(f"unknown golden thickness mode {options['thickness']!r}; known: "
+                         f"{', '.join(THICKNESS_MODES)}")  # fmt: skip
+    for key in ("tau_mm", "background_mm"):
+        value = options[key]
+        if not (isinstance(value, (int, float)) and np.isfinite(value) and value >= 0
+                and (value > 0 or key != "tau_mm")):  # fmt: skip
+            raise ValueError(f"golden option {key} must be a number > 0 (background_mm: >= 0), "
+                             f"got {value!r}")  # fmt: skip
     check_near(options.get("near", "occluder"))
     return options
 
@@ -115,9 +145,10 @@ class HSO:
     file, or a :class:`~handsearch.localize.CenterSource`); a centre file needs the
     frames' ``indices`` in the data at :meth:`estimate`. ``silver_options`` are passed
     to each frame's :class:`~handsearch.energy.SilverEnergy` (``behind_cap_mm``,
-    ``occlusion``, ``near``; unknown keys are refused here), ``golden_options`` to its
-    :class:`~handsearch.energy.GoldenEnergy` (``arm``, ``arm_offset_mm``, ``tau_mm``,
-    ``near``).
+    ``occlusion``, ``near``; unknown keys are refused here), ``golden_options`` over
+    :data:`SELECTION_GOLDEN` to its :class:`~handsearch.energy.GoldenEnergy` (``arm``,
+    ``arm_offset_mm``, ``tau_mm``, ``background_mm``, ``near``) and ``thickness``
+    (:data:`THICKNESS_MODES`).
     ``select`` is how the answer is chosen among the chains: ``"golden"`` (the
     thesis: the chain of lowest golden energy) or ``"recombine"``: finger by finger from
     the chains, ``recombine_passes`` rounds (:mod:`handsearch.search.recombine`). With
@@ -246,13 +277,18 @@ class HSO:
         t0 = time.perf_counter()
         poses = batch.to_xyz(fixed)  # (n, chains, 21, 3) mm
         results = []
+        options = {k: v for k, v in self.golden_options.items() if k != "thickness"}
         for b, frame in enumerate(frames):
+            thickness = 1.0
             if chains == 1:
                 golden = np.full(1, np.nan)
             else:
                 energy = GoldenEnergy(frame, space=self.energy_space, crop=batch.crops[b],
-                                      **self.golden_options)  # fmt: skip
+                                      **options)  # fmt: skip
                 golden = energy(poses[b])
+                if self.golden_options["thickness"] == "fit":
+                    energy, thickness = fit_thickness(energy, poses[b], energies=golden)
+                    golden = golden if thickness == 1.0 else energy(poses[b])
             best = int(np.nanargmin(golden)) if chains > 1 else 0
             pose = poses[b, best]
             if chains > 1 and self.select == "recombine" and self.recombine_average > 1:
@@ -261,7 +297,8 @@ class HSO:
             elif chains > 1 and self.select == "recombine":
                 pose, _ = recombine(energy, poses[b], best, passes=self.recombine_passes,
                                     energies=golden)  # fmt: skip
-            results.append(Estimate(pose, poses[b], best_silver[b], golden, best))
+            results.append(Estimate(pose, poses[b], best_silver[b], golden, best,
+                                    thickness=thickness))  # fmt: skip
         times["golden"] += time.perf_counter() - t0
         for r in results:
             r.seconds = {k: v / n for k, v in times.items()}

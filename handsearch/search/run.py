@@ -269,6 +269,9 @@ def summarize_run(
             [e.chains for e in done], [e.best for e in done], [e.pose for e in done],
             [np.asarray(frames[i].joints, dtype=np.float64) for i in index], labelled,
         )  # fmt: skip
+        scales = np.array([e.thickness for e in done])  # the golden energy's sphere thickness
+        metrics["thickness_scale"] = {"mean": float(scales.mean()), "min": float(scales.min()),
+                                      "max": float(scales.max())}  # fmt: skip
     return metrics
 
 

@@ -31,6 +31,10 @@ RECOMBINE_AVERAGE = 10
 DEFAULT_PAIR_SELECT = "recombine"
 #: --golden-arm's choices (energy.golden.ARM_MODES, kept light to import).
 GOLDEN_ARM = ("count", "ignore")
+#: --golden-tau, --golden-background and --golden-thickness's defaults, and the last
+#: one's choices (search.hso.SELECTION_GOLDEN and THICKNESS_MODES, kept light to import).
+GOLDEN_TAU_MM, GOLDEN_BACKGROUND_MM, GOLDEN_THICKNESS = 25.0, 15.0, "fit"
+THICKNESS_MODES = ("fit", "default")
 #: --near's choices (energy.observation.NEAR_MODES, kept light to import).
 NEAR_MODES = ("occluder", "background")
 #: Frames per pipeline call at most.
@@ -54,6 +58,28 @@ def _cap_mm(text: str) -> float:
         raise argparse.ArgumentTypeError(f"expected mm >= 0, got {text!r}") from None
     if not value >= 0:  # NaN fails too
         raise argparse.ArgumentTypeError(f"expected mm >= 0, got {text}")
+    return value
+
+
+def _golden_mm(text: str) -> float:
+    """An argparse type: a finite number of mm in [0, 1000] (``--golden-background``)."""
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected mm in [0, 1000], got {text!r}") from None
+    if not 0 <= value <= 1000:  # NaN and inf fail too
+        raise argparse.ArgumentTypeError(f"expected mm in [0, 1000], got {text}")
+    return value
+
+
+def _tau_mm(text: str) -> float:
+    """An argparse type: a finite number of mm in (0, 1000] (``--golden-tau``)."""
+    try:
+        value = _golden_mm(text)
+    except argparse.ArgumentTypeError:
+        value = None
+    if not value:  # also 0
+        raise argparse.ArgumentTypeError(f"expected mm in (0, 1000], got {text!r}")
     return value
 
 
@@ -186,6 +212,20 @@ def _add_run(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter]
         help="golden energy and the forearm: count (the default, the thesis' energy) charges "
              "observed depth the hand does not explain everywhere; ignore does not charge it "
              "beyond the hypothesis' wrist, on the forearm's side",
+    )  # fmt: skip
+    run.add_argument("--golden-tau", type=_tau_mm, default=GOLDEN_TAU_MM, metavar="MM",
+                     help="golden energy: depth differences truncated at MM, also the cost "
+                          "a pixel of observed hand the hypothesis leaves unexplained "
+                          f"(default {GOLDEN_TAU_MM:g}; wave 1: 50)")  # fmt: skip
+    run.add_argument("--golden-background", type=_golden_mm, default=GOLDEN_BACKGROUND_MM,
+                     metavar="MM",
+                     help="golden energy: the cost of a pixel of hypothesis hand on observed "
+                          f"background (default {GOLDEN_BACKGROUND_MM:g}; wave 1: 50)")  # fmt: skip
+    run.add_argument(
+        "--golden-thickness", choices=list(THICKNESS_MODES), default=GOLDEN_THICKNESS,
+        help="the sphere model's thickness in the golden energy: fit (the default) picks, "
+             "per frame, the scale of the default hand's under which the best chains explain "
+             "the depth best; default: the default hand's (wave 1)",
     )  # fmt: skip
     run.add_argument(
         "--near", choices=list(NEAR_MODES), default="occluder",
