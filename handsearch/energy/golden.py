@@ -17,12 +17,14 @@ the renderer's images, for tests.
 from __future__ import annotations
 
 import copy
+from collections.abc import Sequence
 
 import numba
 import numpy as np
 
 from handsearch.camera import Crop
 from handsearch.data.frame import Frame
+from handsearch.energy.golden_swap import swap_energies
 from handsearch.energy.observation import Observation
 from handsearch.hand.shape import HandShape
 from handsearch.hand.skeleton import NUM_JOINTS
@@ -298,6 +300,22 @@ class GoldenEnergy:
             self._observed, self._base, self.tau_mm, self.background_mm, cbuf, zbuf, boxes, out,
         )  # fmt: skip
         return out
+
+    def swapped(self, pose: np.ndarray, joints: Sequence[int], values: np.ndarray) -> np.ndarray:
+        """Energies ``(P,)`` of ``pose`` ``(21, 3)`` with ``pose[joints]`` set to ``values[p]``.
+
+        The same numbers as calling the energy on the P swapped poses, for a fraction
+        of the time when few spheres hang on ``joints`` (a finger's: the recombination's
+        candidates): the unchanged spheres are rendered once
+        (:mod:`handsearch.energy.golden_swap`). With ``arm="ignore"`` every swapped
+        pose is scored whole, as the wrist line moves with the MCPs.
+        """
+        if self.arm == "count":
+            return swap_energies(self, pose, joints, values)
+        values = np.asarray(values, dtype=np.float64)
+        candidates = np.repeat(np.asarray(pose, dtype=np.float64)[None], len(values), axis=0)
+        candidates[:, list(joints)] = values
+        return self(candidates)
 
     def finger_side(self, poses: np.ndarray) -> np.ndarray:
         """Masks ``(P, H, W)``: the pixels on the fingers' side of each pose's wrist line."""

@@ -6,8 +6,11 @@ few millimetres (issue 17). :func:`recombine` starts from the golden pick and, f
 each finger in turn, tries that finger's chain (MCP, PIP, DIP, tip) from every chain
 in place of the current one, keeping the candidate whose whole pose has the lowest
 golden energy — the greedy form. Passes repeat the round over the five fingers until
-none changes or ``passes`` are done. The current pose is always among the candidates,
-so the golden energy of the result is never higher than the pick's. Cost: up to
+none changes or ``passes`` are done. A :class:`~handsearch.energy.GoldenEnergy` scores
+each finger's candidates rendering only that finger's spheres over the rest of the
+pose, rendered once (:mod:`handsearch.energy.golden_swap`). The current pose is
+always among the candidates, so the golden energy of the result is never higher than
+the pick's. Cost: up to
 ``passes × 5 × N`` golden evaluations per frame, one call of N per finger.
 
 :func:`recombine_mean` is the consensus form: it starts from the mean of the ``k``
@@ -73,12 +76,11 @@ def recombine(
         changed = False
         for finger in FINGERS:
             joints = list(finger)
-            candidates = np.repeat(pose[None], len(chains), axis=0)
-            candidates[:, joints] = chains[:, joints]
-            scores = golden(candidates)
+            scores = _finger_energies(golden, pose, joints, chains)
             best = int(np.argmin(scores))
             if scores[best] < energy:
-                pose, energy, changed = candidates[best], float(scores[best]), True
+                pose, energy, changed = pose.copy(), float(scores[best]), True
+                pose[joints] = chains[best, joints]
         if not changed:
             break
     return pose, energy
@@ -111,12 +113,28 @@ def recombine_mean(
     for _ in range(passes):
         for finger in FINGERS:
             joints = list(finger)
-            candidates = np.repeat(pose[None], len(chains), axis=0)
-            candidates[:, joints] = chains[:, joints]
-            best = _lowest(golden(candidates), k)
+            best = _lowest(_finger_energies(golden, pose, joints, chains), k)
             pose = pose.copy()
-            pose[joints] = candidates[best][:, joints].mean(axis=0)
+            pose[joints] = chains[best][:, joints].mean(axis=0)
     return pose, float(golden(pose[None])[0])
+
+
+def _finger_energies(
+    golden: Callable[[np.ndarray], np.ndarray], pose: np.ndarray, joints: list[int],
+    chains: np.ndarray,
+) -> np.ndarray:  # fmt: skip
+    """Energies of ``pose`` with ``joints`` taken from each chain in turn: ``(N,)``.
+
+    A golden energy renders only the swapped finger's spheres
+    (:meth:`~handsearch.energy.GoldenEnergy.swapped`); any other callable scores the
+    swapped poses whole.
+    """
+    swapped = getattr(golden, "swapped", None)
+    if swapped is not None:
+        return swapped(pose, joints, chains[:, joints])
+    candidates = np.repeat(pose[None], len(chains), axis=0)
+    candidates[:, joints] = chains[:, joints]
+    return golden(candidates)
 
 
 def _lowest(energies: np.ndarray, k: int) -> np.ndarray:

@@ -1,0 +1,157 @@
+"""The golden energy of one pose with a few joints swapped, without rendering the rest again.
+
+The finger-wise recombination (:mod:`handsearch.search.recombine`) scores, for each
+finger in turn, the current pose with that finger taken from each of N chains: N
+poses that differ from one another only in the spheres that hang on the finger's
+joints (a sixth of the sphere model or less). A z-buffer is a per-pixel minimum, so
+the render of a whole pose is the minimum of the render of the unchanged spheres,
+made once, and that of the changed ones: each candidate renders only its changed
+spheres over their own bounding box, and its energy is the energy of the unchanged
+render plus the change over that box. The result is the full energy's to rounding
+(the sums run in another order; tested to 1e-8 mm).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numba
+import numpy as np
+
+from handsearch.render.rasterize import kernel_array, sphere_boxes, zbuffer_spheres
+
+__all__ = ["changed_spheres", "swap_energies"]
+
+
+@numba.njit(cache=True)
+def _pixel_cost(r, o, tau, background):
+    """One pixel's golden cost: rendered depth ``r`` (inf: no hand) against observed ``o``."""
+    if o > 0.0:
+        return min(abs(r - o), tau) if r != np.inf else tau
+    if o == 0.0 and r != np.inf:
+        return background
+    return 0.0  # no hand either way, or a hole / an occluder
+
+
+@numba.njit(cache=True)
+def _blend(jp, idx, wts, spheres, c):
+    """Centres of the listed spheres of pose ``jp`` into ``c`` (the golden kernel's arithmetic)."""
+    for i in range(spheres.shape[0]):
+        s = spheres[i]
+        for k in range(3):
+            c[i, k] = (wts[s, 0] * jp[idx[s, 0], k] + wts[s, 1] * jp[idx[s, 1], k]
+                       + wts[s, 2] * jp[idx[s, 2], k])  # fmt: skip
+
+
+@numba.njit(cache=True)
+def _union(box, width, height):
+    u_lo, u_hi, v_lo, v_hi = width, -1, height, -1
+    for s in range(box.shape[0]):
+        if box[s, 0] <= box[s, 1] and box[s, 2] <= box[s, 3]:
+            u_lo = min(u_lo, int(box[s, 0]))
+            u_hi = max(u_hi, int(box[s, 1]))
+            v_lo = min(v_lo, int(box[s, 2]))
+            v_hi = max(v_hi, int(box[s, 3]))
+    return u_lo, u_hi, v_lo, v_hi
+
+
+@numba.njit(cache=True)
+def _render_base(jp, idx, wts, radii, labels, spheres, a, b, fx, fy, cx, cy, observed, tau,
+                 background, zb):  # fmt: skip
+    """Render the listed spheres of ``jp`` into ``zb`` (inf elsewhere); return their summed cost."""
+    height, width = observed.shape
+    c = np.empty((spheres.shape[0], 3))
+    box = np.empty((spheres.shape[0], 4))
+    _blend(jp, idx, wts, spheres, c)
+    sphere_boxes(c, radii, fx, fy, cx, cy, width, height, box)
+    zb[:, :] = np.inf
+    zbuffer_spheres(c, radii, labels, a, b, box, zb, None)
+    total = 0.0
+    for v in range(height):
+        for u in range(width):
+            total += _pixel_cost(zb[v, u], observed[v, u], tau, background)
+    return total
+
+
+@numba.njit(parallel=True, cache=True)
+def _swap_kernel(joints, idx, wts, radii, labels, spheres, a, b, fx, fy, cx, cy, observed,
+                 base, base_total, tau, background, cbuf, zbuf, boxes, out):  # fmt: skip
+    """Each candidate's changed spheres over the unchanged render ``base``: its energy."""
+    n_hyp = joints.shape[0]
+    height, width = observed.shape
+    n_workers = zbuf.shape[0]
+    for w in numba.prange(n_workers):
+        start = (n_hyp * w) // n_workers
+        stop = (n_hyp * (w + 1)) // n_workers
+        zb, box, c = zbuf[w], boxes[w], cbuf[w]
+        for p in range(start, stop):
+            _blend(joints[p], idx, wts, spheres, c)
+            sphere_boxes(c, radii, fx, fy, cx, cy, width, height, box)
+            u_lo, u_hi, v_lo, v_hi = _union(box, width, height)
+            total = base_total
+            if u_lo <= u_hi:
+                for v in range(v_lo, v_hi + 1):
+                    for u in range(u_lo, u_hi + 1):
+                        zb[v, u] = base[v, u]
+                zbuffer_spheres(c, radii, labels, a, b, box, zb, None)
+                for v in range(v_lo, v_hi + 1):
+                    for u in range(u_lo, u_hi + 1):
+                        r, r0 = zb[v, u], base[v, u]
+                        if r != r0:
+                            o = observed[v, u]
+                            total += (_pixel_cost(r, o, tau, background)
+                                      - _pixel_cost(r0, o, tau, background))  # fmt: skip
+            out[p] = total / (height * width)
+
+
+def changed_spheres(layout: tuple[np.ndarray, np.ndarray], joints: Sequence[int]) -> np.ndarray:
+    """Indices of the spheres whose centre depends on any of ``joints`` (a boolean mask)."""
+    idx, wts = layout
+    hangs = np.isin(idx, np.asarray(list(joints))) & (wts != 0)
+    return hangs.any(axis=1)
+
+
+def swap_energies(
+    golden, pose: np.ndarray, joints: Sequence[int], values: np.ndarray
+) -> np.ndarray:
+    """Golden energies ``(P,)`` of ``pose`` ``(21, 3)``, ``pose[joints]`` set to ``values[p]``.
+
+    ``golden`` is a :class:`~handsearch.energy.GoldenEnergy` with ``arm="count"``;
+    ``values`` ``(P, len(joints), 3)`` mm. Equal to ``golden`` of the P swapped poses.
+    """
+    pose = np.asarray(pose, dtype=np.float64)
+    values = np.asarray(values, dtype=np.float64)
+    joints = list(joints)
+    if values.ndim != 3 or values.shape[1:] != (len(joints), 3):
+        raise ValueError(f"values must have shape (P, {len(joints)}, 3), got {values.shape}")
+    candidates = np.repeat(pose[None], len(values), axis=0)
+    candidates[:, joints] = values
+    candidates = golden._poses(candidates)
+    out = np.empty(len(candidates), dtype=np.float64)
+    if len(candidates) == 0:
+        return out
+    idx, wts = golden._layout
+    mask = changed_spheres(golden._layout, joints)
+    moved = kernel_array(np.flatnonzero(mask), np.int64)
+    kept = kernel_array(np.flatnonzero(~mask), np.int64)
+    cam = golden.observation.camera
+    a, b = golden._rays
+    observed = golden._observed
+    h, w = observed.shape
+    tau, background = golden.tau_mm, golden.background_mm
+    base = np.empty((h, w), dtype=np.float64)
+    base_total = _render_base(
+        golden._poses(pose)[0], idx, wts, kernel_array(golden._radii[kept], np.float64),
+        kernel_array(golden._labels[kept], np.int8), kept, a, b, cam.fx, cam.fy, cam.cx,
+        cam.cy, observed, tau, background, base,
+    )  # fmt: skip
+    workers = max(1, min(len(candidates), numba.get_num_threads()))
+    cbuf = np.empty((workers, len(moved), 3), dtype=np.float64)
+    zbuf = np.empty((workers, h, w), dtype=np.float64)
+    boxes = np.empty((workers, len(moved), 4), dtype=np.float64)
+    _swap_kernel(
+        candidates, idx, wts, kernel_array(golden._radii[moved], np.float64),
+        kernel_array(golden._labels[moved], np.int8), moved, a, b, cam.fx, cam.fy, cam.cx,
+        cam.cy, observed, base, base_total, tau, background, cbuf, zbuf, boxes, out,
+    )  # fmt: skip
+    return out
