@@ -34,6 +34,7 @@ from handsearch.render.rasterize import (
     pixel_rays,
     render_spheres,
     sphere_boxes,
+    union_box,
     zbuffer_spheres,
 )
 
@@ -52,14 +53,7 @@ def _blend_and_box(jp, idx, wts, radii, fx, fy, cx, cy, width, height, c, box):
             c[s, k] = (wts[s, 0] * jp[idx[s, 0], k] + wts[s, 1] * jp[idx[s, 1], k]
                        + wts[s, 2] * jp[idx[s, 2], k])  # fmt: skip
     sphere_boxes(c, radii, fx, fy, cx, cy, width, height, box)
-    u_lo, u_hi, v_lo, v_hi = width, -1, height, -1
-    for s in range(n_sph):
-        if box[s, 0] <= box[s, 1] and box[s, 2] <= box[s, 3]:
-            u_lo = min(u_lo, int(box[s, 0]))
-            u_hi = max(u_hi, int(box[s, 1]))
-            v_lo = min(v_lo, int(box[s, 2]))
-            v_hi = max(v_hi, int(box[s, 3]))
-    return u_lo, u_hi, v_lo, v_hi
+    return union_box(box, width, height)
 
 
 @numba.njit(parallel=True, cache=True, fastmath=False)

@@ -18,7 +18,7 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 
-from handsearch.render.rasterize import kernel_array, sphere_boxes, zbuffer_spheres
+from handsearch.render.rasterize import kernel_array, sphere_boxes, union_box, zbuffer_spheres
 
 __all__ = ["changed_spheres", "swap_energies"]
 
@@ -41,18 +41,6 @@ def _blend(jp, idx, wts, spheres, c):
         for k in range(3):
             c[i, k] = (wts[s, 0] * jp[idx[s, 0], k] + wts[s, 1] * jp[idx[s, 1], k]
                        + wts[s, 2] * jp[idx[s, 2], k])  # fmt: skip
-
-
-@numba.njit(cache=True)
-def _union(box, width, height):
-    u_lo, u_hi, v_lo, v_hi = width, -1, height, -1
-    for s in range(box.shape[0]):
-        if box[s, 0] <= box[s, 1] and box[s, 2] <= box[s, 3]:
-            u_lo = min(u_lo, int(box[s, 0]))
-            u_hi = max(u_hi, int(box[s, 1]))
-            v_lo = min(v_lo, int(box[s, 2]))
-            v_hi = max(v_hi, int(box[s, 3]))
-    return u_lo, u_hi, v_lo, v_hi
 
 
 @numba.njit(cache=True)
@@ -87,7 +75,7 @@ def _swap_kernel(joints, idx, wts, radii, labels, spheres, a, b, fx, fy, cx, cy,
         for p in range(start, stop):
             _blend(joints[p], idx, wts, spheres, c)
             sphere_boxes(c, radii, fx, fy, cx, cy, width, height, box)
-            u_lo, u_hi, v_lo, v_hi = _union(box, width, height)
+            u_lo, u_hi, v_lo, v_hi = union_box(box, width, height)
             total = base_total
             if u_lo <= u_hi:
                 for v in range(v_lo, v_hi + 1):

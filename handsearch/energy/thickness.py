@@ -12,7 +12,7 @@ need no fitting: the spheres' centres come from the hypothesis' own joints.
 under which the best chains explain the observation best (the mean golden energy of
 the ``k`` lowest of the ``pool`` best chains at the default thickness). On 100
 held-out third-person frames it recovered the true thickness ratio with a
-correlation of 0.83 and lowered the recombined answer's error from 6.40 to 6.13 mm
+correlation of 0.82 and lowered the recombined answer's error from 6.40 to 6.13 mm
 (README, *Selection*).
 """
 

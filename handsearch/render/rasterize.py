@@ -180,6 +180,20 @@ def sphere_boxes(c, rad, fx, fy, cx, cy, width, height, box):
         box[s, 3] = min(np.floor(fy * ((yz + sy) * inv_den) + cy + margin), v_last)
 
 
+@numba.njit(cache=True)
+def union_box(box, width, height):
+    """The pixel box ``(u_lo, u_hi, v_lo, v_hi)`` holding every non-empty box of ``box``
+    (empty, ``u_lo > u_hi``, when all are)."""
+    u_lo, u_hi, v_lo, v_hi = width, -1, height, -1
+    for s in range(box.shape[0]):
+        if box[s, 0] <= box[s, 1] and box[s, 2] <= box[s, 3]:
+            u_lo = min(u_lo, int(box[s, 0]))
+            u_hi = max(u_hi, int(box[s, 1]))
+            v_lo = min(v_lo, int(box[s, 2]))
+            v_hi = max(v_hi, int(box[s, 3]))
+    return u_lo, u_hi, v_lo, v_hi
+
+
 @numba.njit(cache=True, fastmath=False, inline="always")
 def zbuffer_spheres(c, rad, labels, a, b, box, zb, lab_img):
     """Keep the nearest front intersection per pixel in ``zb`` and its label in ``lab_img``.
