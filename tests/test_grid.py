@@ -116,6 +116,19 @@ def test_a_cells_configuration_names_the_optimizer_class_behind_its_name():
     assert "optimizer_class" not in _config(Cell("HierCNN", 1, 1), "synthetic:third:test", 4, 0)
 
 
+def test_a_cells_configuration_holds_the_selection_energy(monkeypatch):
+    """Cells selected with another golden energy (wave 1's) are run again, not reused."""
+    import handsearch.search.grid as grid
+
+    cell = grid.Cell("HS_CO_P", 100, 150)
+    now = grid._config(cell, "synthetic:third:test", 4, 0)
+    assert now["golden"] == {"tau_mm": 25.0, "background_mm": 15.0, "thickness": "fit"}
+    assert "golden" not in grid._config(grid.Cell("HierCNN", 1, 1), "synthetic:third:test", 4, 0)
+    monkeypatch.setattr(grid, "SELECTION_GOLDEN", {"tau_mm": 50.0, "background_mm": 50.0,
+                                                   "thickness": "default"})  # fmt: skip
+    assert grid._config(cell, "synthetic:third:test", 4, 0) != now
+
+
 @pytest.fixture(scope="module")
 def tiny_forest(tmp_path_factory):
     """A two-tree holistic forest on 20 frames: a model file other than the shipped one."""
