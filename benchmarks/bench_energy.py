@@ -10,7 +10,11 @@ truth (10 mm noise per joint):
 * ``golden_reference_hyp_per_s`` — the unfused reference in the same run: render the
   batch to images with the fast renderer, then compare in NumPy;
 * ``ratio`` — fused / unfused; ``golden_numpy_reference_hyp_per_s`` is the all-NumPy
-  reference (renderer included) for scale.
+  reference (renderer included) for scale;
+* ``golden_swap_finger_hyp_per_s`` — the recombination's call: one pose with the index
+  finger taken from each of ``--batch`` hypotheses (``GoldenEnergy.swapped``: one
+  render of the rest, then the finger's spheres per candidate), against
+  ``golden_swap_whole_pose_hyp_per_s``, the same poses scored whole; ``swap_ratio``.
 
 Timings are the best of ``--repeat`` interleaved runs.
 
@@ -69,6 +73,18 @@ def main() -> None:
     for _ in range(args.repeat):  # interleaved so both see the same machine state
         t_fused = min(t_fused, best_time(lambda: golden(poses), 1))
         t_unfused = min(t_unfused, best_time(lambda: golden.reference(poses, method="fast"), 1))
+    # the recombination's call: one pose, one finger (index: MCP, PIP, DIP, tip) from each
+    # of the batch's poses, scored over one render of the rest against the whole pose
+    finger = [2, 9, 10, 11]
+    swapped = np.repeat(truth[None], args.batch, axis=0)
+    swapped[:, finger] = poses[:, finger]
+    golden.swapped(truth, finger, poses[:8, finger])
+    t_swap = t_whole = np.inf
+    for _ in range(args.repeat):
+        t_swap = min(t_swap, best_time(lambda: golden.swapped(truth, finger, poses[:, finger]), 1))
+        t_whole = min(t_whole, best_time(lambda: golden(swapped), 1))
+    np.testing.assert_allclose(golden.swapped(truth, finger, poses[:50, finger]),
+                               golden(swapped[:50]), atol=1e-8)  # fmt: skip
     small = poses[:20]
     t_numpy = best_time(lambda: golden.reference(small, method="reference"), 2)
     np.testing.assert_allclose(golden(poses[:50]), golden.reference(poses[:50]), atol=1e-4)
@@ -79,6 +95,9 @@ def main() -> None:
         "golden_reference_hyp_per_s": args.batch / t_unfused,
         "ratio": t_unfused / t_fused,
         "golden_numpy_reference_hyp_per_s": len(small) / t_numpy,
+        "golden_swap_finger_hyp_per_s": args.batch / t_swap,
+        "golden_swap_whole_pose_hyp_per_s": args.batch / t_whole,
+        "swap_ratio": t_whole / t_swap,
         "crop": [golden.observation.camera.width, golden.observation.camera.height],
         "batch": args.batch,
         "silver_batch": args.silver_batch,
@@ -92,6 +111,11 @@ def main() -> None:
         f"golden fused: {result['golden_hyp_per_s']:,.0f} hyp/s; render-then-compare: "
         f"{result['golden_reference_hyp_per_s']:,.0f} hyp/s; ratio {result['ratio']:.2f}x; "
         f"all-NumPy: {result['golden_numpy_reference_hyp_per_s']:,.0f} hyp/s"
+    )
+    print(
+        f"golden, one finger swapped: {result['golden_swap_finger_hyp_per_s']:,.0f} hyp/s "
+        f"over one render of the rest, {result['golden_swap_whole_pose_hyp_per_s']:,.0f} "
+        f"scoring each pose whole; ratio {result['swap_ratio']:.2f}x"
     )
 
 
