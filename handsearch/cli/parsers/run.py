@@ -216,16 +216,16 @@ def _add_run(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter]
     run.add_argument("--golden-tau", type=_tau_mm, default=GOLDEN_TAU_MM, metavar="MM",
                      help="golden energy: depth differences truncated at MM, also the cost "
                           "a pixel of observed hand the hypothesis leaves unexplained "
-                          f"(default {GOLDEN_TAU_MM:g}; wave 1: 50)")  # fmt: skip
+                          "(wave 1: 50)")  # fmt: skip
     run.add_argument("--golden-background", type=_golden_mm, default=GOLDEN_BACKGROUND_MM,
                      metavar="MM",
                      help="golden energy: the cost of a pixel of hypothesis hand on observed "
-                          f"background (default {GOLDEN_BACKGROUND_MM:g}; wave 1: 50)")  # fmt: skip
+                          "background (wave 1: 50)")  # fmt: skip
     run.add_argument(
         "--golden-thickness", choices=list(THICKNESS_MODES), default=GOLDEN_THICKNESS,
-        help="the sphere model's thickness in the golden energy: fit (the default) picks, "
-             "per frame, the scale of the default hand's under which the best chains explain "
-             "the depth best; default: the default hand's (wave 1)",
+        help="the sphere model's thickness in the golden energy: fit picks, per frame, the "
+             "scale of the default hand's under which the best chains explain the depth best; "
+             "default keeps the default hand's (wave 1)",
     )  # fmt: skip
     run.add_argument(
         "--near", choices=list(NEAR_MODES), default="occluder",
