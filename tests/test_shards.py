@@ -120,6 +120,29 @@ def test_dataset_directory(tmp_path, third_frames):
         ShardDataset(tmp_path)[4]
 
 
+def test_random_access_over_a_few_shards_decodes_each_once(tmp_path, third_frames, monkeypatch):
+    """An environment drawing frames from two shards at random must not decompress a
+    shard on every draw: the last CACHED_SHARDS shards read stay decoded."""
+    import handsearch.data.shards as shards
+
+    names = [f"s{k}.npz" for k in range(shards.CACHED_SHARDS + 1)]
+    for k, name in enumerate(names):
+        write_shard(tmp_path / name, third_frames[k : k + 1])
+    write_dataset_index(tmp_path, [(name, 1) for name in names], third_frames[0].camera)
+    reads = []
+    real = shards.read_shard
+    monkeypatch.setattr(shards, "read_shard", lambda path, **kw: reads.append(path.name)
+                        or real(path, **kw))  # fmt: skip
+    ds = ShardDataset(tmp_path)
+    for index in [0, 1, 0, 1, 1, 0, 2, 3, 0]:  # within the cache: each shard read once
+        np.testing.assert_array_equal(ds[index].depth, third_frames[index].depth)
+    assert reads == names[:4]
+    ds[4]  # one shard too many: the least recently used (shard 1) goes
+    ds[0]
+    ds[1]
+    assert reads == [*names[:4], names[4], names[1]]
+
+
 def test_not_a_dataset_directory(tmp_path):
     with pytest.raises(ShardError, match=r"no dataset\.json"):
         ShardDataset(tmp_path)

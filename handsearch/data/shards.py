@@ -22,6 +22,7 @@ import json
 import os
 import tempfile
 import zipfile
+from collections import OrderedDict
 from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -53,6 +54,9 @@ __all__ = [
 DATASET_FILE = "dataset.json"
 FORMAT_NAME = "handsearch-shards"
 FORMAT_VERSION = 1
+#: Decoded shards a :class:`ShardDataset` keeps (the most recently read): a shard of
+#: 100 frames of 320×240 decodes to about 38 MB.
+CACHED_SHARDS = 4
 #: The recipe files of the resumable writers, and the command that resumes each.
 SYNTH_RECIPE = "synth.json"
 CONVERT_RECIPE = "convert.json"
@@ -429,22 +433,30 @@ class ShardDataset:
             raise ShardError(f"{index_path}: field 'info' must be an object")
         self.info: dict[str, Any] = dict(info)
         self._starts = np.cumsum([0] + [n for _, n in self._shards])
-        self._cache: tuple[int, list[Frame]] | None = None
+        self._cache: OrderedDict[int, list[Frame]] = OrderedDict()
 
     def __len__(self) -> int:
         return int(self._starts[-1])
 
     def _shard(self, k: int) -> list[Frame]:
-        if self._cache is None or self._cache[0] != k:
-            name, count = self._shards[k]
-            # the count and image size are checked against the headers before reading
-            frames = read_shard(
-                self.directory / name,
-                frames=count,
-                size=(self.camera.width, self.camera.height),
-            )
-            self._cache = (k, frames)
-        return self._cache[1]
+        """Shard ``k``'s frames, decoded once while it is among the last
+        :data:`CACHED_SHARDS` read: random access over a few shards (an environment
+        drawing its episodes from 200 frames, two shards of the test cache) would
+        otherwise decompress a whole shard on almost every draw."""
+        if k in self._cache:
+            self._cache.move_to_end(k)
+            return self._cache[k]
+        name, count = self._shards[k]
+        # the count and image size are checked against the headers before reading
+        frames = read_shard(
+            self.directory / name,
+            frames=count,
+            size=(self.camera.width, self.camera.height),
+        )
+        self._cache[k] = frames
+        while len(self._cache) > CACHED_SHARDS:
+            self._cache.popitem(last=False)
+        return frames
 
     def __getitem__(self, index: int) -> Frame:
         n = len(self)

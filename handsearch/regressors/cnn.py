@@ -50,6 +50,7 @@ from handsearch.data.shards import atomic_write_bytes
 from handsearch.hand.skeleton import FINGERS, LAYERS, NUM_JOINTS
 from handsearch.regressors.augment import warp_images, warp_joints
 from handsearch.regressors.base import Context, Regressor
+from handsearch.regressors.inference import for_inference
 from handsearch.regressors.inputs import CropBatch, in_plane_angle
 from handsearch.regressors.patch_sampler import sample_rotated_patches
 from handsearch.regressors.pooling import MaxPool2x2, needs_grad
@@ -300,7 +301,7 @@ class HolisticCNN(_CNNRegressor):
     @torch.no_grad()
     def predict_all(self, batch: CropBatch) -> np.ndarray:
         """Network output ``(B, 21, 3)`` in normalised crop uvd."""
-        net = self._check_fitted().eval()
+        net = for_inference(self._check_fitted())
         out, _ = net(_images(batch))
         return out.numpy().astype(np.float64)
 
@@ -356,7 +357,7 @@ class HierCNN(_CNNRegressor):
 
     @torch.no_grad()
     def propose(self, batch: CropBatch, context: Context) -> Proposal:
-        net = self._check_fitted().eval()
+        net = for_inference(self._check_fitted())
         n = len(batch)
         x = _images(batch)
         angles = self.angles()

@@ -45,6 +45,7 @@ from handsearch.regressors.cnn import (
     refine_by_attention,
     theta_of,
 )
+from handsearch.regressors.inference import for_inference
 from handsearch.regressors.inputs import CropBatch
 
 __all__ = [
@@ -166,7 +167,7 @@ class HoliSA(HolisticCNN):
     @torch.no_grad()
     def predict_all(self, batch: CropBatch) -> np.ndarray:
         """The refined poses ``(B, 21, 3)`` in normalised crop uvd."""
-        _, refined = self._check_fitted().eval()(_images(batch))
+        _, refined = for_inference(self._check_fitted())(_images(batch))
         return refined.numpy().astype(np.float64)
 
 
@@ -201,11 +202,11 @@ class HoliDerot(HolisticCNN):
     @torch.no_grad()
     def predict_all(self, batch: CropBatch) -> np.ndarray:
         """Poses ``(B, 21, 3)`` in normalised crop uvd, rotated back from upright."""
-        pose, _ = self._check_fitted().eval()(_images(batch))
+        pose, _ = for_inference(self._check_fitted())(_images(batch))
         return pose.numpy().astype(np.float64)
 
     @torch.no_grad()
     def predict_angle(self, batch: CropBatch) -> np.ndarray:
         """The classifier's in-plane angle θ ``(B,)`` (rad) of each crop (a bin centre)."""
-        net = self._check_fitted().eval()
+        net = for_inference(self._check_fitted())
         return net.angle.predict(_images(batch)).numpy().astype(np.float64)

@@ -49,6 +49,7 @@ from torch import nn
 from handsearch.data.shards import atomic_write_bytes
 from handsearch.hand.skeleton import LAYERS, NUM_JOINTS
 from handsearch.regressors.base import Context, Regressor
+from handsearch.regressors.inference import for_inference
 from handsearch.regressors.inputs import CropBatch
 from handsearch.regressors.mdn_losses import HMDN_LOSSES, hmdn_nll, mixture_nll, sgn_nll
 from handsearch.regressors.occlusion_proposal import OcclusionProposal
@@ -299,7 +300,7 @@ class _DensityRegressor(Regressor):
     @torch.no_grad()
     def parameters_of(self, batch: CropBatch) -> SGNParams | MixtureParams | HMDNParams:
         """The decoded density parameters of all 21 joints of every frame (float32 tensors)."""
-        net = self._check_fitted().eval()
+        net = for_inference(self._check_fitted())
         images = _images(batch)
         parts = [net.decode(net(images[i : i + _CHUNK])) for i in range(0, len(images), _CHUNK)]
         return type(parts[0])(*(torch.cat(field) for field in zip(*parts)))
