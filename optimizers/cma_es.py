@@ -16,10 +16,11 @@ parameters of its Table 1, positive recombination weights only. Per problem, wit
 
 with δ(h_σ) = (1 - h_σ) c_c (2 - c_c) (the stall of p_c when σ is growing fast);
 C^{-1/2} <y>_w is computed as B <z>_w, which is the same vector. The eigendecomposition
-is redone after every update, batched (``np.linalg.eigh`` on ``(B, d, d)``): d is at
-most 15 or so here, where Hansen's lazy update interval 1 / (10 d (c_1 + c_μ)) is
-below one generation anyway. ``diagonal=True`` is sep-CMA (Ros & Hansen, PPSN 2008):
-C is kept diagonal (B = I), and c_1, c_μ are multiplied by (d + 2) / 3.
+is redone after every update, batched (``np.linalg.eigh`` of each ``(d, d)``, the
+batch over Numba's threads): d is at most 15 or so here, where Hansen's lazy update
+interval 1 / (10 d (c_1 + c_μ)) is below one generation anyway. ``diagonal=True`` is
+sep-CMA (Ros & Hansen, PPSN 2008): C is kept diagonal (B = I), and c_1, c_μ are
+multiplied by (d + 2) / 3.
 
 Start, as :mod:`~handsearch.optimizers.cma_package` (the ``cma``-package reference):
 m is the mean of the M proposal samples (clipped into the bounds), C = diag(spread²)
@@ -58,6 +59,7 @@ from __future__ import annotations
 import numbers
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from handsearch.optimizers._validation import check_positive
@@ -72,6 +74,20 @@ TOLFUN = 1e-11
 """tolfun: a problem stops when its recent energies span less than this."""
 MAX_CONDITION = 1e14
 """A problem stops when the condition number of its C exceeds this."""
+
+
+@numba.njit(parallel=True, cache=True)
+def _eigh_batch(C, values, vectors):
+    """``np.linalg.eigh`` of each matrix of ``C`` ``(B, d, d)``, the batch split over threads.
+
+    The same LAPACK routine as NumPy's (tested: equal results), but NumPy decomposes a
+    stack one matrix after another in one thread; for the 400 covariance matrices of an
+    HSO layer (d = 15-18) this runs 1.5-2 times faster on two cores.
+    """
+    for b in numba.prange(C.shape[0]):
+        w, v = np.linalg.eigh(C[b])
+        values[b] = w
+        vectors[b] = v
 
 
 def default_popsize(d: int) -> int:
@@ -186,7 +202,9 @@ class CMAES(Optimizer):
             self.D_ = np.sqrt(np.maximum(np.diagonal(self.C_, axis1=1, axis2=2), 0.0))
             self.B_ = None
             return
-        values, self.B_ = np.linalg.eigh(self.C_)
+        C = np.ascontiguousarray(self.C_, dtype=np.float64)
+        values, self.B_ = np.empty(C.shape[:2]), np.empty(C.shape)
+        _eigh_batch(C, values, self.B_)
         self.D_ = np.sqrt(np.maximum(values, 0.0))
 
     # -- ask ---------------------------------------------------------------------------

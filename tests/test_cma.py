@@ -231,3 +231,18 @@ def test_bad_options_name_the_option(options, match):
     with pytest.raises(ValueError, match=match):
         make("cma", **options)
     assert make("cma", popsize=np.int64(9)).popsize == 9
+
+
+def test_the_threaded_eigendecomposition_is_numpys():
+    """The batch of covariance matrices split over threads: NumPy's results, to rounding."""
+    from handsearch.optimizers.cma_es import _eigh_batch
+
+    rng = np.random.default_rng(5)
+    for d in (2, 15):
+        A = rng.normal(size=(40, d, d))
+        C = A @ A.transpose(0, 2, 1) + 0.1 * np.eye(d)
+        values, vectors = np.empty((40, d)), np.empty((40, d, d))
+        _eigh_batch(C, values, vectors)
+        expected_values, expected_vectors = np.linalg.eigh(C)
+        np.testing.assert_allclose(values, expected_values, rtol=1e-12, atol=1e-12)
+        np.testing.assert_allclose(vectors, expected_vectors, rtol=0, atol=1e-10)
