@@ -241,6 +241,7 @@ class GoldenEnergy:
             self._obs_v = kernel_array(ov.astype(np.float64), np.float64)
         self._rays = pixel_rays(obs.camera)
         self._layout = sparse_layout(forearm=forearm)
+        self._swap_sets: dict = {}  # golden_swap's moved/kept spheres per set of joints
         _, radius_weights, labels = sphere_layout(forearm=forearm)
         self._labels = kernel_array(labels, np.int8)  # unused by the depth-only z-buffer
         self._radius_weights = radius_weights

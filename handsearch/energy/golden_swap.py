@@ -93,10 +93,22 @@ def _swap_kernel(joints, idx, wts, radii, labels, spheres, a, b, fx, fy, cx, cy,
 
 
 def changed_spheres(layout: tuple[np.ndarray, np.ndarray], joints: Sequence[int]) -> np.ndarray:
-    """Indices of the spheres whose centre depends on any of ``joints`` (a boolean mask)."""
+    """Which spheres' centres depend on any of ``joints``: a boolean mask over the spheres."""
     idx, wts = layout
     hangs = np.isin(idx, np.asarray(list(joints))) & (wts != 0)
     return hangs.any(axis=1)
+
+
+def _sphere_sets(golden, joints: list[int]) -> tuple[np.ndarray, np.ndarray]:
+    """The moved and the kept spheres' indices for ``joints``, worked out once per energy
+    (the recombination asks for the same five fingers over and over)."""
+    sets = golden._swap_sets  # shared by with_shape's copies: the same sphere layout
+    key = tuple(joints)
+    if key not in sets:
+        mask = changed_spheres(golden._layout, joints)
+        sets[key] = (kernel_array(np.flatnonzero(mask), np.int64),
+                     kernel_array(np.flatnonzero(~mask), np.int64))  # fmt: skip
+    return sets[key]
 
 
 def swap_energies(
@@ -119,9 +131,7 @@ def swap_energies(
     if len(candidates) == 0:
         return out
     idx, wts = golden._layout
-    mask = changed_spheres(golden._layout, joints)
-    moved = kernel_array(np.flatnonzero(mask), np.int64)
-    kept = kernel_array(np.flatnonzero(~mask), np.int64)
+    moved, kept = _sphere_sets(golden, joints)
     cam = golden.observation.camera
     a, b = golden._rays
     observed = golden._observed

@@ -41,6 +41,7 @@ from torch.nn.utils.fusion import fuse_conv_bn_eval
 from handsearch.camera import Camera, Crop, estimate_hand_center
 from handsearch.data.frame import Frame
 from handsearch.data.shards import atomic_write_bytes
+from handsearch.regressors.inference import for_inference
 from handsearch.regressors.weights import loaded_state, stored_state
 from handsearch.safe_load import check_model_header, load_torch
 
@@ -215,9 +216,7 @@ class CenterRefiner:
         version counters): a training run that scores its held-out frames between epochs
         sees its current weights.
         """
-        net = self._check_fitted()
-        if net.training:  # once; eval() walks every module, which costs a step's tenth
-            net.eval()
+        net = for_inference(self._check_fitted())
         cached = self._folded
         if cached is not None and cached[0] is net:
             tensors, versions, folded = cached[1:]
