@@ -107,3 +107,29 @@ def test_converting_the_training_split_needs_a_limit(tmp_path, capsys):
     assert main(["data", "convert", "synthetic:third:train", "--limit", "3", "--out", str(out),
                  "--quiet"]) == 0  # fmt: skip
     assert "3 frames" in capsys.readouterr().out
+
+
+def test_a_skipped_conversion_holds_the_next_frames_in_the_same_bytes(tmp_path, capsys):
+    """--skip K --limit N writes source frames K..K+N-1; --jobs 2 writes the same bytes."""
+    from handsearch.cli import main
+    from handsearch.data.shards import ShardDataset
+
+    spec = "synthetic:third:train"
+    common = ["--shard-size", "2", "--quiet"]
+    assert main(["data", "convert", spec, "--limit", "6", "--out", str(tmp_path / "all"),
+                 *common]) == 0  # fmt: skip
+    assert main(["data", "convert", spec, "--skip", "2", "--limit", "4", "--out",
+                 str(tmp_path / "late"), *common]) == 0  # fmt: skip
+    assert "(from frame 2)" in capsys.readouterr().out
+    assert main(["data", "convert", spec, "--skip", "2", "--limit", "4", "--jobs", "2",
+                 "--out", str(tmp_path / "jobs"), *common]) == 0  # fmt: skip
+    for k in (1, 2):
+        first = (tmp_path / "all" / f"shard-{k:05d}.npz").read_bytes()
+        assert (tmp_path / "late" / f"shard-{k - 1:05d}.npz").read_bytes() == first
+        assert (tmp_path / "jobs" / f"shard-{k - 1:05d}.npz").read_bytes() == first
+    late = ShardDataset(tmp_path / "late")
+    np.testing.assert_array_equal(late[0].depth, open_source(spec)[2].depth)
+    assert late.info["first_source_frame"] == 2
+    assert main(["data", "convert", "synthetic:third:test", "--skip", "999999", "--out",
+                 str(tmp_path / "none")]) == 2  # fmt: skip
+    assert "--skip" in capsys.readouterr().err

@@ -153,6 +153,6 @@ def test_cli_train_cnn_pg_writes_a_hiercnn_with_its_card(trained, tmp_path, caps
     for extra, message in bad.items():
         assert main([*args, *extra, "--out", str(tmp_path / "x.pt")]) == 2
         assert message in capsys.readouterr().err
-    assert main(["train", "cnn", "--init", str(trained), "--out", str(tmp_path / "y.pt")]) == 2
-    assert "--init is an option of cnn-pg only" in capsys.readouterr().err
+    assert main(["train", "forest", "--init", str(trained), "--out", str(tmp_path / "y.pt")]) == 2
+    assert "--init is an option of cnn, cnn-ego" in capsys.readouterr().err
     assert not (tmp_path / "x.pt").exists() and not (tmp_path / "y.pt").exists()

@@ -126,19 +126,30 @@ def convert_command(args: argparse.Namespace) -> int:
     if spec.kind == "synthetic" and spec.split == "train" and args.limit is None:
         raise UsageError(f"handsearch data convert: {spec} has {len(source):,} frames; "
                          "say how many with --limit N")  # fmt: skip
-    total = len(source) if args.limit is None else min(args.limit, len(source))
-    with tqdm(
-        total=total, desc="convert", unit="frame", disable=args.quiet, file=sys.stderr
-    ) as bar:
-        dataset = convert(
-            args.spec,
-            args.out,
-            shard_size=args.shard_size,
-            limit=args.limit,
-            progress=bar.update,
-            source=source,
-        )
-    print(f"wrote {len(dataset)} frames of {args.spec} as shards to {args.out}")
+    if args.skip >= len(source):
+        raise UsageError(f"handsearch data convert: --skip {args.skip}: {spec} has only "
+                         f"{len(source):,} frames")  # fmt: skip
+    available = len(source) - args.skip
+    total = available if args.limit is None else min(args.limit, available)
+    with make_backend("local", jobs=args.jobs) as backend:
+        parallel = backend.workers > 1
+        where = f" ({backend.describe()})" if parallel else ""
+        with tqdm(
+            total=total, desc=f"convert{where}", unit="frame", disable=args.quiet,
+            file=sys.stderr,
+        ) as bar:  # fmt: skip
+            dataset = convert(
+                args.spec,
+                args.out,
+                shard_size=args.shard_size,
+                limit=args.limit,
+                skip=args.skip,
+                progress=bar.update,
+                source=source,
+                backend=backend if parallel else None,
+            )
+    first = f" (from frame {args.skip:,})" if args.skip else ""
+    print(f"wrote {len(dataset)} frames of {args.spec}{first} as shards to {args.out}")
     return 0
 
 

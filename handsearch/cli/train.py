@@ -19,6 +19,7 @@ from handsearch.cli.parsers.train import (
     NORM_TRAINED,
     RL_FRAMES,
     TRAIN_FRAMES,
+    WARM_STARTED,
     WIDTH_TRAINED,
 )
 from handsearch.data.sources import load_frames
@@ -46,9 +47,6 @@ def _train_rl(args: argparse.Namespace) -> int:
     frames = _data_frames(args, RL_FRAMES)
     data = args.data or "synthetic:third:train"
     reward = None if args.reward is None else _reward_option(args.reward)
-    if not np.isfinite(args.learning_rate) or not 0 < args.learning_rate <= 1:
-        raise UsageError("handsearch train rl: --learning-rate must be in (0, 1], got "
-                         f"{args.learning_rate}")  # fmt: skip
     if not np.isfinite(args.log_std) or not -20 <= args.log_std <= 2:
         raise UsageError(f"handsearch train rl: --log-std must be in -20..2, got {args.log_std}")
     if args.discrete and args.action not in (None, "absolute"):
@@ -68,7 +66,7 @@ def _train_rl(args: argparse.Namespace) -> int:
         reward=reward, n_envs=args.envs, eval_frames=args.eval_frames,
         eval_every=args.eval_every, log_std_init=args.log_std,
         search_samples=args.search_samples, share_features=not args.separate_features,
-        learning_rate=args.learning_rate,
+        **({} if args.learning_rate is None else {"learning_rate": args.learning_rate}),
     )  # fmt: skip
     last = np.mean(result.returns[-50:]) if result.returns else float("nan")
     curve = Path(args.out).with_suffix(".curve.png")
@@ -185,16 +183,18 @@ def _train_localizer(args: argparse.Namespace) -> int:
 
 
 def _check_init(name: str, path: str) -> None:
-    """``--init`` must be a model file of the kind ``name`` is fine-tuned from."""
-    from handsearch.regressors.zoo import model_file_kind
+    """``--init`` must be a model file of the kind ``name`` is fine-tuned from or goes on from."""
+    from handsearch.regressors.zoo import REGRESSORS, model_file_kind
 
     try:
         kind = model_file_kind(path)
     except (OSError, ValueError) as exc:
         raise UsageError(f"handsearch train {name}: --init: {exc}") from None
-    if kind != FINETUNED[name]:
+    wanted = FINETUNED[name] if name in FINETUNED else REGRESSORS[name].kind
+    if kind != wanted:
+        how = "is fine-tuned from" if name in FINETUNED else "goes on from"
         raise UsageError(f"handsearch train {name}: --init {path} holds a {kind} model; "
-                         f"{name} is fine-tuned from a {FINETUNED[name]} model")  # fmt: skip
+                         f"{name} {how} a {wanted} model")  # fmt: skip
 
 
 def _command() -> str:
@@ -209,6 +209,18 @@ def train_command(args: argparse.Namespace) -> int:
     if named and args.center is not None:
         raise UsageError(f"handsearch train {args.regressor}: --center has no effect here (it "
                          "chooses the crops a regressor trains on)")  # fmt: skip
+    if args.learning_rate is not None:
+        if args.regressor != "rl" and args.regressor not in WARM_STARTED:
+            raise UsageError(f"handsearch train {args.regressor}: --learning-rate is an option "
+                             f"of {', '.join(WARM_STARTED)} and rl only")  # fmt: skip
+        if not np.isfinite(args.learning_rate) or not 0 < args.learning_rate <= 1:
+            raise UsageError(f"handsearch train {args.regressor}: --learning-rate must be in "
+                             f"(0, 1], got {args.learning_rate}")  # fmt: skip
+    if args.init is not None and args.regressor in WARM_STARTED:
+        given = [f"--{flag}" for flag in ("norm", "width") if hasattr(args, flag)]
+        if given:
+            raise UsageError(f"handsearch train {args.regressor}: {given[0]} comes from the "
+                             f"--init model {args.init}; leave it out")  # fmt: skip
     for flag, owners in (("norm", NORM_TRAINED), ("width", WIDTH_TRAINED),
                          ("blocks", ("localizer",))):  # fmt: skip
         if hasattr(args, flag) and args.regressor not in owners:  # absent unless given
@@ -226,16 +238,18 @@ def train_command(args: argparse.Namespace) -> int:
     if args.regressor == "localizer":
         return _train_localizer(args)
     finetuned = args.regressor in FINETUNED
-    if not finetuned and (args.init is not None or args.anchor != 1.0 or args.draw_scale != 1.0):
-        flag = ("--init" if args.init is not None else "--anchor" if args.anchor != 1.0
-                else "--draw-scale")  # fmt: skip
+    if not finetuned and args.init is not None and args.regressor not in WARM_STARTED:
+        raise UsageError(f"handsearch train {args.regressor}: --init is an option of "
+                         f"{', '.join((*WARM_STARTED, *FINETUNED))} only")  # fmt: skip
+    if not finetuned and (args.anchor != 1.0 or args.draw_scale != 1.0):
+        flag = "--anchor" if args.anchor != 1.0 else "--draw-scale"
         raise UsageError(f"handsearch train {args.regressor}: {flag} is an option of "
                          f"{', '.join(FINETUNED)} only (a fine-tune)")  # fmt: skip
     if finetuned and not (args.anchor >= 0 and args.samples >= 2 and args.draw_scale > 0):
         raise UsageError("handsearch train cnn-pg: needs --anchor >= 0, --samples >= 2 and "
                          f"--draw-scale > 0 (got {args.anchor}, {args.samples} and "
                          f"{args.draw_scale})")  # fmt: skip
-    if finetuned and args.init is not None:  # before the crops are made, not after
+    if args.init is not None:  # before the crops are made, not after
         _check_init(args.regressor, args.init)
     frames = _data_frames(args, TRAIN_FRAMES)
     if args.data is None and frames < 10:
@@ -259,6 +273,7 @@ def train_command(args: argparse.Namespace) -> int:
         center=center,
         init=args.init,
         reinforce=reinforce,
+        learning_rate=args.learning_rate,
     )
     layers = ", ".join(f"{x:.1f}" for x in card["validation_mm_per_layer"])
     print(

@@ -157,6 +157,7 @@ def run_training(
     center: str | None = None,
     init: str | Path | None = None,
     reinforce: dict | None = None,
+    learning_rate: float | None = None,
 ) -> dict:
     """Train regressor ``name`` and write the model, its validation figure and card.
 
@@ -164,7 +165,9 @@ def run_training(
     ``center`` is where the training crops go (None: :data:`~handsearch.names.DEFAULT_CENTER`).
     A :data:`FINETUNED` regressor starts from the model in ``init`` (None: the shipped
     model it is fine-tuned from); ``reinforce`` holds its :class:`ReinforceConfig`
-    options (``samples``, ``anchor``).
+    options (``samples``, ``anchor``). Any other CNN given ``init`` goes on training
+    that model (a warm start: its network, width and output ranges). ``learning_rate``
+    (None: :class:`TrainConfig`'s) is a CNN's Adam step size.
     """
     out = Path(out)
     density = name in DENSITY
@@ -179,9 +182,14 @@ def run_training(
     order = rng.permutation(len(batch))
     n_val = max(1, len(batch) // 10)
     val, train = batch.subset(order[:n_val]), batch.subset(order[n_val:])
+    warm = init is not None and name not in FINETUNED
     if name in FINETUNED:
         init = Path(init) if init is not None else default_model_path(FINETUNED[name])
         model = load_regressor(FINETUNED[name], init)
+    elif warm:
+        if density or name.startswith("cnn-holi-derot") or not name.startswith("cnn"):
+            raise ValueError(f"{name}: a warm start (init) is for the CNNs trained by train_cnn")
+        model = load_regressor(name, init)
     else:
         model = make_regressor(name, seed=seed, **(regressor_options or {}))
     started = time.perf_counter()
@@ -193,7 +201,8 @@ def run_training(
         elif name in FINETUNED:
             config = ReinforceConfig(epochs=epochs, **(reinforce or {}))
         else:
-            config = TrainConfig(epochs=epochs)
+            lr = {} if learning_rate is None else {"lr": float(learning_rate)}
+            config = TrainConfig(epochs=epochs, **lr)
         options = {**asdict(config), **(model.get_params() if density else {})}
         if getattr(model, "norm", False):  # HierCNN's batch norm (off: the thesis' network)
             options["norm"] = True
@@ -212,8 +221,9 @@ def run_training(
             bar.set_postfix(loss=f"{loss:.4f}", val_mm=f"{val_mm.mean():.1f}")
             bar.update(int(epoch >= 0))  # a fine-tune reports its start as epoch -1
 
-        if name in FINETUNED:
+        if name in FINETUNED or warm:
             options["init"] = str(init)
+        if name in FINETUNED:
             log = finetune_reinforce(model, train, val=val, config=config, seed=rng,
                                      progress=progress, checkpoint=out)  # fmt: skip
             chains = {"start": [round(x, 2) for x in log.start_mm],
@@ -238,7 +248,7 @@ def run_training(
             options["angle_error_deg"] = round(model.angle_error_deg, 2)
         else:
             log = train_cnn(model, train, val=val, config=config, seed=rng, progress=progress,
-                            checkpoint=out)  # fmt: skip
+                            checkpoint=out, warm_start=warm)  # fmt: skip
         bar.close()
         best_epoch = log.best_epoch + 1
         # The card describes the file: its float16 weights, not the float32 ones in hand.

@@ -226,8 +226,13 @@ def train_cnn(
     seed: int | np.random.Generator = 0,
     progress: Callable[[int, float, np.ndarray], None] | None = None,
     checkpoint: str | Path | None = None,
+    warm_start: bool = False,
 ) -> TrainLog:
     """Train a HolisticCNN, HierCNN or HoliSA in place on labelled crops; returns the log.
+
+    ``warm_start`` goes on from the trained network in hand (a loaded model: its
+    weights, and a HierCNN's output ranges, which its outputs are scaled to) instead of
+    a fresh one: new frames fine-tune it.
 
     Holds out ``val_fraction`` of ``batch`` unless ``val`` is given; stops early after
     ``patience`` epochs without a better mean validation error and keeps the best
@@ -241,11 +246,16 @@ def train_cnn(
                         "with handsearch.regressors.derot_training.train_holi_derot")  # fmt: skip
     gen, batch, val = holdout(batch, val, cfg, seed)
     hier = isinstance(model, HierCNN)
-    if hier:
-        model.b = _offset_ranges(batch.joints.astype(np.float64))
-    net = model._build()
-    model.net_ = net
-    model.std_ = np.full((NUM_JOINTS, 3), 0.05)
+    if warm_start:
+        if getattr(model, "net_", None) is None:
+            raise ValueError("a warm start needs a trained model (load one first)")
+        net = model.net_
+    else:
+        if hier:
+            model.b = _offset_ranges(batch.joints.astype(np.float64))
+        net = model._build()
+        model.net_ = net
+        model.std_ = np.full((NUM_JOINTS, 3), 0.05)
     opt = torch.optim.Adam(net.parameters(), lr=cfg.lr)
     images = torch.from_numpy(batch.images[:, None].astype(np.float32))
     joints = torch.from_numpy(batch.joints.astype(np.float32))

@@ -167,7 +167,12 @@ def _add_convert(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormat
     convert.add_argument("--out", required=True, metavar="DIR", help="output directory")
     add_int(convert, "--limit", default=None, high=MAX_FRAMES,
             help="convert the first N frames only")  # fmt: skip
+    add_int(convert, "--skip", default=0, low=0, high=MAX_FRAMES,
+            help="leave out the source's first N frames (a second set that holds frames "
+                 "the first did not: --skip 72000 --limit 72000)")  # fmt: skip
     add_int(convert, "--shard-size", default=250, high=MAX_SHARD_SIZE, help="frames per shard")
+    add_int(convert, "--jobs", default=1, high=256,
+            help="worker processes, a shard per task (each opens SPEC itself)")  # fmt: skip
     convert.add_argument("--quiet", action="store_true", help="no progress bar")
     convert.set_defaults(handler=f"{_HANDLERS}:convert_command")
 

@@ -21,6 +21,7 @@ __all__ = [
     "MAX_TRAIN_FRAMES",
     "RL_FRAMES",
     "TRAIN_FRAMES",
+    "WARM_STARTED",
     "add_parsers",
 ]
 
@@ -37,6 +38,9 @@ FORESTS = ("forest", "forest-holistic")
 FOREST_AUGMENT = 1
 #: --augment at most: every copy is another set of crops in memory.
 MAX_AUGMENT = 10
+#: The CNNs that --init warm-starts: training goes on from a model file of the same network.
+WARM_STARTED = ("cnn", "cnn-ego", "cnn-holistic", "cnn-holistic-ego", "cnn-holi-sa",
+                "cnn-holi-sa-ego")  # fmt: skip
 #: What --norm is an option of: the localizer and the hierarchical CNNs trained from scratch.
 NORM_TRAINED = ("localizer", "cnn", "cnn-ego")
 #: Regressors whose network width ``--width`` sets.
@@ -104,10 +108,16 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
     add_center(train, default=None)  # None: refined for a regressor, refused for rl or localizer
     train.add_argument("--out", required=True, metavar="FILE", help="model file to write")
     train.add_argument("--quiet", action="store_true", help="no progress bars")
+    train.add_argument("--init", default=None, metavar="FILE",
+                       help=f"{', '.join(WARM_STARTED)}: go on training the model in FILE "
+                            "(a warm start: its network, width and output ranges; the new "
+                            "frames fine-tune it; a smaller --learning-rate suits); "
+                            "cnn-pg: the HierCNN model to start from (default: the "
+                            "shipped cnn)")  # fmt: skip
+    train.add_argument("--learning-rate", type=float, default=None, metavar="LR",
+                       help=f"the optimiser's (Adam) step size: {', '.join(WARM_STARTED)} "
+                            "(default 0.001) and rl (default 0.0003)")  # fmt: skip
     pg = train.add_argument_group("cnn-pg (HierCNN fine-tuned through its sampling by REINFORCE)")
-    pg.add_argument("--init", default=None, metavar="FILE",
-                    help="the HierCNN model to start from (default: the shipped cnn); "
-                         "--samples is the chains drawn per training crop")  # fmt: skip
     pg.add_argument("--anchor", type=float, default=1.0, metavar="W",
                     help="weight of the supervised loss beside the policy gradient")  # fmt: skip
     pg.add_argument("--draw-scale", type=float, default=1.0, metavar="S",
@@ -154,8 +164,6 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
                          "labels) or weights such as error=1,silver=0.1 (PoseRefine-v0: "
                          "golden and error terms)")  # fmt: skip
     add_int(rl, "--envs", default=8, high=4096, help="copies of the native vector environment")
-    rl.add_argument("--learning-rate", type=float, default=3e-4, metavar="LR",
-                    help="the optimiser's (Adam) step size")  # fmt: skip
     rl.add_argument("--separate-features", action="store_true",
                     help="ppo, a2c: an image network for the actor and one for the critic "
                          "(default: one shared), so the value loss cannot move the "
