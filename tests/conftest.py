@@ -25,5 +25,30 @@ def third_frames():
 
 
 @pytest.fixture(scope="session")
+def labelled_crops():
+    """30 labelled third-person crops (seed 21): enough to train and check a tiny CNN."""
+    from handsearch.regressors import CropBatch
+
+    return CropBatch.from_frames(generate_frames(30, SyntheticConfig(view="third"), seed=21))
+
+
+@pytest.fixture(scope="session")
+def tiny_hiercnn(labelled_crops, tmp_path_factory):
+    """The file of a 4-wide HierCNN trained 2 epochs on the first 24 of labelled_crops."""
+    import torch
+
+    from handsearch.regressors.cnn import HierCNN
+    from handsearch.regressors.training import TrainConfig, train_cnn
+
+    torch.set_num_threads(2)
+    model = HierCNN(width=4, seed=0)
+    train_cnn(model, labelled_crops.subset(range(24)), val=labelled_crops.subset(range(24, 30)),
+              config=TrainConfig(epochs=2, batch_size=8), seed=0)  # fmt: skip
+    path = tmp_path_factory.mktemp("tiny-cnn") / "tiny-cnn.pt"
+    model.save(path)
+    return path
+
+
+@pytest.fixture(scope="session")
 def rng():
     return np.random.default_rng(0)

@@ -7,9 +7,7 @@ import pytest
 import torch
 
 from handsearch.cli import main
-from handsearch.data.synthetic import SyntheticConfig, generate_frames
 from handsearch.hand.skeleton import FINGERS
-from handsearch.regressors import CropBatch
 from handsearch.regressors.cnn import HierCNN
 from handsearch.regressors.fit_loop import TrainLog, fit_epochs
 from handsearch.regressors.reinforce import (
@@ -21,33 +19,17 @@ from handsearch.regressors.reinforce import (
     finetune_reinforce,
     policy_gradient_loss,
 )
-from handsearch.regressors.training import TrainConfig, train_cnn
 
 torch.set_num_threads(2)
-
-
-@pytest.fixture(scope="module")
-def crops():
-    return CropBatch.from_frames(generate_frames(30, SyntheticConfig(view="third"), seed=21))
-
-
-@pytest.fixture(scope="module")
-def trained(crops, tmp_path_factory):
-    model = HierCNN(width=4, seed=0)
-    train_cnn(model, crops.subset(range(24)), val=crops.subset(range(24, 30)),
-              config=TrainConfig(epochs=2, batch_size=8), seed=0)  # fmt: skip
-    path = tmp_path_factory.mktemp("pg") / "tiny-cnn.pt"
-    model.save(path)
-    return path
 
 
 def _images(batch):
     return torch.from_numpy(batch.images[:, None].astype(np.float32))
 
 
-def test_chains_with_no_spread_are_the_hierarchys_mean(trained, crops):
-    model = HierCNN.load(trained)
-    batch = crops.subset(range(5))
+def test_chains_with_no_spread_are_the_hierarchys_mean(tiny_hiercnn, labelled_crops):
+    model = HierCNN.load(tiny_hiercnn)
+    batch = labelled_crops.subset(range(5))
     with torch.no_grad():
         chains, logps = draw_chains(model.net_, _images(batch), torch.full((21, 3), 1e-7), 3,
                                     torch.Generator().manual_seed(0))  # fmt: skip
@@ -76,11 +58,11 @@ def test_the_leave_one_out_baseline_sums_to_zero_per_crop():
         np.testing.assert_allclose(a.sum(1).numpy(), 0.0, atol=1e-5)
 
 
-def test_the_policy_gradient_moves_the_means_towards_better_draws(trained, crops):
+def test_the_policy_gradient_moves_the_means_towards_better_draws(tiny_hiercnn, labelled_crops):
     """On one crop with a large spread, the surrogate's gradient step lowers the expected
     chain error: the estimator points the right way."""
-    model = HierCNN.load(trained)
-    batch = crops.subset(range(4))
+    model = HierCNN.load(tiny_hiercnn)
+    batch = labelled_crops.subset(range(4))
     x, y = _images(batch), torch.from_numpy(batch.joints.astype(np.float32))
     sigma = torch.from_numpy(model.std_.astype(np.float32))
 
@@ -112,14 +94,16 @@ def test_fit_epochs_keeps_the_start_when_no_epoch_beats_it():
         torch.testing.assert_close(v, start[k])
 
 
-def test_the_fine_tune_never_leaves_the_model_worse_on_its_validation_chains(trained, crops):
-    model = HierCNN.load(trained)
-    val = crops.subset(range(24, 30))
+def test_the_fine_tune_never_leaves_the_model_worse_on_its_validation_chains(
+    tiny_hiercnn, labelled_crops
+):
+    model = HierCNN.load(tiny_hiercnn)
+    val = labelled_crops.subset(range(24, 30))
     validate = chain_validation(model, val, 4)  # the starting spread, fixed draws
     before, _ = validate()
     log = finetune_reinforce(
         model,
-        crops.subset(range(24)),
+        labelled_crops.subset(range(24)),
         val=val,
         config=ReinforceConfig(epochs=2, batch_size=8, samples=4),
         seed=0,
@@ -130,19 +114,20 @@ def test_the_fine_tune_never_leaves_the_model_worse_on_its_validation_chains(tra
     with pytest.raises(ValueError, match="samples must be >= 2"):
         ReinforceConfig(samples=1)
     with pytest.raises(ValueError, match="starts from a trained HierCNN"):
-        finetune_reinforce(HierCNN(), crops)
+        finetune_reinforce(HierCNN(), labelled_crops)
 
 
-def test_cli_train_cnn_pg_writes_a_hiercnn_with_its_card(trained, tmp_path, capsys):
+def test_cli_train_cnn_pg_writes_a_hiercnn_with_its_card(tiny_hiercnn, tmp_path, capsys):
     data = tmp_path / "data"
     assert main(["data", "synth", "--frames", "24", "--out", str(data), "--quiet"]) == 0
     out = tmp_path / "pg.pt"
     args = ["train", "cnn-pg", "--data", str(data), "--frames", "0", "--epochs", "1",
-            "--samples", "4", "--init", str(trained), "--center", "depth", "--quiet"]  # fmt: skip
+            "--samples", "4", "--init", str(tiny_hiercnn), "--center", "depth",
+            "--quiet"]  # fmt: skip
     assert main([*args, "--out", str(out)]) == 0
     assert HierCNN.load(out).net_ is not None
     card = json.loads((tmp_path / "pg.pt.card.json").read_text())
-    assert card["regressor"] == "cnn-pg" and card["options"]["init"] == str(trained)
+    assert card["regressor"] == "cnn-pg" and card["options"]["init"] == str(tiny_hiercnn)
     chains = card["chain_validation_mm_per_layer"]
     assert card["options"]["samples"] == 4 and len(chains["start"]) == 4
     assert len(chains["epochs"]) == 1 and card["best_epoch"] in (0, 1)
@@ -153,6 +138,8 @@ def test_cli_train_cnn_pg_writes_a_hiercnn_with_its_card(trained, tmp_path, caps
     for extra, message in bad.items():
         assert main([*args, *extra, "--out", str(tmp_path / "x.pt")]) == 2
         assert message in capsys.readouterr().err
-    assert main(["train", "forest", "--init", str(trained), "--out", str(tmp_path / "y.pt")]) == 2
+    assert (
+        main(["train", "forest", "--init", str(tiny_hiercnn), "--out", str(tmp_path / "y.pt")]) == 2
+    )
     assert "--init is an option of cnn, cnn-ego" in capsys.readouterr().err
     assert not (tmp_path / "x.pt").exists() and not (tmp_path / "y.pt").exists()

@@ -15,50 +15,37 @@ from handsearch.regressors.training import TrainConfig, train_cnn
 torch.set_num_threads(2)
 
 
-@pytest.fixture(scope="module")
-def crops():
-    return CropBatch.from_frames(generate_frames(30, SyntheticConfig(view="third"), seed=5))
-
-
-@pytest.fixture(scope="module")
-def trained(crops, tmp_path_factory):
-    model = HierCNN(width=4, seed=0)
-    train_cnn(model, crops.subset(range(24)), val=crops.subset(range(24, 30)),
-              config=TrainConfig(epochs=2, batch_size=8), seed=0)  # fmt: skip
-    path = tmp_path_factory.mktemp("warm") / "tiny-cnn.pt"
-    model.save(path)
-    return path
-
-
-def test_a_warm_start_goes_on_from_the_loaded_network(trained, crops):
+def test_a_warm_start_goes_on_from_the_loaded_network(tiny_hiercnn, labelled_crops):
     """With a vanishing step the warm start keeps the file's predictions and output
     ranges; a fresh start on the same frames predicts something else."""
-    other = crops.subset(range(6, 30))  # not the start's frames only
-    start = HierCNN.load(trained)
-    before = start.predict(crops)
-    warm = HierCNN.load(trained)
+    other = labelled_crops.subset(range(6, 30))  # not the start's frames only
+    start = HierCNN.load(tiny_hiercnn)
+    before = start.predict(labelled_crops)
+    warm = HierCNN.load(tiny_hiercnn)
     train_cnn(warm, other, config=TrainConfig(epochs=1, batch_size=8, lr=1e-12), seed=1,
               warm_start=True)  # fmt: skip
     assert warm.b == start.b and warm.width == start.width
-    np.testing.assert_allclose(warm.predict(crops), before, atol=1e-4)
+    np.testing.assert_allclose(warm.predict(labelled_crops), before, atol=1e-4)
     fresh = HierCNN(width=4, seed=3)
     train_cnn(fresh, other, config=TrainConfig(epochs=1, batch_size=8, lr=1e-12), seed=1)
-    assert np.abs(fresh.predict(crops) - before).max() > 1e-2
+    assert np.abs(fresh.predict(labelled_crops) - before).max() > 1e-2
     with pytest.raises(ValueError, match="needs a trained model"):
         train_cnn(HierCNN(width=4), other, config=TrainConfig(epochs=1), warm_start=True)
 
 
-def test_cli_warm_start_records_its_init_and_refuses_what_the_file_sets(trained, tmp_path, capsys):
+def test_cli_warm_start_records_its_init_and_refuses_what_the_file_sets(
+    tiny_hiercnn, tmp_path, capsys
+):
     data = tmp_path / "data"
     assert main(["data", "synth", "--frames", "24", "--out", str(data), "--quiet"]) == 0
     out = tmp_path / "warm.pt"
     args = ["train", "cnn", "--data", str(data), "--frames", "0", "--epochs", "1",
-            "--init", str(trained), "--center", "depth", "--quiet"]  # fmt: skip
+            "--init", str(tiny_hiercnn), "--center", "depth", "--quiet"]  # fmt: skip
     assert main([*args, "--learning-rate", "0.0003", "--out", str(out)]) == 0
     model = HierCNN.load(out)
-    assert model.width == 4 and model.b == HierCNN.load(trained).b
+    assert model.width == 4 and model.b == HierCNN.load(tiny_hiercnn).b
     card = json.loads((tmp_path / "warm.pt.card.json").read_text())
-    assert card["options"]["init"] == str(trained) and card["options"]["lr"] == 0.0003
+    assert card["options"]["init"] == str(tiny_hiercnn) and card["options"]["lr"] == 0.0003
     capsys.readouterr()
     holistic = tmp_path / "holistic.pt"
     small = HolisticCNN(width=4, seed=0)
