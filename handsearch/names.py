@@ -2,7 +2,7 @@
 
 ``handsearch --help`` must answer without importing torch, Numba or SciPy, so the
 names its parser lists live here rather than in the modules that give them meaning.
-``VIEWS``, ``SENSOR_PRESETS`` and ``SPEC_HELP`` are defined here only
+``VIEWS``, ``SENSOR_PRESETS``, ``SPEC_HELP`` and ``WARM_STARTED`` are defined here only
 (:mod:`handsearch.data.synthetic`, :mod:`handsearch.data.sensor` and
 :mod:`handsearch.data.sources` import them); the other tuples name the keys of heavier
 registries — :data:`handsearch.data.predictions.FORMATS`,
@@ -27,6 +27,7 @@ __all__ = [
     "SPEC_HELP",
     "VARIANT_NAMES",
     "VIEWS",
+    "WARM_STARTED",
     "training_view",
 ]
 
@@ -71,6 +72,13 @@ REGRESSOR_NAMES: tuple[str, ...] = (
 #: egocentric baselines); the rest third-person.
 EGO_REGRESSORS: tuple[str, ...] = (
     "sgn", "mdn", "hmdn", "cnn-ego", "cnn-holistic-ego", "cnn-holi-sa-ego", "cnn-holi-derot-ego",
+)  # fmt: skip
+
+
+#: The CNNs ``train --init`` warm-starts (:func:`~handsearch.regressors.training.train_cnn`
+#: going on from a model file of the same network); defined here only.
+WARM_STARTED: tuple[str, ...] = (
+    "cnn", "cnn-ego", "cnn-holistic", "cnn-holistic-ego", "cnn-holi-sa", "cnn-holi-sa-ego",
 )  # fmt: skip
 
 

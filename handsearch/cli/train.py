@@ -19,12 +19,11 @@ from handsearch.cli.parsers.train import (
     NORM_TRAINED,
     RL_FRAMES,
     TRAIN_FRAMES,
-    WARM_STARTED,
     WIDTH_TRAINED,
 )
 from handsearch.data.sources import load_frames
 from handsearch.localize.training import LocalizerConfig, run_localizer_training
-from handsearch.names import DEFAULT_CENTER, training_view
+from handsearch.names import DEFAULT_CENTER, WARM_STARTED, training_view
 from handsearch.regressors.train_job import FINETUNED, run_training
 from handsearch.rl.train import check_env_options, train_ppo
 

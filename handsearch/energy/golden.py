@@ -24,7 +24,7 @@ import numpy as np
 
 from handsearch.camera import Crop
 from handsearch.data.frame import Frame
-from handsearch.energy.golden_swap import swap_energies
+from handsearch.energy.golden_swap import swap_energies, swapped_poses
 from handsearch.energy.observation import Observation
 from handsearch.hand.shape import HandShape
 from handsearch.hand.skeleton import NUM_JOINTS
@@ -307,10 +307,7 @@ class GoldenEnergy:
         """
         if self.arm == "count":
             return swap_energies(self, pose, joints, values)
-        values = np.asarray(values, dtype=np.float64)
-        candidates = np.repeat(np.asarray(pose, dtype=np.float64)[None], len(values), axis=0)
-        candidates[:, list(joints)] = values
-        return self(candidates)
+        return self(swapped_poses(pose, joints, values))
 
     def finger_side(self, poses: np.ndarray) -> np.ndarray:
         """Masks ``(P, H, W)``: the pixels on the fingers' side of each pose's wrist line."""

@@ -20,7 +20,7 @@ import numpy as np
 
 from handsearch.render.rasterize import kernel_array, sphere_boxes, union_box, zbuffer_spheres
 
-__all__ = ["changed_spheres", "swap_energies"]
+__all__ = ["changed_spheres", "swap_energies", "swapped_poses"]
 
 
 @numba.njit(cache=True)
@@ -92,6 +92,14 @@ def _swap_kernel(joints, idx, wts, radii, labels, spheres, a, b, fx, fy, cx, cy,
             out[p] = total / (height * width)
 
 
+def swapped_poses(pose: np.ndarray, joints: Sequence[int], values: np.ndarray) -> np.ndarray:
+    """The P poses ``(P, 21, 3)``: ``pose`` with ``pose[joints]`` set to ``values[p]``."""
+    values = np.asarray(values, dtype=np.float64)
+    poses = np.repeat(np.asarray(pose, dtype=np.float64)[None], len(values), axis=0)
+    poses[:, list(joints)] = values
+    return poses
+
+
 def changed_spheres(layout: tuple[np.ndarray, np.ndarray], joints: Sequence[int]) -> np.ndarray:
     """Which spheres' centres depend on any of ``joints``: a boolean mask over the spheres."""
     idx, wts = layout
@@ -124,9 +132,7 @@ def swap_energies(
     joints = list(joints)
     if values.ndim != 3 or values.shape[1:] != (len(joints), 3):
         raise ValueError(f"values must have shape (P, {len(joints)}, 3), got {values.shape}")
-    candidates = np.repeat(pose[None], len(values), axis=0)
-    candidates[:, joints] = values
-    candidates = golden._poses(candidates)
+    candidates = golden._poses(swapped_poses(pose, joints, values))
     out = np.empty(len(candidates), dtype=np.float64)
     if len(candidates) == 0:
         return out

@@ -28,7 +28,7 @@ from handsearch.data.shards import atomic_write_bytes
 from handsearch.data.sources import load_frames, open_source
 from handsearch.localize.blob import NoHandError
 from handsearch.localize.centers import CenterSource, DepthCenters, center_name, resolve_center
-from handsearch.names import training_view
+from handsearch.names import WARM_STARTED, training_view
 from handsearch.regressors.augment import ROTATE_DEG, SCALE, TRANSLATE
 from handsearch.regressors.derot_training import train_holi_derot
 from handsearch.regressors.holistic_cascade import HoliDerot
@@ -187,8 +187,8 @@ def run_training(
         init = Path(init) if init is not None else default_model_path(FINETUNED[name])
         model = load_regressor(FINETUNED[name], init)
     elif warm:
-        if density or name.startswith("cnn-holi-derot") or not name.startswith("cnn"):
-            raise ValueError(f"{name}: a warm start (init) is for the CNNs trained by train_cnn")
+        if name not in WARM_STARTED:
+            raise ValueError(f"{name}: a warm start (init) is for {', '.join(WARM_STARTED)}")
         model = load_regressor(name, init)
     else:
         model = make_regressor(name, seed=seed, **(regressor_options or {}))

@@ -29,6 +29,7 @@ from collections.abc import Callable
 
 import numpy as np
 
+from handsearch.energy.golden_swap import swapped_poses
 from handsearch.hand.skeleton import FINGERS
 
 __all__ = ["RECOMBINE_AVERAGE", "SELECTIONS", "recombine", "recombine_mean"]
@@ -132,9 +133,7 @@ def _finger_energies(
     swapped = getattr(golden, "swapped", None)
     if swapped is not None:
         return swapped(pose, joints, chains[:, joints])
-    candidates = np.repeat(pose[None], len(chains), axis=0)
-    candidates[:, joints] = chains[:, joints]
-    return golden(candidates)
+    return golden(swapped_poses(pose, joints, chains[:, joints]))
 
 
 def _lowest(energies: np.ndarray, k: int) -> np.ndarray:

@@ -61,26 +61,26 @@ def _cap_mm(text: str) -> float:
     return value
 
 
-def _golden_mm(text: str) -> float:
-    """An argparse type: a finite number of mm in [0, 1000] (``--golden-background``)."""
+def _mm_up_to_1000(text: str, *, positive: bool) -> float:
+    """A finite number of mm at most 1000, ``> 0`` or ``>= 0``; argparse's error otherwise."""
+    expected = f"expected mm in {'(0' if positive else '[0'}, 1000]"
     try:
         value = float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"expected mm in [0, 1000], got {text!r}") from None
-    if not 0 <= value <= 1000:  # NaN and inf fail too
-        raise argparse.ArgumentTypeError(f"expected mm in [0, 1000], got {text}")
+        raise argparse.ArgumentTypeError(f"{expected}, got {text!r}") from None
+    if not (0 < value <= 1000 if positive else 0 <= value <= 1000):  # NaN and inf fail too
+        raise argparse.ArgumentTypeError(f"{expected}, got {text!r}")
     return value
+
+
+def _golden_mm(text: str) -> float:
+    """An argparse type: mm in [0, 1000] (``--golden-background``)."""
+    return _mm_up_to_1000(text, positive=False)
 
 
 def _tau_mm(text: str) -> float:
-    """An argparse type: a finite number of mm in (0, 1000] (``--golden-tau``)."""
-    try:
-        value = _golden_mm(text)
-    except argparse.ArgumentTypeError:
-        value = None
-    if not value:  # also 0
-        raise argparse.ArgumentTypeError(f"expected mm in (0, 1000], got {text!r}")
-    return value
+    """An argparse type: mm in (0, 1000] (``--golden-tau``)."""
+    return _mm_up_to_1000(text, positive=True)
 
 
 def _spread(text: str) -> float:

@@ -11,6 +11,7 @@ from handsearch.names import (
     RL_ALGOS,
     RL_ENVS,
     RL_REFINE_ACTIONS,
+    WARM_STARTED,
 )
 
 __all__ = [
@@ -21,7 +22,6 @@ __all__ = [
     "MAX_TRAIN_FRAMES",
     "RL_FRAMES",
     "TRAIN_FRAMES",
-    "WARM_STARTED",
     "add_parsers",
 ]
 
@@ -38,9 +38,6 @@ FORESTS = ("forest", "forest-holistic")
 FOREST_AUGMENT = 1
 #: --augment at most: every copy is another set of crops in memory.
 MAX_AUGMENT = 10
-#: The CNNs that --init warm-starts: training goes on from a model file of the same network.
-WARM_STARTED = ("cnn", "cnn-ego", "cnn-holistic", "cnn-holistic-ego", "cnn-holi-sa",
-                "cnn-holi-sa-ego")  # fmt: skip
 #: What --norm is an option of: the localizer and the hierarchical CNNs trained from scratch.
 NORM_TRAINED = ("localizer", "cnn", "cnn-ego")
 #: Regressors whose network width ``--width`` sets.
