@@ -53,6 +53,25 @@ def test_fused_golden_equals_the_render_then_compare_reference(frames, space):
     assert fused[5] == pytest.approx(golden.tau_mm * golden.observation.foreground.sum() / n)
 
 
+@pytest.mark.parametrize(
+    "shift", [(60.0, 0.0), (0.0, 60.0), (60.0, 60.0)], ids=["right", "bottom", "corner"]
+)
+def test_golden_at_the_image_border_equals_the_reference(frames, shift):
+    # The kernels visit pixel rows in whole blocks of LANES past each box: a hand cut by
+    # the crop's right or bottom edge must still score as the rendered images do.
+    rng = np.random.default_rng(5)
+    frame = frames[0]
+    golden = GoldenEnergy(frame, tau_mm=25.0, background_mm=15.0)
+    poses = frame.joints + rng.normal(0, 8, (8, 21, 3)) + [*shift, 0.0]
+    fused = golden(poses)
+    np.testing.assert_allclose(fused, golden.reference(poses), atol=1e-4)
+    finger = [2, 9, 10, 11]
+    swapped = golden.swapped(poses[0], finger, poses[1:, finger])
+    whole = np.repeat(poses[:1], 7, axis=0)
+    whole[:, finger] = poses[1:, finger]
+    np.testing.assert_allclose(swapped, golden.reference(whole), atol=1e-4)
+
+
 def test_silver_terms_behave(frames):
     frame = frames[1]
     silver = SilverEnergy(frame, shape=frame.shape)

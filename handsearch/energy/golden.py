@@ -30,6 +30,8 @@ from handsearch.hand.shape import HandShape
 from handsearch.hand.skeleton import NUM_JOINTS
 from handsearch.hand.spheres import build_spheres, sparse_layout, sphere_layout
 from handsearch.render.rasterize import (
+    LANES,
+    blocks_end,
     kernel_array,
     pixel_rays,
     render_spheres,
@@ -56,9 +58,21 @@ def _blend_and_box(jp, idx, wts, radii, fx, fy, cx, cy, width, height, c, box):
     return union_box(box, width, height)
 
 
+@numba.njit(cache=True)
+def _score_row(zrow, orow, u0, u1, tau, background, acc):
+    """Add each pixel's golden cost, less ``tau`` where observed is hand, to ``acc``."""
+    inf = np.inf
+    for u in range(u0, u1):
+        r = zrow[u]
+        o = orow[u]
+        d = abs(r - o)
+        hit = (d if d < tau else tau) - tau  # 0 where nothing is rendered
+        acc[u] += hit if o > 0.0 else (background if (o == 0.0) & (r != inf) else 0.0)
+
+
 @numba.njit(parallel=True, cache=True, fastmath=False)
 def _golden_kernel(joints, idx, wts, radii, labels, a, b, fx, fy, cx, cy, observed, base, tau,
-                   background, cbuf, zbuf, boxes, out):  # fmt: skip
+                   background, cbuf, zbuf, boxes, accbuf, out):  # fmt: skip
     """Build, render and score each hypothesis in a worker's scratch buffers.
 
     Sphere centres are blended from the pose's joints on the fly (``idx``, ``wts``),
@@ -66,9 +80,13 @@ def _golden_kernel(joints, idx, wts, radii, labels, a, b, fx, fy, cx, cy, observ
     visited: ``base`` is the cost of rendering nothing (``tau`` per observed hand
     pixel), and each rendered pixel corrects it — to the truncated difference on
     observed hand, to ``background`` on observed background, to 0 on a hole.
+    ``observed`` and the buffers extend ``LANES`` columns past the image (holes there),
+    so the box's rows are cleared and scored in whole vectors: per column into
+    ``accbuf``, summed at the end, which keeps the loops free of a serial sum.
     """
     n_hyp = joints.shape[0]
-    height, width = observed.shape
+    height = observed.shape[0]
+    width = observed.shape[1] - LANES
     n_workers = zbuf.shape[0]
     inf = np.inf
     for w in numba.prange(n_workers):
@@ -77,25 +95,27 @@ def _golden_kernel(joints, idx, wts, radii, labels, a, b, fx, fy, cx, cy, observ
         zb = zbuf[w]
         box = boxes[w]
         c = cbuf[w]
+        acc = accbuf[w]
         for p in range(start, stop):
             jp = joints[p]
             u_lo, u_hi, v_lo, v_hi = _blend_and_box(jp, idx, wts, radii, fx, fy, cx, cy, width,
                                                     height, c, box)  # fmt: skip
             total = base
             if u_lo <= u_hi:
+                u0 = numba.uint64(u_lo)
+                u1 = blocks_end(u_lo, u_hi)
                 for v in range(v_lo, v_hi + 1):
-                    for u in range(u_lo, u_hi + 1):
-                        zb[v, u] = inf
+                    zrow = zb[numba.uint64(v)]
+                    for u in range(u0, u1):
+                        zrow[u] = inf
                 zbuffer_spheres(c, radii, labels, a, b, box, zb, None)
+                for u in range(u0, u1):
+                    acc[u] = 0.0
                 for v in range(v_lo, v_hi + 1):
-                    for u in range(u_lo, u_hi + 1):
-                        r = zb[v, u]
-                        if r != inf:
-                            o = observed[v, u]
-                            if o > 0.0:
-                                total += min(abs(r - o), tau) - tau
-                            elif o == 0.0:
-                                total += background
+                    _score_row(zb[numba.uint64(v)], observed[numba.uint64(v)], u0, u1, tau,
+                               background, acc)  # fmt: skip
+                for u in range(u0, u1):
+                    total += acc[u]
             out[p] = total / (height * width)
 
 
@@ -137,7 +157,8 @@ def _golden_arm_kernel(joints, idx, wts, radii, labels, a, b, fx, fy, cx, cy, ob
     per such pixel on the fingers' side of its own wrist line.
     """
     n_hyp = joints.shape[0]
-    height, width = observed.shape
+    height = observed.shape[0]
+    width = observed.shape[1] - LANES
     n_workers = zbuf.shape[0]
     inf = np.inf
     for w in numba.prange(n_workers):
@@ -233,13 +254,15 @@ class GoldenEnergy:
         self.forearm = forearm
         obs = self.observation
         observed = np.where(obs.holes | obs.occluder, _HOLE, obs.depth).astype(np.float64)
-        self._observed = kernel_array(observed, np.float64)
+        # LANES columns of holes past the image: the kernels clear and score whole vectors
+        self._observed = kernel_array(np.pad(observed, ((0, 0), (0, LANES)),
+                                             constant_values=_HOLE), np.float64)  # fmt: skip
         self._base = self.tau_mm * float(np.count_nonzero(observed > 0))
         if arm == "ignore":  # the observed hand pixels, for each hypothesis' own base cost
             ov, ou = np.nonzero(observed > 0)
             self._obs_u = kernel_array(ou.astype(np.float64), np.float64)
             self._obs_v = kernel_array(ov.astype(np.float64), np.float64)
-        self._rays = pixel_rays(obs.camera)
+        self._rays = pixel_rays(obs.camera, pad=LANES)
         self._layout = sparse_layout(forearm=forearm)
         self._swap_sets: dict = {}  # golden_swap's moved/kept spheres per set of joints
         _, radius_weights, labels = sphere_layout(forearm=forearm)
@@ -279,7 +302,7 @@ class GoldenEnergy:
         cam = self.observation.camera
         idx, wts = self._layout
         workers = max(1, min(n, numba.get_num_threads()))
-        h, w = self._observed.shape
+        h, w = self._observed.shape  # w: the image's width and LANES
         cbuf = np.empty((workers, idx.shape[0], 3), dtype=np.float64)
         zbuf = np.empty((workers, h, w), dtype=np.float64)
         boxes = np.empty((workers, idx.shape[0], 4), dtype=np.float64)
@@ -292,7 +315,8 @@ class GoldenEnergy:
             return out
         _golden_kernel(
             poses, idx, wts, self._radii, self._labels, *self._rays, cam.fx, cam.fy, cam.cx, cam.cy,
-            self._observed, self._base, self.tau_mm, self.background_mm, cbuf, zbuf, boxes, out,
+            self._observed, self._base, self.tau_mm, self.background_mm, cbuf, zbuf, boxes,
+            np.empty((workers, w), dtype=np.float64), out,
         )  # fmt: skip
         return out
 
@@ -313,7 +337,7 @@ class GoldenEnergy:
         """Masks ``(P, H, W)``: the pixels on the fingers' side of each pose's wrist line."""
         poses = self._poses(poses)
         cam = self.observation.camera
-        h, w = self._observed.shape
+        h, w = self.observation.depth.shape
         v, u = np.mgrid[:h, :w].astype(np.float64)
         masks = np.empty((poses.shape[0], h, w), dtype=bool)
         for p, pose in enumerate(poses):
@@ -328,7 +352,7 @@ class GoldenEnergy:
             spheres.centers, spheres.radii, spheres.labels, self.observation.camera, method=method
         )
         rendered = depth.astype(np.float64)
-        obs = self._observed[None]
+        obs = self._observed[None, :, :-LANES]
         hand_r, hand_o = rendered > 0, obs > 0
         cost = np.where(hand_r & hand_o, np.minimum(np.abs(rendered - obs), self.tau_mm), 0.0)
         cost = np.where(hand_o & ~hand_r, self.tau_mm, cost)

@@ -18,19 +18,25 @@ from collections.abc import Sequence
 import numba
 import numpy as np
 
-from handsearch.render.rasterize import kernel_array, sphere_boxes, union_box, zbuffer_spheres
+from handsearch.render.rasterize import (
+    LANES,
+    blocks_end,
+    kernel_array,
+    sphere_boxes,
+    union_box,
+    zbuffer_spheres,
+)
 
 __all__ = ["changed_spheres", "swap_energies", "swapped_poses"]
 
 
-@numba.njit(cache=True)
+@numba.njit(cache=True, inline="always")
 def _pixel_cost(r, o, tau, background):
-    """One pixel's golden cost: rendered depth ``r`` (inf: no hand) against observed ``o``."""
-    if o > 0.0:
-        return min(abs(r - o), tau) if r != np.inf else tau
-    if o == 0.0 and r != np.inf:
-        return background
-    return 0.0  # no hand either way, or a hole / an occluder
+    """One pixel's golden cost: rendered depth ``r`` (inf: no hand) against observed ``o``
+    (written as selects, which the compiler vectorises)."""
+    d = abs(r - o)  # inf where nothing is rendered: then tau
+    hit = d if d < tau else tau
+    return hit if o > 0.0 else (background if (o == 0.0) & (r != np.inf) else 0.0)
 
 
 @numba.njit(cache=True)
@@ -46,8 +52,12 @@ def _blend(jp, idx, wts, spheres, c):
 @numba.njit(cache=True)
 def _render_base(jp, idx, wts, radii, labels, spheres, a, b, fx, fy, cx, cy, observed, tau,
                  background, zb):  # fmt: skip
-    """Render the listed spheres of ``jp`` into ``zb`` (inf elsewhere); return their summed cost."""
-    height, width = observed.shape
+    """Render the listed spheres of ``jp`` into ``zb`` (inf elsewhere); return their summed cost.
+
+    ``observed``, ``zb`` and ``a`` extend ``LANES`` columns past the image, as the golden
+    kernel's do."""
+    height = observed.shape[0]
+    width = observed.shape[1] - LANES
     c = np.empty((spheres.shape[0], 3))
     box = np.empty((spheres.shape[0], 4))
     _blend(jp, idx, wts, spheres, c)
@@ -61,34 +71,51 @@ def _render_base(jp, idx, wts, radii, labels, spheres, a, b, fx, fy, cx, cy, obs
     return total
 
 
+@numba.njit(cache=True)
+def _score_row(zrow, brow, orow, u0, u1, tau, background, acc):
+    """Add each pixel's change of cost from the unchanged render ``brow`` to ``zrow`` to ``acc``."""
+    for u in range(u0, u1):
+        o = orow[u]
+        acc[u] += _pixel_cost(zrow[u], o, tau, background) - _pixel_cost(
+            brow[u], o, tau, background
+        )
+
+
 @numba.njit(parallel=True, cache=True)
 def _swap_kernel(joints, idx, wts, radii, labels, spheres, a, b, fx, fy, cx, cy, observed,
-                 base, base_total, tau, background, cbuf, zbuf, boxes, out):  # fmt: skip
-    """Each candidate's changed spheres over the unchanged render ``base``: its energy."""
+                 base, base_total, tau, background, cbuf, zbuf, boxes, accbuf, out):  # fmt: skip
+    """Each candidate's changed spheres over the unchanged render ``base``: its energy.
+
+    The box's rows are copied and scored in whole blocks of ``LANES`` pixels, per
+    column into ``accbuf``, as in the golden kernel."""
     n_hyp = joints.shape[0]
-    height, width = observed.shape
+    height = observed.shape[0]
+    width = observed.shape[1] - LANES
     n_workers = zbuf.shape[0]
     for w in numba.prange(n_workers):
         start = (n_hyp * w) // n_workers
         stop = (n_hyp * (w + 1)) // n_workers
-        zb, box, c = zbuf[w], boxes[w], cbuf[w]
+        zb, box, c, acc = zbuf[w], boxes[w], cbuf[w], accbuf[w]
         for p in range(start, stop):
             _blend(joints[p], idx, wts, spheres, c)
             sphere_boxes(c, radii, fx, fy, cx, cy, width, height, box)
             u_lo, u_hi, v_lo, v_hi = union_box(box, width, height)
             total = base_total
             if u_lo <= u_hi:
+                u0 = numba.uint64(u_lo)
+                u1 = blocks_end(u_lo, u_hi)
                 for v in range(v_lo, v_hi + 1):
-                    for u in range(u_lo, u_hi + 1):
-                        zb[v, u] = base[v, u]
+                    zrow, brow = zb[numba.uint64(v)], base[numba.uint64(v)]
+                    for u in range(u0, u1):
+                        zrow[u] = brow[u]
                 zbuffer_spheres(c, radii, labels, a, b, box, zb, None)
+                for u in range(u0, u1):
+                    acc[u] = 0.0
                 for v in range(v_lo, v_hi + 1):
-                    for u in range(u_lo, u_hi + 1):
-                        r, r0 = zb[v, u], base[v, u]
-                        if r != r0:
-                            o = observed[v, u]
-                            total += (_pixel_cost(r, o, tau, background)
-                                      - _pixel_cost(r0, o, tau, background))  # fmt: skip
+                    _score_row(zb[numba.uint64(v)], base[numba.uint64(v)],
+                               observed[numba.uint64(v)], u0, u1, tau, background, acc)  # fmt: skip
+                for u in range(u0, u1):
+                    total += acc[u]
             out[p] = total / (height * width)
 
 
@@ -156,6 +183,7 @@ def swap_energies(
     _swap_kernel(
         candidates, idx, wts, kernel_array(golden._radii[moved], np.float64),
         kernel_array(golden._labels[moved], np.int8), moved, a, b, cam.fx, cam.fy, cam.cx,
-        cam.cy, observed, base, base_total, tau, background, cbuf, zbuf, boxes, out,
+        cam.cy, observed, base, base_total, tau, background, cbuf, zbuf, boxes,
+        np.empty((workers, w), dtype=np.float64), out,
     )  # fmt: skip
     return out

@@ -26,7 +26,12 @@ Two implementations, which agree (see ``tests/test_rasterize.py``):
   (tangent planes through the camera axes, clamped to the image), with a float64
   z-buffer per worker; this is the hot path of the golden energy. Its working set
   per hypothesis (z-buffer, labels) stays in the L1 cache: ``|r|²`` is recomputed
-  per pixel rather than read from a table, which measured ~1.7x faster.
+  per pixel rather than read from a table, which measured ~1.7x faster. Each row of
+  a box is visited in whole blocks of :data:`LANES` pixels, so that the vectorised
+  loop covers it: a sphere spans about five pixels of a 64×64 crop, less than one
+  vector, and the scalar remainder the compiler otherwise runs them through was
+  half of the golden energy's time. Pixels of a block past the box lie outside the
+  sphere (the box is exact) and keep their value.
 - ``method="reference"``: plain vectorised NumPy over all pixels × all spheres,
   chunked over hypotheses (and spheres) to bound memory. It is the readable ground
   truth.
@@ -42,6 +47,7 @@ import numpy as np
 from handsearch.camera import Camera
 
 __all__ = [
+    "LANES",
     "MAX_PART_LABEL",
     "METHODS",
     "render_spheres",
@@ -53,6 +59,11 @@ MAX_PART_LABEL = 20
 
 #: The rendering methods :func:`render_spheres` knows.
 METHODS = ("fast", "reference")
+
+#: Pixels per block of a z-buffer row (one AVX-512 vector of float64). Scratch
+#: z-buffers, label images and the ray table ``a`` of :func:`pixel_rays` given to
+#: :func:`zbuffer_spheres` extend ``LANES`` columns past the image.
+LANES = 8
 
 # Pixels whose centre lies within this many pixels outside a sphere's exact projected
 # bounding box are still visited (the per-pixel quadratic decides), so that rounding
@@ -134,13 +145,14 @@ def kernel_array(arr: np.ndarray, dtype: type) -> np.ndarray:
     return np.require(arr, dtype=dtype, requirements=("C", "A", "W"))
 
 
-def pixel_rays(camera: Camera) -> tuple[np.ndarray, np.ndarray]:
-    """Pixel-centre rays: the ray of pixel (u, v) is ``(a[u], b[v], 1)``, ``a (W,)``, ``b (H,)``.
+def pixel_rays(camera: Camera, *, pad: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Pixel-centre rays: pixel (u, v) casts ``(a[u], b[v], 1)``, ``a (W + pad,)``, ``b (H,)``.
 
     Shared by both methods, which then evaluate the same floating-point expressions
     (``|r|² = (a² + b²) + 1``, ``r·c = a x + (b y + z)``) and so agree to the last bit.
+    ``pad`` columns past the image continue the table (:data:`LANES` for the fast kernel).
     """
-    a = (np.arange(camera.width, dtype=np.float64) - camera.cx) / camera.fx
+    a = (np.arange(camera.width + pad, dtype=np.float64) - camera.cx) / camera.fx
     b = (np.arange(camera.height, dtype=np.float64) - camera.cy) / camera.fy
     return a, b
 
@@ -180,6 +192,15 @@ def sphere_boxes(c, rad, fx, fy, cx, cy, width, height, box):
         box[s, 3] = min(np.floor(fy * ((yz + sy) * inv_den) + cy + margin), v_last)
 
 
+@numba.njit(cache=True, inline="always")
+def blocks_end(u_lo, u_hi):
+    """One past the last pixel when ``u_lo..u_hi`` is visited in whole blocks of ``LANES``
+    (unsigned, as the pixel loops' indices)."""
+    lo = numba.uint64(u_lo)
+    blocks = (numba.uint64(u_hi) - lo) // numba.uint64(LANES) + numba.uint64(1)
+    return lo + blocks * numba.uint64(LANES)
+
+
 @numba.njit(cache=True)
 def union_box(box, width, height):
     """The pixel box ``(u_lo, u_hi, v_lo, v_hi)`` holding every non-empty box of ``box``
@@ -202,7 +223,9 @@ def zbuffer_spheres(c, rad, labels, a, b, box, zb, lab_img):
     initialises ``zb`` to inf and ``lab_img`` to -1, at least inside the boxes.
     Spheres in index order with a strict "<", so ties go to the lowest index.
     Indices are unsigned so that Numba emits no negative-index wraparound and the
-    pixel loop stays branch-free.
+    pixel loop stays branch-free. A box row is visited in whole blocks of
+    :data:`LANES` pixels: ``zb``, ``lab_img`` and ``a`` must reach ``LANES - 1``
+    columns past the last box (they are read there; only hits are written).
     """
     for s in range(c.shape[0]):
         u_lo = box[s, 0]
@@ -218,7 +241,7 @@ def zbuffer_spheres(c, rad, labels, a, b, box, zb, lab_img):
         q = (x * x + y * y + z * z) - rho * rho
         lab = labels[s]
         u0 = numba.uint64(u_lo)
-        u1 = numba.uint64(u_hi) + numba.uint64(1)
+        u1 = blocks_end(u_lo, u_hi)
         for vi in range(int(v_lo), int(v_hi) + 1):
             v = numba.uint64(vi)
             bv = b[v]
@@ -249,13 +272,15 @@ def zbuffer_spheres(c, rad, labels, a, b, box, zb, lab_img):
 
 
 @numba.njit(parallel=True, cache=True, fastmath=False)
-def _render_kernel(centers, radii, labels, a, b, fx, fy, cx, cy, zbuf, boxes, depth, parts):
+def _render_kernel(centers, radii, labels, a, b, fx, fy, cx, cy, zbuf, labbuf, boxes, depth,
+                   parts):  # fmt: skip
     """Z-buffer rasteriser over blocks of hypotheses, one ``prange`` iteration per block.
 
-    ``zbuf`` (float64 ``(n_workers, H, W)``) and ``boxes`` (float64 ``(n_workers, S, 4)``)
-    are per-block scratch, so nothing is allocated inside the loop. Per hypothesis:
-    pass 1 computes every sphere's pixel bounding box, pass 2 keeps the nearest front
-    intersection per pixel, pass 3 writes the float32 depth (0 where nothing was hit).
+    ``zbuf`` (float64 ``(n_workers, H, W + LANES)``), ``labbuf`` (int8, the same shape)
+    and ``boxes`` (float64 ``(n_workers, S, 4)``) are per-block scratch, so nothing is
+    allocated inside the loop. Per hypothesis: pass 1 computes every sphere's pixel
+    bounding box, pass 2 keeps the nearest front intersection per pixel, pass 3 writes
+    the float32 depth (0 where nothing was hit) and the labels.
     """
     n_hyp = centers.shape[0]
     height = depth.shape[1]
@@ -266,17 +291,20 @@ def _render_kernel(centers, radii, labels, a, b, fx, fy, cx, cy, zbuf, boxes, de
         start = (n_hyp * w) // n_workers
         stop = (n_hyp * (w + 1)) // n_workers
         zb = zbuf[w]
+        lab = labbuf[w]
         box = boxes[w]
         for p in range(start, stop):
             sphere_boxes(centers[p], radii[p], fx, fy, cx, cy, width, height, box)
             zb[:, :] = inf
-            parts[p][:, :] = -1
-            zbuffer_spheres(centers[p], radii[p], labels, a, b, box, zb, parts[p])
+            lab[:, :] = -1
+            zbuffer_spheres(centers[p], radii[p], labels, a, b, box, zb, lab)
             out = depth[p]
+            out_parts = parts[p]
             for v in range(height):
                 for u in range(width):
                     t = zb[v, u]
                     out[v, u] = 0.0 if t == inf else t
+                    out_parts[v, u] = lab[v, u]
 
 
 # --- public API -------------------------------------------------------------------
@@ -317,13 +345,14 @@ def _render_fast(centers, radii, labels, camera, depth, parts) -> None:
     n_hyp = centers.shape[0]
     if n_hyp == 0:
         return
-    a, b = pixel_rays(camera)
+    a, b = pixel_rays(camera, pad=LANES)
     n_workers = max(1, min(n_hyp, numba.get_num_threads()))
-    zbuf = np.empty((n_workers, camera.height, camera.width), dtype=np.float64)
+    zbuf = np.empty((n_workers, camera.height, camera.width + LANES), dtype=np.float64)
+    labbuf = np.empty(zbuf.shape, dtype=np.int8)
     boxes = np.empty((n_workers, centers.shape[1], 4), dtype=np.float64)
     _render_kernel(
         centers, radii, labels, a, b, camera.fx, camera.fy, camera.cx, camera.cy,
-        zbuf, boxes, depth, parts,
+        zbuf, labbuf, boxes, depth, parts,
     )  # fmt: skip
 
 
