@@ -18,7 +18,10 @@ with δ(h_σ) = (1 - h_σ) c_c (2 - c_c) (the stall of p_c when σ is growing fa
 C^{-1/2} <y>_w is computed as B <z>_w, which is the same vector. The eigendecomposition
 is redone after every update, batched (``np.linalg.eigh`` of each ``(d, d)``, the
 batch over Numba's threads): d is at most 15 or so here, where Hansen's lazy update
-interval 1 / (10 d (c_1 + c_μ)) is below one generation anyway. ``diagonal=True`` is
+interval 1 / (10 d (c_1 + c_μ)) is below one generation anyway. After the update that
+spends the budget it is left to the next ask, if any (HSO asks none: with λ = 30 and
+a budget of 150 that saves one decomposition in six); the condition-number check of
+that last update then reads the previous decomposition. ``diagonal=True`` is
 sep-CMA (Ros & Hansen, PPSN 2008): C is kept diagonal (B = I), and c_1, c_μ are
 multiplied by (d + 2) / 3.
 
@@ -194,6 +197,7 @@ class CMAES(Optimizer):
         self.done_ = np.zeros(B, dtype=bool)
         self._history = np.full((B, 10 + -(-30 * d // lam)), np.nan)  # tolfun's best energies
         self._cut = False
+        self._stale = False
         self._decompose()
 
     def _decompose(self) -> None:
@@ -209,6 +213,9 @@ class CMAES(Optimizer):
 
     # -- ask ---------------------------------------------------------------------------
     def _ask_batch(self) -> np.ndarray:
+        if self._stale:
+            self._decompose()
+            self._stale = False
         B, d = self.mean_.shape
         self._z = self.rng_.standard_normal((B, self.params_.popsize, d))
         self._y = self._z * self.D_[:, None, :]  # rows: (D z_k)ᵀ
@@ -228,9 +235,9 @@ class CMAES(Optimizer):
         y = np.take_along_axis(y, order, axis=1)  # (B, μ, d), best first
         z = np.take_along_axis(z, order, axis=1)
         w = p.weights
-        y_w = np.einsum("k,bkd->bd", w, y)
-        z_w = np.einsum("k,bkd->bd", w, z)
-        whitened = z_w if self.B_ is None else np.einsum("bij,bj->bi", self.B_, z_w)
+        y_w = np.matmul(w, y)  # (B, d); matmul, not einsum: 2-3x faster on these stacks
+        z_w = np.matmul(w, z)
+        whitened = z_w if self.B_ is None else np.matmul(self.B_, z_w[:, :, None])[:, :, 0]
 
         mean = np.clip(self.mean_ + self.sigma_[:, None] * y_w, self.lower_, self.upper_)
         p_sigma = (1 - p.c_sigma) * self.p_sigma_ + np.sqrt(
@@ -246,10 +253,10 @@ class CMAES(Optimizer):
         delta = (1 - h_sigma) * p.c_c * (2 - p.c_c)
         if self.B_ is None:
             rank_one = p_c[:, :, None] * np.eye(p.dim) * p_c[:, None, :]
-            rank_mu = np.einsum("k,bki->bi", w, y * y)[:, :, None] * np.eye(p.dim)
+            rank_mu = np.matmul(w, y * y)[:, :, None] * np.eye(p.dim)
         else:
             rank_one = p_c[:, :, None] * p_c[:, None, :]
-            rank_mu = np.einsum("k,bki,bkj->bij", w, y, y)
+            rank_mu = np.matmul(y.transpose(0, 2, 1) * w, y)  # Σ_i w_i y_i y_iᵀ
         decay = 1 + p.c_1 * delta - p.c_1 - p.c_mu
         C = decay[:, None, None] * self.C_ + p.c_1 * rank_one + p.c_mu * rank_mu
 
@@ -267,7 +274,10 @@ class CMAES(Optimizer):
         self.sigma_ = np.where(live, sigma, self.sigma_)
         self.C_ = np.where(live[:, None, None], C, self.C_)
         self.generation_ = g
-        self._decompose()
+        if self.budget_ is not None and self.budget_ - g * p.popsize < 1:
+            self._stale = True  # no generation follows: ask decomposes, should one be asked
+        else:
+            self._decompose()
         self._check_termination(F, live)
 
     def _repaired(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

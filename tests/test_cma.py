@@ -139,6 +139,21 @@ def test_a_generation_cut_short_by_the_budget_is_scored_but_not_learnt():
     np.testing.assert_array_equal(opt.C_, full.C_)
 
 
+def test_the_update_that_spends_the_budget_leaves_the_decomposition_to_a_next_ask():
+    p = ROSENBROCK.problem(4, np.random.default_rng(1), m=30)  # λ = 8
+    opt = make("cma")
+    minimize(opt, p, 8 * 5, rng=2)
+    assert opt._stale  # the fifth update spent the budget: C is not decomposed for nothing
+    eager = make("cma")
+    minimize(eager, p, 8 * 5 + 3, rng=2)  # a sixth, cut generation is asked: decomposed
+    assert not eager._stale
+    np.testing.assert_array_equal(opt.C_, eager.C_)
+    opt.ask()  # asked anyway: the stale factors are brought up to date first
+    assert not opt._stale
+    B, D = opt.B_[0], opt.D_[0]
+    np.testing.assert_allclose(B @ np.diag(D**2) @ B.T, opt.C_[0], atol=1e-12)
+
+
 def test_converged_problems_freeze_and_the_batch_stops_when_all_have():
     bp = SPHERE.batch_problem(3, 3, np.random.default_rng(0), m=20, shift=2.0)
     opt = make("cma")

@@ -10,7 +10,7 @@ from handsearch.data.synthetic import SyntheticConfig, generate_frames
 from handsearch.regressors import CropBatch, HierForest
 from handsearch.regressors.proposals import Empirical, Gaussian
 from handsearch.search import HSO, VARIANTS, build
-from handsearch.search.variants import CNN_SPREAD, FOREST_SPREAD
+from handsearch.search.variants import CMA_OPTIONS, CNN_SPREAD, FOREST_SPREAD
 
 
 @pytest.fixture(scope="module")
@@ -71,6 +71,15 @@ def test_build_takes_the_variants_spread_unless_told(setup):
         assert VARIANTS[name].spread == FOREST_SPREAD < 1
     for name in ("HS_CO_P+R", "HS_CO_R", "HS_FO_R", "HS_FO_P+R", "HS_MO_P"):
         assert VARIANTS[name].spread == 1.0
+
+
+def test_the_cma_rows_search_with_pso_s_population_unless_told(setup):
+    assert dict(CMA_OPTIONS) == {"popsize": 30}  # 5 generations of the budget of 150
+    for name in ("HS_FO_C", "HS_CO_C"):
+        assert build(name)[0].optimizer_options == {"popsize": 30}
+    assert build("HS_FO_C", options={"popsize": 12})[0].optimizer_options == {"popsize": 12}
+    model, _ = setup
+    assert build(regressor=model, optimizer="cma")[0].optimizer_options == {}
 
 
 def test_run_records_the_spread_and_refuses_a_bad_one(tmp_path, monkeypatch, capsys):

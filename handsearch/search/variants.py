@@ -38,7 +38,7 @@ from handsearch.regressors.zoo import load_regressor
 from handsearch.search.hso import HSO
 from handsearch.search.recombine import RECOMBINE_AVERAGE
 
-__all__ = ["CNN_SPREAD", "FOREST_SPREAD", "VARIANTS", "Variant", "build"]
+__all__ = ["CMA_OPTIONS", "CNN_SPREAD", "FOREST_SPREAD", "VARIANTS", "Variant", "build"]
 
 #: Draw spread of the CNN variants picked by the golden energy (HSO(spread=)): on 100
 #: frames 200,000+ of synthetic:third:train / :ego:train, HS_CO_P at spread 0.125 /
@@ -49,6 +49,13 @@ CNN_SPREAD = 0.25
 #: 0.75 / 1 gave 15.9 / 15.2 / 15.0 / 15.2 / 16.7 mm (HierForest 20.3), HS_FO_N at
 #: 0.5 / 1 17.1 / 18.4; recombination 12.6 at both 0.5 and 1.
 FOREST_SPREAD = 0.5
+#: CMA-ES's options in HS_FO_C and HS_CO_C: a population of 30, PSO's swarm, so the
+#: budget of 150 is 5 generations as it is 5 PSO iterations. Hansen's default λ = 4 +
+#: ⌊3 ln d⌋ (12 for the 15-18 dimensions of a layer) spends it in 12 generations of
+#: too few samples each: on 100 frames 200,000+ of synthetic:third:train, λ = 12 / 20
+#: / 30 / 50 gave HS_CO_C 8.43 / 8.16 / 8.00 / 8.01 mm and HS_FO_C 17.64 / 17.17 /
+#: 17.03 / 16.02, and the fewer generations decompose C less often (6.2 -> 8.8 frames/s).
+CMA_OPTIONS = (("popsize", 30),)
 
 
 @dataclass(frozen=True)
@@ -96,8 +103,8 @@ VARIANTS: dict[str, Variant] = {
         _variant("HS_FO_P", "forest", "pso", spread=FOREST_SPREAD),
         _variant("HS_CO_N", "cnn", "naive", spread=CNN_SPREAD),
         _variant("HS_CO_P", "cnn", "pso", spread=CNN_SPREAD),
-        _variant("HS_FO_C", "forest", "cma", spread=FOREST_SPREAD),
-        _variant("HS_CO_C", "cnn", "cma", spread=CNN_SPREAD),
+        _variant("HS_FO_C", "forest", "cma", spread=FOREST_SPREAD, options=CMA_OPTIONS),
+        _variant("HS_CO_C", "cnn", "cma", spread=CNN_SPREAD, options=CMA_OPTIONS),
         _variant("HS_FO_R", "forest", "rl"),
         _variant("HS_CO_R", "cnn", "rl", options=(("policy", "rl-cnn"),)),
         _variant("HS_MO_N", "hmdn", "naive"),
