@@ -68,6 +68,10 @@ PATCH = 16
 SCALES = (0.5, 1.0, 2.0)
 #: Half-range (degrees) of HierCNN's test-time rotations (``rotations`` > 1).
 ROTATION_DEG = 10.0
+#: Patches per forward pass of a finger network at inference. One pass over all of
+#: HSO's patches (4 frames × N chains × 5 fingers) leaves the cache: on two threads,
+#: 4,000 patches took 48 ms in one pass and 26 ms in passes of 500 (2,000: 14 / 13 ms).
+INFERENCE_CHUNK = 512
 
 
 def _pyramid(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -217,7 +221,13 @@ class HierNet(nn.Module):
                 x[:, 0].numpy(), index.numpy(), parent[:, :2].numpy(), theta.numpy(),
                 np.multiply(b, SCALES), PATCH,
             ))  # fmt: skip
-        offset = self.fingers[layer - 1](patches, finger)
+        net = self.fingers[layer - 1]
+        if torch.is_grad_enabled() or len(patches) <= INFERENCE_CHUNK:
+            offset = net(patches, finger)
+        else:
+            starts = range(0, len(patches), INFERENCE_CHUNK)
+            offset = torch.cat([net(patches[i : i + INFERENCE_CHUNK],
+                                    finger[i : i + INFERENCE_CHUNK]) for i in starts])  # fmt: skip
         return from_patch(offset, parent, theta, b)
 
 
