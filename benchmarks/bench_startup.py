@@ -7,7 +7,8 @@ timed from the shell's side (wall time until the process exits, outputs written)
 - ``cold_s``: with an empty Numba cache (``NUMBA_CACHE_DIR`` a fresh directory), so
   every kernel compiles; the cache it writes is then used by
 - ``warm_s``: the median of ``--repeat`` processes with that cache (target: 3 s);
-- ``import_s``: ``python -c "import handsearch.cli.run"``, the share of the warm start
+- ``import_s``: importing ``handsearch.cli.run`` as the CLI does (``main._handler``: the
+  garbage collector paused, then frozen), the share of the warm start
   spent importing (torch, Numba, matplotlib, our modules), median of ``--repeat``;
 - ``peak_rss_mb``: the largest resident memory of a warm ``run --frames 1`` process,
   and with ``--full`` also of ``make run``'s command (100 frames) and of ``handsearch
@@ -62,7 +63,9 @@ def main() -> None:
     one = [*HANDSEARCH, "run", "--frames", "1", "--quiet", "--force", "--out", str(out / "run")]
     cold, _ = timed(one, env)
     warm = [timed(one, env) for _ in range(args.repeat)]
-    imports = [timed([sys.executable, "-c", "import handsearch.cli.run"], env)[0]
+    importer = ("from handsearch.cli.main import _handler; "
+                "_handler('handsearch.cli.run:run_command')")  # fmt: skip
+    imports = [timed([sys.executable, "-c", importer], env)[0]
                for _ in range(args.repeat)]  # fmt: skip
     result = {
         "cold_s": round(cold, 2),

@@ -174,3 +174,20 @@ def test_a_reader_that_leaves_early_is_not_an_error():
     err = child.stderr.read().decode()
     assert child.wait(timeout=120) == 141
     assert err == ""  # no "error", no traceback
+
+
+def test_the_handler_import_pauses_the_collector_and_freezes_what_it_made():
+    # A fresh interpreter: the handler's module is imported for the first time there.
+    code = (
+        "import gc, sys\n"
+        "from handsearch.cli.main import _handler\n"
+        "before = gc.get_freeze_count()\n"
+        "fn = _handler('handsearch.cli.run:run_command')\n"
+        "assert callable(fn) and gc.isenabled()\n"
+        "frozen = gc.get_freeze_count()\n"
+        "assert frozen > before + 100_000, (before, frozen)  # torch's objects among them\n"
+        "gc.disable()\n"
+        "assert _handler('handsearch.cli.run:run_command') is fn and not gc.isenabled()\n"
+        "assert gc.get_freeze_count() == frozen  # a module imported before: left alone\n"
+    )
+    subprocess.run([sys.executable, "-c", code], check=True, timeout=120)

@@ -11,6 +11,7 @@ is imported only when the command runs — so ``handsearch --help`` answers at o
 from __future__ import annotations
 
 import argparse
+import gc
 import importlib
 import io
 import os
@@ -45,9 +46,23 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _handler(name: str):
-    """The function ``"package.module:function"`` names, imported now."""
+    """The function ``"package.module:function"`` names, imported now.
+
+    The cyclic garbage collector is off while the numerical stack is imported and the
+    objects it made are then frozen (kept out of later collections): importing torch
+    made the collector walk its objects again and again, 0.2-0.3 s of a 1.8 s import.
+    """
     module, _, function = name.partition(":")
-    return getattr(importlib.import_module(module), function)
+    if module in sys.modules:  # imported before (a second call in one process): as it is
+        return getattr(sys.modules[module], function)
+    enabled = gc.isenabled()
+    gc.disable()
+    try:
+        return getattr(importlib.import_module(module), function)
+    finally:
+        gc.freeze()
+        if enabled:
+            gc.enable()
 
 
 def main(argv: Sequence[str] | None = None) -> int:
