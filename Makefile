@@ -30,7 +30,7 @@ bench: $(STAMP)
 	$(BIN)/python benchmarks/bench_pipeline.py --json
 	$(BIN)/python benchmarks/bench_envs.py --json
 	$(BIN)/python benchmarks/bench_localizer.py --json
-	$(BIN)/python benchmarks/bench_startup.py --json
+	$(BIN)/python benchmarks/bench_startup.py --json --full
 
 # RLlib in an environment of its own: ray[rllib] pins another gymnasium than dev resolves
 RLLIB_VENV := .venv-rllib
