@@ -191,3 +191,29 @@ def test_cli_width_and_norm_reach_the_hiercnn_file(tmp_path, capsys):
     assert (model.width, model.norm) == (4, True)
     card = json.loads(out.with_name(out.name + ".card.json").read_text())
     assert (card["options"]["width"], card["options"]["norm"]) == (4, True)
+
+
+def test_inference_in_small_batches_and_chunks_gives_the_one_pass_result(monkeypatch):
+    # Few patches go through torch's own convolutions, many through oneDNN in passes of
+    # INFERENCE_CHUNK: the same network output either way, and the flag is restored.
+    import handsearch.regressors.cnn as cnn
+
+    torch.manual_seed(0)
+    net = cnn._PatchNet(3, 5, width=4).eval()
+    patches, ids = torch.randn(40, 3, PATCH, PATCH), torch.arange(40) % 5
+    before = torch.backends.mkldnn.is_available() and torch._C._get_mkldnn_enabled()
+    with torch.no_grad():
+        whole = net(patches, ids)  # 40 > SMALL_BATCH: oneDNN
+        small = torch.cat([net(patches[i : i + 5], ids[i : i + 5]) for i in range(0, 40, 5)])
+    assert torch._C._get_mkldnn_enabled() == before
+    torch.testing.assert_close(small, whole, rtol=1e-5, atol=1e-5)
+    hier = cnn.HierNet((0.3, 0.2, 0.2), 0.15, width=4).eval()
+    x = torch.randn(2, 1, 64, 64)
+    n = 130  # 650 finger patches: two passes at a chunk of 512, one at a larger chunk
+    index = torch.arange(2).repeat_interleave(65).repeat_interleave(5)
+    args = (index, torch.rand(n * 5, 3) - 0.5, torch.zeros(n * 5), torch.arange(5).repeat(n), 1)
+    with torch.no_grad():
+        chunked = hier.finger_forward(x, *args)
+        monkeypatch.setattr(cnn, "INFERENCE_CHUNK", 10_000)
+        one_pass = hier.finger_forward(x, *args)
+    torch.testing.assert_close(chunked, one_pass, rtol=1e-5, atol=1e-5)

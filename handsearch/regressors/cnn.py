@@ -37,8 +37,10 @@ which imports this module, not the other way round.
 
 from __future__ import annotations
 
+import contextlib
 import io
 from abc import abstractmethod
+from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -72,6 +74,9 @@ ROTATION_DEG = 10.0
 #: HSO's patches (4 frames × N chains × 5 fingers) leaves the cache: on two threads,
 #: 4,000 patches took 48 ms in one pass and 26 ms in passes of 500 (2,000: 14 / 13 ms).
 INFERENCE_CHUNK = 512
+#: Up to this many patches a patch network infers with torch's native convolutions, not
+#: oneDNN's: one finger network on 5 patches (an environment step) took 200 against 310 µs.
+SMALL_BATCH = 16
 
 
 def _pyramid(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -136,6 +141,17 @@ class _GlobalNet(nn.Module):
         return self.head(feats).view(-1, self.joints, 3), first
 
 
+@contextlib.contextmanager
+def _onednn(enabled: bool) -> Iterator[None]:
+    """oneDNN's kernels on or off inside the block (``torch.backends.mkldnn.flags`` also
+    resets the TF32 setting, with a warning on every CPU build)."""
+    before = torch.backends.mkldnn.set_flags(enabled, None, None, None)[0]
+    try:
+        yield
+    finally:
+        torch.backends.mkldnn.set_flags(before, None, None, None)
+
+
 class _PatchNet(nn.Module):
     """A small CNN on ``channels × 16 × 16`` patches plus a one-hot id -> 3 offsets."""
 
@@ -154,8 +170,12 @@ class _PatchNet(nn.Module):
         onehot = F.one_hot(ids, self.ids).to(patches.dtype)
         # Training (torch's pooling) is faster channels-last, inference (MaxPool2x2's
         # maxima) 2.3× faster in plain NCHW (measured on 2,000 patches, one thread).
-        layout = torch.channels_last if needs_grad(self.head[0].weight) else torch.contiguous_format
-        features = self.conv(patches.contiguous(memory_format=layout))
+        training = needs_grad(self.head[0].weight)
+        layout = torch.channels_last if training else torch.contiguous_format
+        # oneDNN's convolutions cost ~60 µs a call whatever the size: for the few
+        # patches of an environment step torch's own kernels are faster
+        with _onednn(training or len(patches) > SMALL_BATCH):
+            features = self.conv(patches.contiguous(memory_format=layout))
         return self.head(torch.cat([features.flatten(1), onehot], 1))
 
 
