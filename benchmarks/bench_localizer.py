@@ -10,7 +10,11 @@ first stage alone, ``first_stage``), in batches of
 ``--batch`` frames (the pipeline's batch, 4 by default) and of all frames at once. The
 refiner's time is its whole iterated refinement from a given depth start
 (``refine_ms``), and with the depth estimate included (``total_ms``); ratios are
-against the depth estimate timed in the same run. Torch runs with ``--threads``.
+against the depth estimate timed in the same run. ``restarted`` is what ``center=refined``
+gives: the frames whose walk did not settle walked again from other starts
+(:mod:`handsearch.localize.restarts`; ``walked``, ``moved``; its time with the depth
+estimate, ``restarted_ms``); ``over_30mm`` counts the frames more than 30 mm off.
+Torch runs with ``--threads``.
 ``--every-step`` turns the file's per-frame stop off (every frame takes all the first
 stage's steps, as files before ``stop_mm`` did), for the comparison in the same session.
 
@@ -30,6 +34,7 @@ import torch
 from handsearch.camera import estimate_hand_center
 from handsearch.data.sources import load_frames
 from handsearch.localize import load_localizer, reference_point
+from handsearch.localize.restarts import restarted
 
 
 def best_seconds(fn, repeat: int) -> float:
@@ -44,9 +49,10 @@ def best_seconds(fn, repeat: int) -> float:
 
 
 def summary(errors: np.ndarray) -> dict[str, float]:
-    """Median and p90 of centre errors (mm)."""
+    """Median and p90 of centre errors (mm), and how many frames are more than 30 mm off."""
     return {"median_mm": round(float(np.median(errors)), 2),
-            "p90_mm": round(float(np.percentile(errors, 90)), 2)}  # fmt: skip
+            "p90_mm": round(float(np.percentile(errors, 90)), 2),
+            "over_30mm": int(np.sum(errors > 30))}  # fmt: skip
 
 
 def main() -> None:
@@ -95,6 +101,10 @@ def main() -> None:
         if refiner.fine is not None:
             first = refiner.refine(frames, start=depth, fine=False)
             entry["first_stage"] = summary(np.linalg.norm(first - refs, axis=1))
+        depths, cameras = [f.depth for f in frames], [f.camera for f in frames]
+        again, report = restarted(refiner, depths, cameras, depth, refined)
+        entry["restarted"] = {**summary(np.linalg.norm(again - refs, axis=1)),
+                              "walked": report.walked, "moved": report.moved}  # fmt: skip
         for label, size in (("batch", args.batch), ("all", len(frames))):
             chunks = [(frames[i : i + size], depth[i : i + size])
                       for i in range(0, len(frames), size)]  # fmt: skip
@@ -111,14 +121,21 @@ def main() -> None:
                 for chunk, _ in chunks:
                     refiner.refine(chunk)
 
+            def with_restarts(chunks=chunks):
+                for chunk, start in chunks:
+                    restarted(refiner, [f.depth for f in chunk], [f.camera for f in chunk],
+                              start, refiner.refine(chunk, start=start))  # fmt: skip
+
             n = len(frames)
             depth_ms = 1000 * best_seconds(depth_only, args.repeat) / n
             refine_ms = 1000 * best_seconds(refine_only, args.repeat) / n
             total_ms = 1000 * best_seconds(both, args.repeat) / n
+            restarted_ms = 1000 * best_seconds(with_restarts, args.repeat) / n
             entry[f"ms_per_frame_{label}{size}"] = {
                 "depth_ms": round(depth_ms, 3),
                 "refine_ms": round(refine_ms, 3),
                 "total_ms": round(total_ms, 3),
+                "restarted_ms": round(restarted_ms + depth_ms, 3),
                 "refine_over_depth": round(refine_ms / depth_ms, 2),
                 "total_over_depth": round(total_ms / depth_ms, 2),
             }

@@ -227,7 +227,7 @@ class _AstrayRefiner:
 
 
 def test_a_refined_centre_without_a_hand_keeps_the_depth_start(arm_frames):
-    centers = RefinedCenters()
+    centers = RefinedCenters(restarts=False)  # the stand-in refiner takes no single steps
     centers.refiner = _AstrayRefiner()
     start = DepthCenters().centers(arm_frames[:3], None)
     np.testing.assert_array_equal(centers.centers(arm_frames[:3], None), start)

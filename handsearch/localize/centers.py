@@ -38,6 +38,7 @@ from handsearch.data.shards import atomic_write_bytes
 from handsearch.localize.blob import NoHandError, check_hand_near, has_hand_near
 from handsearch.localize.reference import frame_label, reference_point
 from handsearch.localize.refiner import CenterRefiner, load_localizer
+from handsearch.localize.restarts import Restarts, restarted
 from handsearch.names import DEFAULT_CENTER
 
 __all__ = [
@@ -109,13 +110,19 @@ class DepthCenters:
 class RefinedCenters:
     """The learned refiner's centres, from the depth-only estimate; each checked for a hand.
 
-    Where the refined centre has no hand-sized blob of depth (the refiner went astray,
-    onto a background surface say) the depth-only start is kept if it has one, and
-    counted in ``fallbacks``; a frame with a hand at neither is refused
-    (:class:`NoHandError`, naming the frame).
+    With ``restarts`` (the default) a frame where the refiner has not settled is walked
+    again from other starts, the next depth layers and deeper along the ray
+    (:mod:`handsearch.localize.restarts`; counted in ``restarts.walked`` and, where
+    that changed the centre, ``restarts.moved``). Where the refined centre has no
+    hand-sized blob of depth (the refiner went astray, onto a background surface say)
+    the depth-only start is kept if it has one, and counted in ``fallbacks``; a frame
+    with a hand at neither is refused (:class:`NoHandError`, naming the frame).
     """
 
-    def __init__(self, refiner: CenterRefiner | str | os.PathLike[str] | None = None) -> None:
+    def __init__(
+        self, refiner: CenterRefiner | str | os.PathLike[str] | None = None, *,
+        restarts: bool = True,
+    ) -> None:  # fmt: skip
         if isinstance(refiner, CenterRefiner):
             self.refiner, self.name = refiner, "refined"
         else:
@@ -123,12 +130,19 @@ class RefinedCenters:
             self.name = "refined" if refiner is None else f"refined:{refiner}"
         self._depth = DepthCenters()
         self.fallbacks = 0
+        self.use_restarts = bool(restarts)
+        self.restarts = Restarts()
 
     def centers(self, frames: Sequence[Frame], indices: Sequence[int] | None) -> np.ndarray:
         start = self._depth.centers(frames, indices)
         if not len(start):
             return start
         out = self.refiner.refine(frames, start=start)
+        if self.use_restarts:
+            out, report = restarted(self.refiner, [f.depth for f in frames],
+                                    [f.camera for f in frames], start, out)  # fmt: skip
+            self.restarts.walked += report.walked
+            self.restarts.moved += report.moved
         for k, (frame, index) in enumerate(zip(frames, _indices(frames, indices))):
             if has_hand_near(frame.depth, frame.camera, out[k]):
                 continue

@@ -40,6 +40,7 @@ from handsearch.data.sources import load_frames, open_source
 from handsearch.energy.observation import NEAR_MODES
 from handsearch.localize.centers import resolve_center
 from handsearch.localize.refiner import DEFAULT_LOCALIZER
+from handsearch.localize.restarts import RESTART_RECIPE
 from handsearch.metrics import joint_errors
 from handsearch.metrics.selection import SELECTION_KEYS, selection_gap
 from handsearch.names import DEFAULT_CENTER
@@ -264,6 +265,8 @@ def _input_digests(
         digests["localizer"] = _file_digest(DEFAULT_LOCALIZER)
     elif center.startswith("refined:"):
         digests["localizer"] = _file_digest(Path(center.removeprefix("refined:")))
+    if "localizer" in digests:  # the refiner's restarts decide centres too
+        digests["restarts"] = json.dumps(RESTART_RECIPE, sort_keys=True)
     elif Path(center).is_file():
         digests["centers"] = _file_digest(Path(center))
     source = open_source(data)
