@@ -6,7 +6,9 @@
 ``depth``      the depth-only estimate (:func:`handsearch.camera.estimate_hand_center`),
                what every shipped regressor was trained on; the default
 ``refined``    the shipped refiner (:mod:`handsearch.localize.refiner`) from the depth
-               estimate; ``refined:FILE.pt`` another refiner's model file
+               estimate, walked again from other starts where it did not settle
+               (:mod:`handsearch.localize.restarts`); ``refined:FILE.pt`` another
+               refiner's model file
 ``gt``         the reference point of the labels (centroid of joints 0-5), for
                ablations; refused on a frame without labels
 ``FILE``       a centre file: one line per frame of the data, ``u v d`` (pixels, mm) in
