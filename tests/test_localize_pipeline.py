@@ -25,6 +25,7 @@ from handsearch.localize import (
     reference_point,
     write_center_file,
 )
+from handsearch.localize.restarts import RESTART_RECIPE
 from handsearch.regressors import CropBatch, HierForest
 from handsearch.regressors.train_job import training_data
 from handsearch.regressors.zoo import default_model_path
@@ -104,9 +105,11 @@ def test_run_pipeline_tells_each_batch_its_frame_indices(setup, tmp_path):
 def test_a_grid_cell_records_its_centre_and_what_its_names_stand_for(tmp_path):
     cell = Cell("HierForest", 1, 1)
     config = _config(cell, "synthetic:third:test", 4, 0)
-    assert config["center"] == "refined" and set(config["inputs"]) == {"model", "localizer", "data"}
+    assert config["center"] == "refined"
+    assert set(config["inputs"]) == {"model", "localizer", "restarts", "data"}
+    assert json.loads(config["inputs"]["restarts"]) == RESTART_RECIPE  # they decide centres too
     depth = _config(cell, "synthetic:third:test", 4, 0, "depth")
-    assert depth["center"] == "depth" and "localizer" not in depth["inputs"]
+    assert depth["center"] == "depth" and not {"localizer", "restarts"} & set(depth["inputs"])
     plain = _config(cell, "synthetic:third:test:plain", 4, 0, "depth")
     assert plain["inputs"]["data"] != depth["inputs"]["data"]  # another recipe: not reused
     other = tmp_path / "other.pt"
