@@ -93,3 +93,18 @@ def test_the_shipped_refiner_finds_a_hand_behind_a_near_forearm():
     assert np.linalg.norm(single - truth) > 100
     assert np.linalg.norm(again - truth) < 30
     assert (source.restarts.walked, source.restarts.moved) == (1, 1)
+
+
+def test_restarts_serve_a_batch_of_frames_of_two_cameras():
+    # Centres of frames of different image sizes in one batch, as the refiner takes them.
+    from handsearch.data.frame import Frame
+
+    nyu = Camera.preset("nyu")
+    small = _scene()
+    large = np.zeros(nyu.shape, dtype=np.float32)
+    u, v, _ = nyu.xyz_to_uvd(HAND[None])[0]
+    vv, uu = np.mgrid[: nyu.height, : nyu.width]
+    large[(uu - u) ** 2 + (vv - v) ** 2 < 28**2] = HAND[2]
+    frames = [Frame(depth=small, camera=CAM), Frame(depth=large, camera=nyu)]
+    out = RefinedCenters().centers(frames, None)
+    assert out.shape == (2, 3) and np.all(np.isfinite(out))

@@ -120,12 +120,19 @@ def _fold_batch_norm(net: CenterNet) -> nn.Module:
 def _depths_and_cameras(
     frames: Sequence[Frame] | np.ndarray, camera: Camera | Sequence[Camera] | None
 ) -> tuple[list[np.ndarray], list[Camera]]:
-    """The depth images and cameras of frames, or of depth ``(B, H, W)`` with their camera(s)."""
+    """The depth images and cameras of frames, or of depth ``(B, H, W)`` with their camera(s)
+    (or a list of depth images, each with its camera: the shapes may differ)."""
     if camera is None:
         frames = list(frames)
         if not all(isinstance(f, Frame) for f in frames):
             raise TypeError("refine takes frames, or depth images with their camera")
         return [f.depth for f in frames], [f.camera for f in frames]
+    if isinstance(frames, (list, tuple)) and not isinstance(camera, Camera):
+        depths, cameras = [np.asarray(d) for d in frames], list(camera)
+        if len(cameras) != len(depths) or any(d.ndim != 2 for d in depths):
+            raise ValueError(f"{len(depths)} depth images (each (H, W)) need as many cameras,"
+                             f" got {len(cameras)}")  # fmt: skip
+        return depths, cameras
     depth = np.asarray(frames)
     if depth.ndim == 2:
         depth = depth[None]
@@ -258,7 +265,7 @@ class CenterRefiner:
         model's; the fine stage, if any, then takes its own steps (``fine=False``: not).
         A single depth image ``(H, W)`` gives one centre ``(3,)``.
         """
-        single = camera is not None and np.ndim(frames) == 2
+        single = isinstance(camera, Camera) and np.ndim(frames) == 2
         depths, cameras = _depths_and_cameras(frames, camera)
         if not depths:
             raise ValueError("no frames to refine")
