@@ -24,7 +24,7 @@ import numpy as np
 
 from handsearch.camera import Crop
 from handsearch.data.frame import Frame
-from handsearch.energy.golden_swap import swap_energies, swapped_poses
+from handsearch.energy.golden_swap import pixel_cost, swap_energies, swapped_poses
 from handsearch.energy.observation import Observation
 from handsearch.hand.shape import HandShape
 from handsearch.hand.skeleton import NUM_JOINTS
@@ -60,14 +60,11 @@ def _blend_and_box(jp, idx, wts, radii, fx, fy, cx, cy, width, height, c, box):
 
 @numba.njit(cache=True)
 def _score_row(zrow, orow, u0, u1, tau, background, acc):
-    """Add each pixel's golden cost, less ``tau`` where observed is hand, to ``acc``."""
-    inf = np.inf
+    """Add each pixel's golden cost, less ``tau`` where observed is hand (the kernel's
+    ``base`` has it), to ``acc``."""
     for u in range(u0, u1):
-        r = zrow[u]
         o = orow[u]
-        d = abs(r - o)
-        hit = (d if d < tau else tau) - tau  # 0 where nothing is rendered
-        acc[u] += hit if o > 0.0 else (background if (o == 0.0) & (r != inf) else 0.0)
+        acc[u] += pixel_cost(zrow[u], o, tau, background) - (tau if o > 0.0 else 0.0)
 
 
 @numba.njit(parallel=True, cache=True, fastmath=False)

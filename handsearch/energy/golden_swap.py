@@ -27,11 +27,11 @@ from handsearch.render.rasterize import (
     zbuffer_spheres,
 )
 
-__all__ = ["changed_spheres", "swap_energies", "swapped_poses"]
+__all__ = ["changed_spheres", "pixel_cost", "swap_energies", "swapped_poses"]
 
 
 @numba.njit(cache=True, inline="always")
-def _pixel_cost(r, o, tau, background):
+def pixel_cost(r, o, tau, background):
     """One pixel's golden cost: rendered depth ``r`` (inf: no hand) against observed ``o``
     (written as selects, which the compiler vectorises)."""
     d = abs(r - o)  # inf where nothing is rendered: then tau
@@ -67,7 +67,7 @@ def _render_base(jp, idx, wts, radii, labels, spheres, a, b, fx, fy, cx, cy, obs
     total = 0.0
     for v in range(height):
         for u in range(width):
-            total += _pixel_cost(zb[v, u], observed[v, u], tau, background)
+            total += pixel_cost(zb[v, u], observed[v, u], tau, background)
     return total
 
 
@@ -76,9 +76,7 @@ def _score_row(zrow, brow, orow, u0, u1, tau, background, acc):
     """Add each pixel's change of cost from the unchanged render ``brow`` to ``zrow`` to ``acc``."""
     for u in range(u0, u1):
         o = orow[u]
-        acc[u] += _pixel_cost(zrow[u], o, tau, background) - _pixel_cost(
-            brow[u], o, tau, background
-        )
+        acc[u] += pixel_cost(zrow[u], o, tau, background) - pixel_cost(brow[u], o, tau, background)
 
 
 @numba.njit(parallel=True, cache=True)

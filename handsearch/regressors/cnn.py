@@ -142,10 +142,10 @@ class _GlobalNet(nn.Module):
 
 
 @contextlib.contextmanager
-def _onednn(enabled: bool) -> Iterator[None]:
-    """oneDNN's kernels on or off inside the block (``torch.backends.mkldnn.flags`` also
-    resets the TF32 setting, with a warning on every CPU build)."""
-    before = torch.backends.mkldnn.set_flags(enabled, None, None, None)[0]
+def _without_onednn() -> Iterator[None]:
+    """oneDNN's kernels off inside the block (``torch.backends.mkldnn.flags`` also resets
+    the TF32 setting, with a warning on every CPU build)."""
+    before = torch.backends.mkldnn.set_flags(False, None, None, None)[0]
     try:
         yield
     finally:
@@ -174,7 +174,8 @@ class _PatchNet(nn.Module):
         layout = torch.channels_last if training else torch.contiguous_format
         # oneDNN's convolutions cost ~60 µs a call whatever the size: for the few
         # patches of an environment step torch's own kernels are faster
-        with _onednn(training or len(patches) > SMALL_BATCH):
+        small = not training and len(patches) <= SMALL_BATCH
+        with _without_onednn() if small else contextlib.nullcontext():
             features = self.conv(patches.contiguous(memory_format=layout))
         return self.head(torch.cat([features.flatten(1), onehot], 1))
 

@@ -261,12 +261,10 @@ def _input_digests(
     """Digests of the model files and synthetic recipe a cell's numbers depend on."""
     file = default_model_path(regressor) if model is None else Path(model)
     digests = {"model": _file_digest(file)}
-    if center == "refined":
-        digests["localizer"] = _file_digest(DEFAULT_LOCALIZER)
-    elif center.startswith("refined:"):
-        digests["localizer"] = _file_digest(Path(center.removeprefix("refined:")))
-    if "localizer" in digests:  # the refiner's restarts decide centres too
-        digests["restarts"] = json.dumps(RESTART_RECIPE, sort_keys=True)
+    if center == "refined" or center.startswith("refined:"):
+        refiner = DEFAULT_LOCALIZER if center == "refined" else center.removeprefix("refined:")
+        digests["localizer"] = _file_digest(Path(refiner))
+        digests["restarts"] = json.dumps(RESTART_RECIPE, sort_keys=True)  # they decide too
     elif Path(center).is_file():
         digests["centers"] = _file_digest(Path(center))
     source = open_source(data)
