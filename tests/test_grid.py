@@ -129,6 +129,17 @@ def test_a_cells_configuration_holds_the_selection_energy(monkeypatch):
     assert grid._config(cell, "synthetic:third:test", 4, 0) != now
 
 
+def test_a_cells_configuration_holds_how_its_crops_were_sized(monkeypatch):
+    """Cells run before the crops were sized for the hand (or with another band) run again."""
+    import handsearch.search.grid as grid
+
+    cell = grid.Cell("HierCNN", 1, 1)
+    now = grid._config(cell, "synthetic:third:test", 4, 0)
+    assert now["crop_scale"] == {"mode": "palm", "band": [0.95, 1.05], "limits": [0.7, 1.5]}
+    monkeypatch.setattr(grid, "SCALE_BAND", (0.9, 1.1))
+    assert grid._config(cell, "synthetic:third:test", 4, 0) != now
+
+
 @pytest.fixture(scope="module")
 def tiny_forest(tmp_path_factory):
     """A two-tree holistic forest on 20 frames: a model file other than the shipped one."""

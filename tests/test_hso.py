@@ -28,7 +28,8 @@ def test_hso_picks_the_golden_best_chain(setup):
 
 def test_deterministic_mode_is_the_chained_mean(setup):
     model, frames = setup
-    estimates = HSO(model, None, center="depth").estimate(frames, rng=0)
+    # in the 250 mm cube (crop_scale="palm" may cut a hand again in another: test_crop_scale)
+    estimates = HSO(model, None, center="depth", crop_scale="fixed").estimate(frames, rng=0)
     batch = CropBatch.from_frames(frames)
     expected = batch.to_xyz(model.predict(batch))
     np.testing.assert_allclose(np.stack([e.pose for e in estimates]), expected, atol=1e-9)

@@ -59,6 +59,22 @@ def test_any_regressor_with_any_optimizer(tmp_path):
     assert np.all(np.isfinite(uvd))
 
 
+def test_run_sizes_the_crops_for_the_hand_unless_told_to_keep_them(tmp_path, capsys):
+    shipped("cnn")
+    for mode in ("palm", "fixed"):
+        out = tmp_path / mode
+        assert main(["run", "--variant", "HierCNN", "--frames", "6", "--crop-scale", mode,
+                     "--out", str(out), "--quiet"]) == 0  # fmt: skip
+        metrics = json.loads((out / "metrics.json").read_text())
+        assert metrics["config"]["crop_scale"] == mode
+        sized = metrics["crop_scale"]
+        assert 0.5 < sized["min"] <= sized["max"] < 2
+        if mode == "fixed":
+            assert sized == {"resized_frames": 0, "min": 1.0, "max": 1.0}
+    assert main(["run", "--variant", "HierCNN", "--crop-scale", "huge"]) == 2
+    assert "invalid choice: 'huge'" in capsys.readouterr().err
+
+
 def test_bad_run_arguments(tmp_path, capsys):
     assert main(["run", "--variant", "HS_XX"]) == 2
     assert "invalid choice" in capsys.readouterr().err

@@ -95,7 +95,7 @@ def _recipe(args: argparse.Namespace, optimizer: str | None, options: dict,
                   model_path=args.model, center=args.center, silver_options=silver_options,
                   golden_options=golden_options,
                   recombine_average=args.recombine_average, spread=args.spread,
-                  rotations=args.rotations)  # fmt: skip
+                  rotations=args.rotations, crop_scale=args.crop_scale)  # fmt: skip
     if args.variant:
         return dict(variant=args.variant, select=args.select, **common)
     return dict(regressor=args.regressor or "cnn", optimizer=optimizer, space=args.space,
@@ -152,7 +152,8 @@ def run_command(args: argparse.Namespace) -> int:
               "center": args.center, "silver_options": silver_options,
               "golden_options": golden_options, "select": pipeline.select,
               "recombine_average": pipeline.recombine_average,
-              "spread": pipeline.spread, "rotations": args.rotations}  # fmt: skip
+              "spread": pipeline.spread, "rotations": args.rotations,
+              "crop_scale": args.crop_scale}  # fmt: skip
     metrics = summarize_run(frames, result.estimates, result.seconds, variant, config,
                             fps=result.fps, warmup_s=result.first_batch_seconds)  # fmt: skip
     metrics.update(backend=args.backend, jobs=backend.workers)

@@ -35,7 +35,7 @@ class CropBatch:
         cls,
         frames: Iterable[Frame],
         *,
-        cube_mm: float = 250.0,
+        cube_mm: float | Sequence[float] | np.ndarray = 250.0,
         size: int = 64,
         centers: np.ndarray | None = None,
     ) -> CropBatch:
@@ -44,21 +44,28 @@ class CropBatch:
         ``centers`` ``(B, 3)`` mm gives the centre of each frame (see
         :mod:`handsearch.localize.centers` for where they come from); without it, each
         frame's depth-only estimate (:meth:`Crop.from_depth`), as every shipped model
-        was trained.
+        was trained. ``cube_mm`` is the cube's side, one for all frames or one per frame
+        (:mod:`handsearch.localize.hand_size`).
         """
         given = None if centers is None else np.asarray(centers, dtype=np.float64)
         if given is not None and (given.ndim != 2 or given.shape[1] != 3):
             raise ValueError(f"centers must have shape (frames, 3) mm, got {given.shape}")
+        cubes = np.asarray(cube_mm, dtype=np.float64)
+        if cubes.ndim > 1:
+            raise ValueError(f"cube_mm must be one size or one per frame, got shape {cubes.shape}")
         images, crops, joints = [], [], []
         labelled = True
         for i, frame in enumerate(frames):
+            if cubes.ndim and i >= len(cubes):
+                raise ValueError(f"{len(cubes)} cube sizes for more frames than that")
+            cube = float(cubes[i] if cubes.ndim else cubes)
             if given is None:
-                crop = Crop.from_depth(frame.depth, frame.camera, cube_mm=cube_mm, size=size)
+                crop = Crop.from_depth(frame.depth, frame.camera, cube_mm=cube, size=size)
             else:
                 if i >= len(given):
                     raise ValueError(f"{len(given)} centres for more frames than that")
                 try:
-                    crop = Crop(frame.camera, given[i], cube_mm, size)
+                    crop = Crop(frame.camera, given[i], cube, size)
                 except ValueError as exc:
                     raise ValueError(f"frame {i} of the batch: {exc}") from None
             crops.append(crop)
@@ -71,6 +78,8 @@ class CropBatch:
             raise ValueError("no frames to crop")
         if given is not None and len(given) != len(crops):
             raise ValueError(f"{len(given)} centres for {len(crops)} frames")
+        if cubes.ndim and len(cubes) != len(crops):
+            raise ValueError(f"{len(cubes)} cube sizes for {len(crops)} frames")
         stacked = np.stack(joints).astype(np.float32) if labelled else None
         return cls(np.stack(images), crops, stacked)
 

@@ -39,6 +39,7 @@ from handsearch.data.shards import atomic_write_bytes
 from handsearch.data.sources import load_frames, open_source
 from handsearch.energy.observation import NEAR_MODES
 from handsearch.localize.centers import resolve_center
+from handsearch.localize.hand_size import CROP_SCALES, SCALE_BAND, SCALE_LIMITS
 from handsearch.localize.refiner import DEFAULT_LOCALIZER
 from handsearch.localize.restarts import RESTART_RECIPE
 from handsearch.metrics import joint_errors
@@ -225,6 +226,9 @@ def _config(
               "inputs": _input_digests(spec.regressor, data, center, path)}  # fmt: skip
     if path is not None:  # only then: the shipped models' cells keep their configuration
         config["model"] = path
+    # every cell's crops are sized for the hand (issue 13), which changes every number
+    config["crop_scale"] = {"mode": CROP_SCALES[0], "band": list(SCALE_BAND),
+                            "limits": list(SCALE_LIMITS)}  # fmt: skip
     if spec.optimizer is not None:  # a name can change what it means (cma: package -> batched)
         config["optimizer_class"] = _optimizer_class(spec.optimizer)
     if spec.sampling:  # what the energies make of depth nearer than the cube (issue 13)

@@ -44,6 +44,7 @@ from handsearch.localize.centers import (
     DepthCenters,
     resolve_center,
 )
+from handsearch.localize.hand_size import CROP_SCALES, crop_factors, palm_sizes
 from handsearch.names import DEFAULT_CENTER
 from handsearch.optimizers import BatchProblem, Optimizer, make, minimize_batch
 from handsearch.regressors.base import Context, Regressor, chained_mean
@@ -64,7 +65,9 @@ class Estimate:
     search ran), ``golden`` ``(N,)``, ``best`` the chosen chain, ``seconds`` the time
     per stage for the batch this frame was in, divided by its frame count;
     ``thickness`` the scale of the default hand's thickness the golden energy
-    selected with (fitted per frame by default, :mod:`handsearch.energy.thickness`).
+    selected with (fitted per frame by default, :mod:`handsearch.energy.thickness`);
+    ``crop_scale`` how much larger than 250 mm the frame's crop cube was made for its
+    hand's size (:mod:`handsearch.localize.hand_size`; 1: not rescaled).
     """
 
     pose: np.ndarray
@@ -74,6 +77,7 @@ class Estimate:
     best: int
     seconds: dict[str, float] = field(default_factory=dict)
     thickness: float = 1.0
+    crop_scale: float = 1.0
 
 
 def _contexts(batch: CropBatch, fixed: np.ndarray, layer: int) -> list[dict[str, Any]]:
@@ -161,6 +165,9 @@ class HSO:
     set variance" (Chapter 6.1), and the golden pick gains from tighter draws than the
     regressor's held-out residuals give, recombination from the full spread (README,
     *Proposal spread*). 1 (the default) draws the regressor's own distribution.
+    ``crop_scale`` sizes each frame's crop cube: ``"palm"`` (the default) grows or
+    shrinks it for a hand whose palm, as the regressor first sees it, is outside the
+    trained sizes, ``"fixed"`` keeps 250 mm (:mod:`handsearch.localize.hand_size`).
     """
 
     def __init__(
@@ -183,7 +190,11 @@ class HSO:
         recombine_passes: int = 2,
         recombine_average: int = RECOMBINE_AVERAGE,
         spread: float = 1.0,
+        crop_scale: str = "palm",
     ) -> None:
+        if crop_scale not in CROP_SCALES:
+            raise ValueError(f"unknown crop scale {crop_scale!r}; known: {', '.join(CROP_SCALES)}")
+        self.crop_scale = crop_scale
         if not (isinstance(spread, (int, float)) and np.isfinite(spread) and spread > 0):
             raise ValueError(f"spread must be a positive number, got {spread!r}")
         self.spread = float(spread)
@@ -245,6 +256,14 @@ class HSO:
         centers = (None if type(self.center) is DepthCenters
                    else self.center.centers(frames, indices))  # fmt: skip
         batch = CropBatch.from_frames(frames, centers=centers)
+        factors = np.ones(len(frames))
+        if self.crop_scale == "palm":  # the regressor's palm on this crop sizes the next
+            factors = crop_factors(palm_sizes(self.regressor, batch))
+            if np.any(factors != 1.0):
+                batch = CropBatch.from_frames(
+                    frames, centers=np.stack([c.center for c in batch.crops]),
+                    cube_mm=[c.cube_mm * f for c, f in zip(batch.crops, factors)],
+                )  # fmt: skip
         silvers = [SilverEnergy(f, space=self.energy_space, crop=c, **self.silver_options)
                    for f, c in zip(frames, batch.crops)]  # fmt: skip
         times["crop"] += time.perf_counter() - t0
@@ -298,7 +317,7 @@ class HSO:
                 pose, _ = recombine(energy, poses[b], best, passes=self.recombine_passes,
                                     energies=golden)  # fmt: skip
             results.append(Estimate(pose, poses[b], best_silver[b], golden, best,
-                                    thickness=thickness))  # fmt: skip
+                                    thickness=thickness, crop_scale=float(factors[b])))  # fmt: skip
         times["golden"] += time.perf_counter() - t0
         for r in results:
             r.seconds = {k: v / n for k, v in times.items()}

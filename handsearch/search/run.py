@@ -263,6 +263,9 @@ def summarize_run(
     }
     if warmup_s is not None:
         metrics["warmup_s"] = warmup_s
+    cubes = np.array([e.crop_scale for e in done])  # the crop cube sized for the hand
+    metrics["crop_scale"] = {"resized_frames": int(np.count_nonzero(cubes != 1.0)),
+                             "min": float(cubes.min()), "max": float(cubes.max())}  # fmt: skip
     if all(e.chains.shape[0] > 1 for e in done):  # the gap between the pick and the chains
         index = [i for i, e in enumerate(estimates) if e is not None]
         metrics["selection_mm"] = selection_gap(

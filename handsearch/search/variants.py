@@ -137,6 +137,7 @@ def build(
     recombine_average: int = RECOMBINE_AVERAGE,
     spread: float | None = None,
     rotations: int = 1,
+    crop_scale: str = "palm",
 ) -> tuple[HSO, Variant]:
     """An HSO pipeline for a named variant, or for any regressor × optimizer pair.
 
@@ -154,7 +155,7 @@ def build(
     every layer's for the CNN alone, the palm's only in a search, whose N chains would
     make the fingers' turns cost K times the network's time (for HS_CO_P on 100 test
     frames with the 8-wide CNN, 10.1 mm either way, at 2.4 times the time with the
-    fingers turned).
+    fingers turned). ``crop_scale`` sizes the crops for the hand (:class:`HSO`).
     """
     if variant is not None:
         if regressor is not None or optimizer is not None:
@@ -188,5 +189,6 @@ def build(
                    golden_options=golden_options,
                    select=select or spec.select,
                    recombine_average=recombine_average,
-                   spread=spec.spread if spread is None else spread)  # fmt: skip
+                   spread=spec.spread if spread is None else spread,
+                   crop_scale=crop_scale)  # fmt: skip
     return pipeline, spec

@@ -35,6 +35,8 @@ GOLDEN_ARM = ("count", "ignore")
 #: one's choices (search.hso.SELECTION_GOLDEN and THICKNESS_MODES, kept light to import).
 GOLDEN_TAU_MM, GOLDEN_BACKGROUND_MM, GOLDEN_THICKNESS = 25.0, 15.0, "fit"
 THICKNESS_MODES = ("fit", "default")
+#: --crop-scale's choices, the default first (localize.hand_size.CROP_SCALES, kept light).
+CROP_SCALES = ("palm", "fixed")
 #: --near's choices (energy.observation.NEAR_MODES, kept light to import).
 NEAR_MODES = ("occluder", "background")
 #: Frames per pipeline call at most.
@@ -195,6 +197,12 @@ def _add_run(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter]
                  "turned in-plane over +-10 degrees for the palm and, for the CNN alone, the "
                  "finger patches too (a search's N chains would make those cost K times; "
                  "not in the thesis)")  # fmt: skip
+    run.add_argument(
+        "--crop-scale", choices=list(CROP_SCALES), default=CROP_SCALES[0],
+        help="the crop cube's size: palm (the default) grows or shrinks it for a hand whose "
+             "palm, as the regressor first sees it, is outside the trained sizes; fixed "
+             "keeps 250 mm for every hand",
+    )  # fmt: skip
     run.add_argument(
         "--select", choices=list(SELECTIONS), default=None,
         help="how the answer is chosen among the N chains: golden (the chain of lowest golden "
