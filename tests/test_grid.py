@@ -41,6 +41,8 @@ def test_grid_writes_table_report_and_figures_and_resumes(tmp_path):
     for r in results:
         assert r.errors.shape == (5, 21) and np.all(np.isfinite(r.errors))
         assert r.metrics["frames"] == 5 and r.metrics["key"] == r.cell.key
+    # each frame's crop scale comes back from the workers (some of the 5 are resized)
+    assert any(r.metrics["crop_scale"]["resized_frames"] for r in results)
     from handsearch.report.grid import write_grid_report
 
     files = write_grid_report(results, tmp_path, DATA)

@@ -168,8 +168,9 @@ def _estimate_batches(
     starts: Sequence[int],
     center: str = DEFAULT_CENTER,
     models: Models = (),
-) -> list[tuple[int, np.ndarray, float, np.ndarray | None]]:
-    """Each batch starting at ``starts``: (start, poses, seconds, selection gaps or None).
+) -> list[tuple[int, np.ndarray, float, np.ndarray | None, np.ndarray]]:
+    """Each batch starting at ``starts``: (start, poses, seconds, selection gaps or None,
+    crop scales).
 
     One task of a backend: ``frames`` is the backend's handle to the grid's frames
     (fetched once per worker), the pipeline is built once per worker and cell. The
@@ -198,7 +199,8 @@ def _estimate_batches(
             gaps = np.array([list(selection_gap([e.chains], [e.best], [e.pose],
                                                 [np.asarray(f.joints, dtype=np.float64)]).values())
                              for e, f in zip(estimates, chunk)])  # fmt: skip
-        out.append((start, np.stack([e.pose for e in estimates]), seconds, gaps))
+        scales = np.array([e.crop_scale for e in estimates])
+        out.append((start, np.stack([e.pose for e in estimates]), seconds, gaps, scales))
     return out
 
 
@@ -372,8 +374,10 @@ def run_cell(
     done.sort(key=lambda b: b[0])
     poses = np.concatenate([b[1] for b in done])
     seconds = np.concatenate([np.full(len(b[1]), b[2] / len(b[1])) for b in done])
+    scales = np.concatenate([b[4] for b in done])
     estimates = [Estimate(p, p[None], np.full((1, 4), np.nan), np.full(1, np.nan), 0,
-                          {"total": float(t)}) for p, t in zip(poses, seconds)]  # fmt: skip
+                          {"total": float(t)}, crop_scale=float(c))
+                 for p, t, c in zip(poses, seconds, scales)]  # fmt: skip
     metrics = summarize_run(frames, estimates, wall, VARIANTS[cell.variant],
                             _config(cell, data, count, seed, center, models))  # fmt: skip
     metrics.update(key=cell.key, backend=backend.name, jobs=backend.workers,
