@@ -69,8 +69,12 @@ def test_run_sizes_the_crops_for_the_hand_unless_told_to_keep_them(tmp_path, cap
         assert metrics["config"]["crop_scale"] == mode
         sized = metrics["crop_scale"]
         assert 0.5 < sized["min"] <= sized["max"] < 2
+        printed = "sized for the hand" in capsys.readouterr().out
+        assert printed == (sized["resized_frames"] > 0)
         if mode == "fixed":
             assert sized == {"resized_frames": 0, "min": 1.0, "max": 1.0}
+        else:
+            assert sized["resized_frames"] > 0  # some of the 6 hands are outside the band
     assert main(["run", "--variant", "HierCNN", "--crop-scale", "huge"]) == 2
     assert "invalid choice: 'huge'" in capsys.readouterr().err
 

@@ -185,6 +185,10 @@ def _print_summary(data, name, pipeline, metrics, result, out: Path) -> None:
         t = metrics["thickness_scale"]
         print(f"hand thickness {t['mean']:.2f} x the default hand's on average, fitted per frame "
               f"({t['min']:.1f}-{t['max']:.1f})")  # fmt: skip
+    sized = metrics["crop_scale"]
+    if sized["resized_frames"]:
+        print(f"crop cube      {sized['min']:.2f}-{sized['max']:.2f} x 250 mm, sized for the hand "
+              f"in {sized['resized_frames']} frames")  # fmt: skip
     first = f"first batch {result.first_batch_seconds:.1f} s incl. compilation"
     how = f"steady; {first}" if result.steady else f"one batch only: {first}"
     print(f"speed          {metrics['fps']:.1f} frames/s ({metrics['ms_per_frame']:.0f} ms/frame, "
