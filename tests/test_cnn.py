@@ -161,7 +161,7 @@ def test_the_chained_mean_conditions_each_layer_on_the_earlier_means(crops):
     # HSO's deterministic mode is the chained mean
     frames = list(generate_frames(3, SyntheticConfig(view="third"), seed=9))
     batch = CropBatch.from_frames(frames)
-    estimates = HSO(model, optimizer=None, center="depth").estimate(frames, 0)
+    estimates = HSO(model, optimizer=None, center="depth", crop_scale="fixed").estimate(frames, 0)
     np.testing.assert_array_equal(np.stack([e.pose for e in estimates]),
                                   batch.to_xyz(chained_mean(model, batch)))  # fmt: skip
 

@@ -180,7 +180,9 @@ def test_the_named_variants_are_deterministic_and_run_in_hso(variant, name, trai
     assert spec.decomposition == "Holistic" and spec.regressor_kind == "CNN"
     model, _ = trained[name]
     model.save(tmp_path / "m.pt")
-    pipeline, _ = build(variant, model_path=str(tmp_path / "m.pt"), center="depth")
+    pipeline, _ = build(
+        variant, model_path=str(tmp_path / "m.pt"), center="depth", crop_scale="fixed"
+    )  # the 250 mm crops predict() reads
     frames = list(generate_frames(2, SyntheticConfig(view="third"), seed=5))
     a = pipeline.estimate(frames, rng=0)
     b = pipeline.estimate(frames, rng=1)

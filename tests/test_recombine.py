@@ -63,7 +63,7 @@ def forest_and_frames():
 def test_hso_recombination_lowers_the_golden_energy_of_the_pick(forest_and_frames):
     model, frames = forest_and_frames
     golden = {"tau_mm": 25.0, "background_mm": 15.0}  # HSO's, its thickness not fitted
-    kwargs = {"chains": 12, "samples": 8, "center": "depth",
+    kwargs = {"chains": 12, "samples": 8, "center": "depth", "crop_scale": "fixed",
               "golden_options": {**golden, "thickness": "default"}}  # fmt: skip
     picked = HSO(model, "naive", **kwargs).estimate(frames, rng=3)
     mixed = HSO(model, "naive", select="recombine", recombine_average=1, **kwargs).estimate(
