@@ -11,6 +11,7 @@ from handsearch.energy import SilverEnergy
 from handsearch.energy.silver import OCCLUSION_MODES, check_silver_options
 from handsearch.regressors import CropBatch, HierForest
 from handsearch.search import HSO, build
+from handsearch.search.hso import SEARCH_SILVER
 
 
 @pytest.fixture(scope="module")
@@ -143,9 +144,29 @@ def test_options_reach_every_frames_silver_energy(frames, monkeypatch):
 
 
 def test_cli_choices_match_the_modes():
-    from handsearch.cli.parsers.run import SILVER_OCCLUSION
+    from handsearch.cli.parsers.run import SEARCH_BEHIND_CAP_MM, SILVER_OCCLUSION
 
     assert SILVER_OCCLUSION == OCCLUSION_MODES
+    assert SEARCH_BEHIND_CAP_MM == SEARCH_SILVER["behind_cap_mm"]
+
+
+def test_hsos_search_caps_the_behind_charge_at_its_own_default_unless_told(frames):
+    """The search charges 5 mm at most behind the surface; SilverEnergy's own default
+    (the environments' reward) stays 40; an explicit option wins; grid cells record it."""
+    from handsearch.search.grid import Cell, _config
+
+    assert SEARCH_SILVER == {"behind_cap_mm": 5.0}
+    assert SilverEnergy(frames[0]).behind_cap_mm == 40.0
+    assert HSO(None, "pso").silver_options == {"behind_cap_mm": 5.0}
+    assert HSO(None, "pso", silver_options={"behind_cap_mm": 40.0}).silver_options == {
+        "behind_cap_mm": 40.0
+    }
+    assert HSO(None, "pso", silver_options={"occlusion": "aware"}).silver_options == {
+        "behind_cap_mm": 5.0, "occlusion": "aware"
+    }  # fmt: skip
+    assert _config(Cell("HS_CO_P", 100, 150), "synthetic:third:test", 4, 0)["silver"] == (
+        SEARCH_SILVER
+    )
 
 
 def test_run_flag_reaches_metrics_config(tmp_path, monkeypatch, capsys):

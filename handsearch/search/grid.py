@@ -49,7 +49,7 @@ from handsearch.optimizers.registry import describe
 from handsearch.regressors.zoo import MODEL_DIR, REGRESSORS, default_model_path, model_file_kind
 from handsearch.safe_load import load_npz
 from handsearch.scale import Backend, LocalBackend, Shared
-from handsearch.search.hso import SELECTION_GOLDEN, Estimate
+from handsearch.search.hso import SEARCH_SILVER, SELECTION_GOLDEN, Estimate
 from handsearch.search.recombine import RECOMBINE_AVERAGE
 from handsearch.search.run import summarize_run
 from handsearch.search.variants import VARIANTS, build
@@ -236,6 +236,7 @@ def _config(
     if spec.sampling:  # what the energies make of depth nearer than the cube (issue 13)
         config["near"] = NEAR_MODES[0]
         config["golden"] = dict(SELECTION_GOLDEN)  # how the chains are selected (issue 17)
+        config["silver"] = dict(SEARCH_SILVER)  # what the search charges (the behind cap)
     if spec.spread != 1.0:  # a variant's draws tightened (HSO(spread=))
         config["spread"] = spec.spread
     if spec.select == "recombine":  # so can the recombination (greedy -> consensus)

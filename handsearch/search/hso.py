@@ -53,7 +53,8 @@ from handsearch.regressors.proposals import Proposal
 from handsearch.search.bone_space import BoneSpace
 from handsearch.search.recombine import RECOMBINE_AVERAGE, SELECTIONS, recombine, recombine_mean
 
-__all__ = ["GOLDEN_OPTIONS", "HSO", "SELECTION_GOLDEN", "THICKNESS_MODES", "Estimate"]
+__all__ = ["GOLDEN_OPTIONS", "HSO", "SEARCH_SILVER", "SELECTION_GOLDEN", "THICKNESS_MODES",
+           "Estimate"]  # fmt: skip
 
 
 @dataclass
@@ -107,6 +108,15 @@ THICKNESS_MODES = ("fit", "default")
 #: from 8.35 to 8.09 (README, *Selection*). ``{"tau_mm": 50, "background_mm": 50,
 #: "thickness": "default"}`` is wave 1's energy.
 SELECTION_GOLDEN: dict[str, Any] = {"tau_mm": 25.0, "background_mm": 15.0, "thickness": "fit"}
+#: The silver energy's options in HSO's search where not given: a joint behind the
+#: observed surface is charged at most 5 mm (:class:`~handsearch.energy.SilverEnergy`'s
+#: own default, and the environments' reward, keep 40). A small cap is a toll for being
+#: behind the surface that no longer ranks hidden hypotheses by their depth. Chosen on
+#: held-out frames (frames 200,000 on of ``synthetic:VIEW:train``, 100 each; cap 40 ->
+#: 5): ``run --regressor cnn --optimizer pso`` 6.16 -> 5.79 and 6.05 -> 5.83 mm on two
+#: sets, HS_CO_P 8.07 -> 7.78 and 8.05 -> 8.08, HS_FO_P 15.22 -> 14.30, egocentric
+#: HS_CO_P 14.91 -> 14.79 (README, *Energies*).
+SEARCH_SILVER: dict[str, Any] = {"behind_cap_mm": 5.0}
 
 
 def _golden_options(options: dict[str, Any] | None) -> dict[str, Any]:
@@ -148,11 +158,11 @@ class HSO:
     default the shipped regressors were trained on, ``"depth"``, ``"gt"``, a centre
     file, or a :class:`~handsearch.localize.CenterSource`); a centre file needs the
     frames' ``indices`` in the data at :meth:`estimate`. ``silver_options`` are passed
-    to each frame's :class:`~handsearch.energy.SilverEnergy` (``behind_cap_mm``,
-    ``occlusion``, ``near``; unknown keys are refused here), ``golden_options`` over
-    :data:`SELECTION_GOLDEN` to its :class:`~handsearch.energy.GoldenEnergy` (``arm``,
-    ``arm_offset_mm``, ``tau_mm``, ``background_mm``, ``near``) and ``thickness``
-    (:data:`THICKNESS_MODES`).
+    over :data:`SEARCH_SILVER` to each frame's :class:`~handsearch.energy.SilverEnergy`
+    (``behind_cap_mm``, ``occlusion``, ``near``; unknown keys are refused here),
+    ``golden_options`` over :data:`SELECTION_GOLDEN` to its
+    :class:`~handsearch.energy.GoldenEnergy` (``arm``, ``arm_offset_mm``, ``tau_mm``,
+    ``background_mm``, ``near``) and ``thickness`` (:data:`THICKNESS_MODES`).
     ``select`` is how the answer is chosen among the chains: ``"golden"`` (the
     thesis: the chain of lowest golden energy) or ``"recombine"``: finger by finger from
     the chains, ``recombine_passes`` rounds (:mod:`handsearch.search.recombine`). With
@@ -226,7 +236,7 @@ class HSO:
         self.space, self.temperature_mm = space, float(temperature_mm)
         self.bone_samples = bone_samples
         self.center = resolve_center(center)
-        self.silver_options = check_silver_options(silver_options)
+        self.silver_options = {**SEARCH_SILVER, **check_silver_options(silver_options)}
         self.golden_options = _golden_options(golden_options)
         self.draw = self._samples_to_draw()
 

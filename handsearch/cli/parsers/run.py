@@ -35,6 +35,8 @@ GOLDEN_ARM = ("count", "ignore")
 #: one's choices (search.hso.SELECTION_GOLDEN and THICKNESS_MODES, kept light to import).
 GOLDEN_TAU_MM, GOLDEN_BACKGROUND_MM, GOLDEN_THICKNESS = 25.0, 15.0, "fit"
 THICKNESS_MODES = ("fit", "default")
+#: --silver-behind-cap's default (search.hso.SEARCH_SILVER, kept light to import).
+SEARCH_BEHIND_CAP_MM = 5.0
 #: --crop-scale's choices, the default first (localize.hand_size.CROP_SCALES, kept light).
 CROP_SCALES = ("palm", "fixed")
 #: --near's choices (energy.observation.NEAR_MODES, kept light to import).
@@ -185,9 +187,9 @@ def _add_run(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter]
              "Table 5.1) charges up to --silver-behind-cap mm; aware charges nothing where "
              "the joint's pixel is inside the hand silhouette (it may be hidden there)",
     )  # fmt: skip
-    run.add_argument("--silver-behind-cap", type=_cap_mm, default=40.0, metavar="MM",
-                     help="most mm the silver depth term charges a joint behind the "
-                          "observed surface")  # fmt: skip
+    run.add_argument("--silver-behind-cap", type=_cap_mm, default=SEARCH_BEHIND_CAP_MM,
+                     metavar="MM", help="most mm the silver depth term charges a joint behind "
+                                        "the observed surface")  # fmt: skip
     run.add_argument("--spread", type=_spread, default=None, metavar="S",
                      help="scale each draw's distance from its proposal's mean by S (a "
                           "Gaussian's standard deviation times S); default: the variant's "
