@@ -18,7 +18,7 @@ networks are better judges of size than one palm measurement (full normalisation
 on those held-out sets and the test frames (HierCNN, 100 frames each, band
 none / 0.9-1.1 / 0.95-1.05: larger 15.5 / 14.6 / 14.2, smaller 11.1 / 9.8 / 9.3,
 third-person test 10.8 / 10.5 / 10.6) and checked on held-out training frames
-(README, *Crop scale*).
+(README, *Crop sizing*).
 """
 
 from __future__ import annotations
