@@ -58,7 +58,8 @@ class PalmOf(Regressor):
         return Gaussian(mean, np.full(mean.shape, 0.01))
 
     def save(self, path) -> None:
-        raise NotImplementedError("a test stub")
+        """Refused: the stub only proposes (``Regressor`` requires the method)."""
+        raise NotImplementedError("PalmOf is a test stub without a model file")
 
 
 def _frame(center) -> Frame:
@@ -98,9 +99,10 @@ def test_hso_crops_a_hand_measured_outside_the_band_with_a_cube_that_brings_it_i
     estimate = pipeline.estimate(frames, 0)[0]
     expected = float(crop_factors(np.array([size]))[0])
     assert estimate.crop_scale == pytest.approx(expected)
-    assert (estimate.crop_scale > 1) if grows else (estimate.crop_scale < 1 or grows is None)
     if grows is None:
         assert estimate.crop_scale == 1.0
+    else:
+        assert (estimate.crop_scale > 1) == grows
     # the pose is read in the larger (smaller) cube: the palm comes out at its size
     pose = estimate.pose
     measured = np.linalg.norm(pose[2:6] - pose[:1], axis=1).mean()
