@@ -180,17 +180,18 @@ def test_the_proposal_spread_is_robust_to_the_frames_a_model_gets_wrong():
         TrainConfig(spread="iqr")
 
 
-def test_cli_width_and_norm_reach_the_hiercnn_file(tmp_path, capsys):
+def test_cli_width_norm_and_own_parents_reach_the_hiercnn_file(tmp_path, capsys):
     from handsearch.cli import main
 
     out = tmp_path / "w.pt"
     code = main(["train", "cnn", "--frames", "12", "--epochs", "1", "--width", "4", "--norm",
-                 "--out", str(out), "--quiet"])  # fmt: skip
+                 "--own-parents", "0.5", "--out", str(out), "--quiet"])  # fmt: skip
     assert code == 0, capsys.readouterr().err
     model = load_regressor("cnn", out)
     assert (model.width, model.norm) == (4, True)
     card = json.loads(out.with_name(out.name + ".card.json").read_text())
     assert (card["options"]["width"], card["options"]["norm"]) == (4, True)
+    assert card["options"]["own_parents"] == 0.5
 
 
 def test_inference_in_small_batches_and_chunks_gives_the_one_pass_result(monkeypatch):
@@ -217,3 +218,44 @@ def test_inference_in_small_batches_and_chunks_gives_the_one_pass_result(monkeyp
         monkeypatch.setattr(cnn, "INFERENCE_CHUNK", 10_000)
         one_pass = hier.finger_forward(x, *args)
     torch.testing.assert_close(chunked, one_pass, rtol=1e-5, atol=1e-5)
+
+
+@pytest.mark.parametrize("fraction", [0.0, 0.5, 1.0])
+def test_own_parents_train_whole_finger_chains_from_the_networks_estimates(fraction, crops):
+    # Each finger layer's parent is the truth plus noise, or, for a fraction of the fingers
+    # (the same ones at every layer), what the network itself put there: the refined
+    # palm's MCP for layer 1, the layer before's output for layers 2 and 3.
+    from handsearch.hand import FINGERS
+    from handsearch.regressors.training import _finger_loss
+
+    model = HierCNN(width=4, seed=0)
+    model.b = (0.2, 0.2, 0.2)
+    net = model._build()
+    x = torch.from_numpy(crops.images[:8, None].astype(np.float32))
+    joints = torch.from_numpy(crops.joints[:8].astype(np.float32))
+    _, palm = net.palm_forward(x)
+    calls = []
+    forward = net.finger_forward
+
+    def recording(x, index, parent, theta, finger, layer):
+        out = forward(x, index, parent, theta, finger, layer)
+        calls.append((parent.detach().clone(), out.detach().clone()))
+        return out
+
+    net.finger_forward = recording
+    cfg = TrainConfig(parent_noise=0.01, own_parents=fraction)
+    loss = _finger_loss(net, x, joints, cfg, torch.Generator().manual_seed(0), palm.detach())
+    assert torch.isfinite(loss)
+    own = [palm.detach()[:, [c[0] for c in FINGERS]].reshape(-1, 3), calls[0][1], calls[1][1]]
+    mine = []
+    for layer, (parent, _) in enumerate(calls, start=1):
+        truth = joints[:, [c[layer - 1] for c in FINGERS]].reshape(-1, 3)
+        is_own = torch.all(parent == own[layer - 1], dim=1)
+        near_truth = torch.all(torch.abs(parent - truth) < 0.06, dim=1)  # 6 σ of noise
+        assert torch.all(is_own | near_truth)
+        mine.append(is_own)
+    assert torch.equal(mine[0], mine[1]) and torch.equal(mine[1], mine[2])  # whole chains
+    share = mine[0].float().mean().item()
+    assert share == fraction if fraction in (0.0, 1.0) else 0.25 < share < 0.75
+    with pytest.raises(ValueError, match="own_parents is a fraction"):
+        TrainConfig(own_parents=1.5)

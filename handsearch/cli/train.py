@@ -15,6 +15,7 @@ from handsearch.cli.common import UsageError, check_out_file
 from handsearch.cli.parsers.train import (
     FOREST_AUGMENT,
     FORESTS,
+    HIER_TRAINED,
     LOCALIZER_FRAMES,
     NORM_TRAINED,
     RL_FRAMES,
@@ -225,6 +226,13 @@ def train_command(args: argparse.Namespace) -> int:
         if hasattr(args, flag) and args.regressor not in owners:  # absent unless given
             raise UsageError(f"handsearch train {args.regressor}: --{flag} is an option of "
                              f"{', '.join(owners)} only")  # fmt: skip
+    if args.own_parents is not None:
+        if args.regressor not in HIER_TRAINED:
+            raise UsageError(f"handsearch train {args.regressor}: --own-parents is an option "
+                             f"of {', '.join(HIER_TRAINED)} only")  # fmt: skip
+        if not 0 <= args.own_parents <= 1:
+            raise UsageError(f"handsearch train {args.regressor}: --own-parents must be in "
+                             f"[0, 1], got {args.own_parents}")  # fmt: skip
     if args.fine_of is not None and args.regressor != "localizer":
         raise UsageError(f"handsearch train {args.regressor}: --fine-of is an option of "
                          "localizer only")  # fmt: skip
@@ -273,6 +281,7 @@ def train_command(args: argparse.Namespace) -> int:
         init=args.init,
         reinforce=reinforce,
         learning_rate=args.learning_rate,
+        own_parents=args.own_parents,
     )
     layers = ", ".join(f"{x:.1f}" for x in card["validation_mm_per_layer"])
     print(

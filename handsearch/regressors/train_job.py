@@ -158,6 +158,7 @@ def run_training(
     init: str | Path | None = None,
     reinforce: dict | None = None,
     learning_rate: float | None = None,
+    own_parents: float | None = None,
 ) -> dict:
     """Train regressor ``name`` and write the model, its validation figure and card.
 
@@ -167,7 +168,8 @@ def run_training(
     model it is fine-tuned from); ``reinforce`` holds its :class:`ReinforceConfig`
     options (``samples``, ``anchor``). Any other CNN given ``init`` goes on training
     that model (a warm start: its network, width and output ranges). ``learning_rate``
-    (None: :class:`TrainConfig`'s) is a CNN's Adam step size.
+    (None: :class:`TrainConfig`'s) is a CNN's Adam step size; ``own_parents`` (None: 0) the
+    fraction of a HierCNN's fingers trained from its own estimates of their parents.
     """
     out = Path(out)
     density = name in DENSITY
@@ -202,6 +204,8 @@ def run_training(
             config = ReinforceConfig(epochs=epochs, **(reinforce or {}))
         else:
             lr = {} if learning_rate is None else {"lr": float(learning_rate)}
+            if own_parents is not None:
+                lr["own_parents"] = float(own_parents)
             config = TrainConfig(epochs=epochs, **lr)
         options = {**asdict(config), **(model.get_params() if density else {})}
         if getattr(model, "norm", False):  # HierCNN's batch norm (off: the thesis' network)

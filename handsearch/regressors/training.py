@@ -57,10 +57,13 @@ class TrainConfig:
     scale: tuple[float, float] = SCALE
     parent_noise: float = 0.03
     angle_noise: float = 0.1
+    own_parents: float = 0.0
     spread: str = "mad"
     lr_schedule: str = "cosine"
 
     def __post_init__(self) -> None:
+        if not 0.0 <= self.own_parents <= 1.0:
+            raise ValueError(f"own_parents is a fraction in [0, 1], got {self.own_parents}")
         if self.spread not in SPREADS:
             raise ValueError(f"unknown spread {self.spread!r}; known: {', '.join(SPREADS)}")
         check_lr_schedule(self.lr_schedule)
@@ -104,26 +107,41 @@ def augment_batch(images: torch.Tensor, joints: torch.Tensor, cfg: TrainConfig,
 def hier_loss(net, x: torch.Tensor, y: torch.Tensor, cfg: TrainConfig,
               gen: torch.Generator) -> torch.Tensor:  # fmt: skip
     """HierCNN's supervised loss of a minibatch: both palm stages against the labels, and
-    each finger layer from noisy true parents and θ (``cfg.parent_noise``, ``angle_noise``)."""
+    each finger layer from noisy true parents and θ (``cfg.parent_noise``, ``angle_noise``),
+    or, for a fraction ``cfg.own_parents`` of the fingers, from the network's own estimate
+    of the parent (see :func:`_finger_loss`)."""
     initial, refined = net.palm_forward(x)
     palm = y[:, list(LAYERS[0])]
     loss = F.mse_loss(initial, palm) + F.mse_loss(refined, palm)
-    return loss + _finger_loss(net, x, y, cfg, gen)
+    return loss + _finger_loss(net, x, y, cfg, gen, refined.detach())
 
 
-def _finger_loss(net, x, joints, cfg: TrainConfig, gen: torch.Generator) -> torch.Tensor:
+def _finger_loss(net, x, joints, cfg: TrainConfig, gen: torch.Generator,
+                 palm: torch.Tensor | None = None) -> torch.Tensor:  # fmt: skip
+    """Each finger layer's loss given its parents: the truth plus noise, or (a fraction
+    ``cfg.own_parents`` of the fingers, the same for all three layers: whole chains) the
+    network's own estimate —
+    the refined ``palm`` (``(B, 6, 3)``, detached) for layer 1, the layer before's output
+    for layers 2-3 — so that a finger stage learns to find its joint from where the
+    chained hierarchy will actually put its parent, errors included (the chained
+    estimate's fingertips err twice as much as they do from true parents)."""
     n = x.shape[0]
     theta = torch.atan2(joints[:, 3, 0] - joints[:, 0, 0], -(joints[:, 3, 1] - joints[:, 0, 1]))
     loss = x.new_zeros(())
     index = torch.arange(n).repeat_interleave(5)
     finger = torch.arange(5).repeat(n)
+    own = None if palm is None else palm[:, [c[0] for c in FINGERS]].reshape(-1, 3)
+    mine = torch.rand(5 * n, generator=gen) < cfg.own_parents if cfg.own_parents > 0 else None
     for layer in (1, 2, 3):
         parents = [c[layer - 1] for c in FINGERS]
         children = [c[layer] for c in FINGERS]
         parent = joints[:, parents].reshape(-1, 3)
         parent = parent + torch.randn(parent.shape, generator=gen) * cfg.parent_noise
+        if mine is not None and own is not None:
+            parent = torch.where(mine[:, None], own, parent)
         th = theta.repeat_interleave(5) + torch.randn(5 * n, generator=gen) * cfg.angle_noise
         pred = net.finger_forward(x, index, parent, th, finger, layer)
+        own = pred.detach()
         b = net.b[layer - 1]
         target = to_patch(joints[:, children].reshape(-1, 3), parent, th, b)
         loss = loss + F.mse_loss(to_patch(pred, parent, th, b), target)

@@ -42,6 +42,8 @@ MAX_AUGMENT = 10
 NORM_TRAINED = ("localizer", "cnn", "cnn-ego")
 #: Regressors whose network width ``--width`` sets.
 WIDTH_TRAINED = NORM_TRAINED
+#: The hierarchical CNNs, whose finger stages ``--own-parents`` trains from their own parents.
+HIER_TRAINED = ("cnn", "cnn-ego")
 #: --trees at most: every tree keeps its leaves' training samples in the model file.
 MAX_TREES = 64
 
@@ -101,6 +103,11 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
                        help=f"{', '.join(NORM_TRAINED)}: batch normalisation after every "
                             "convolution (default: on for the localizer; off for the "
                             "CNNs, the thesis' networks)")  # fmt: skip
+    train.add_argument("--own-parents", type=float, default=None, metavar="F",
+                       help="cnn, cnn-ego: the fraction of fingers whose finger stages train "
+                            "from the network's own estimates of their parents (whole "
+                            "chains, as the hierarchy runs) instead of the true parents "
+                            "plus noise (default 0)")  # fmt: skip
     add_int(train, "--seed", default=0, low=0, high=MAX_SEED, help="random seed")
     add_center(train, default=None)  # None: refined for a regressor, refused for rl or localizer
     train.add_argument("--out", required=True, metavar="FILE", help="model file to write")
