@@ -118,13 +118,12 @@ def hier_loss(net, x: torch.Tensor, y: torch.Tensor, cfg: TrainConfig,
 
 def _finger_loss(net, x, joints, cfg: TrainConfig, gen: torch.Generator,
                  palm: torch.Tensor | None = None) -> torch.Tensor:  # fmt: skip
-    """Each finger layer's loss given its parents: the truth plus noise, or (a fraction
-    ``cfg.own_parents`` of the fingers, the same for all three layers: whole chains) the
-    network's own estimate —
-    the refined ``palm`` (``(B, 6, 3)``, detached) for layer 1, the layer before's output
-    for layers 2-3 — so that a finger stage learns to find its joint from where the
-    chained hierarchy will actually put its parent, errors included (the chained
-    estimate's fingertips err twice as much as they do from true parents)."""
+    """Each finger layer's loss given its parents: the truth plus noise or, for a fraction
+    ``cfg.own_parents`` of the fingers (the same at all three layers: whole chains), the
+    network's own estimate, the refined ``palm`` (``(B, 6, 3)``, detached) for layer 1
+    and the layer before's output for layers 2-3. A finger stage so learns to find its
+    joint from where the chained hierarchy will put its parent, errors included (the
+    chained estimate's fingertips err twice as much as they do from true parents)."""
     n = x.shape[0]
     theta = torch.atan2(joints[:, 3, 0] - joints[:, 0, 0], -(joints[:, 3, 1] - joints[:, 0, 1]))
     loss = x.new_zeros(())
