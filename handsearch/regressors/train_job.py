@@ -203,10 +203,10 @@ def run_training(
         elif name in FINETUNED:
             config = ReinforceConfig(epochs=epochs, **(reinforce or {}))
         else:
-            lr = {} if learning_rate is None else {"lr": float(learning_rate)}
+            given = {} if learning_rate is None else {"lr": float(learning_rate)}
             if own_parents is not None:
-                lr["own_parents"] = float(own_parents)
-            config = TrainConfig(epochs=epochs, **lr)
+                given["own_parents"] = float(own_parents)
+            config = TrainConfig(epochs=epochs, **given)
         options = {**asdict(config), **(model.get_params() if density else {})}
         if getattr(model, "norm", False):  # HierCNN's batch norm (off: the thesis' network)
             options["norm"] = True

@@ -117,7 +117,7 @@ def hier_loss(net, x: torch.Tensor, y: torch.Tensor, cfg: TrainConfig,
 
 
 def _finger_loss(net, x, joints, cfg: TrainConfig, gen: torch.Generator,
-                 palm: torch.Tensor | None = None) -> torch.Tensor:  # fmt: skip
+                 palm: torch.Tensor) -> torch.Tensor:  # fmt: skip
     """Each finger layer's loss given its parents: the truth plus noise or, for a fraction
     ``cfg.own_parents`` of the fingers (the same at all three layers: whole chains), the
     network's own estimate, the refined ``palm`` (``(B, 6, 3)``, detached) for layer 1
@@ -129,14 +129,14 @@ def _finger_loss(net, x, joints, cfg: TrainConfig, gen: torch.Generator,
     loss = x.new_zeros(())
     index = torch.arange(n).repeat_interleave(5)
     finger = torch.arange(5).repeat(n)
-    own = None if palm is None else palm[:, [c[0] for c in FINGERS]].reshape(-1, 3)
+    own = palm[:, [c[0] for c in FINGERS]].reshape(-1, 3)
     mine = torch.rand(5 * n, generator=gen) < cfg.own_parents if cfg.own_parents > 0 else None
     for layer in (1, 2, 3):
         parents = [c[layer - 1] for c in FINGERS]
         children = [c[layer] for c in FINGERS]
         parent = joints[:, parents].reshape(-1, 3)
         parent = parent + torch.randn(parent.shape, generator=gen) * cfg.parent_noise
-        if mine is not None and own is not None:
+        if mine is not None:
             parent = torch.where(mine[:, None], own, parent)
         th = theta.repeat_interleave(5) + torch.randn(5 * n, generator=gen) * cfg.angle_noise
         pred = net.finger_forward(x, index, parent, th, finger, layer)
