@@ -194,10 +194,42 @@ def test_cli_width_norm_and_own_parents_reach_the_hiercnn_file(tmp_path, capsys)
     assert card["options"]["own_parents"] == 0.5
 
 
+@pytest.mark.parametrize("norm", [False, True])
+@pytest.mark.parametrize("n", [5, 40, 600])
+def test_numpy_patch_inference_gives_the_module_forward(norm, n):
+    # patch_offsets applies the layers as functions and looks the one-hot ids up as
+    # columns: the network's own output, in one pass of a few patches (torch's
+    # convolutions), one of many (oneDNN) or several passes, batch norm included.
+    from handsearch.regressors.cnn import _PatchNet
+    from handsearch.regressors.patch_inference import from_patch_np, patch_offsets
+    from handsearch.regressors.transforms import from_patch
+
+    torch.manual_seed(n)
+    net = _PatchNet(3, 5, width=4, norm=norm)
+    for module in net.modules():
+        if isinstance(module, torch.nn.BatchNorm2d):  # stats and affine away from 0 / 1
+            module.running_mean.uniform_(-0.5, 0.5)
+            module.running_var.uniform_(0.5, 2.0)
+            module.weight.data.uniform_(0.5, 1.5)
+            module.bias.data.uniform_(-0.5, 0.5)
+    net.eval()
+    patches, ids = torch.randn(n, 3, PATCH, PATCH), torch.randint(0, 5, (n,))
+    with torch.no_grad():
+        expected = net(patches, ids)
+    got = patch_offsets(net, patches.numpy(), ids.numpy())
+    assert got.shape == (n, 3) and got.dtype == np.float32
+    np.testing.assert_allclose(got, expected.numpy(), rtol=1e-5, atol=1e-5)
+    center, theta = torch.rand(n, 3, dtype=torch.float64), torch.rand(n, dtype=torch.float64) * 6
+    np.testing.assert_allclose(from_patch_np(got, center.numpy(), theta.numpy(), 0.2),
+                               from_patch(torch.from_numpy(got).double(), center, theta, 0.2),
+                               atol=1e-12)  # fmt: skip
+
+
 def test_inference_in_small_batches_and_chunks_gives_the_one_pass_result(monkeypatch):
     # Few patches go through torch's own convolutions, many through oneDNN in passes of
     # INFERENCE_CHUNK: the same network output either way, and the flag is restored.
     import handsearch.regressors.cnn as cnn
+    import handsearch.regressors.patch_inference as patch_inference
 
     torch.manual_seed(0)
     net = cnn._PatchNet(3, 5, width=4).eval()
@@ -215,7 +247,7 @@ def test_inference_in_small_batches_and_chunks_gives_the_one_pass_result(monkeyp
     args = (index, torch.rand(n * 5, 3) - 0.5, torch.zeros(n * 5), torch.arange(5).repeat(n), 1)
     with torch.no_grad():
         chunked = hier.finger_forward(x, *args)
-        monkeypatch.setattr(cnn, "INFERENCE_CHUNK", 10_000)
+        monkeypatch.setattr(patch_inference, "INFERENCE_CHUNK", 10_000)
         one_pass = hier.finger_forward(x, *args)
     torch.testing.assert_close(chunked, one_pass, rtol=1e-5, atol=1e-5)
 

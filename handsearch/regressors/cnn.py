@@ -40,7 +40,6 @@ from __future__ import annotations
 import contextlib
 import io
 from abc import abstractmethod
-from collections.abc import Iterator
 from pathlib import Path
 
 import numpy as np
@@ -54,6 +53,12 @@ from handsearch.regressors.augment import warp_images, warp_joints
 from handsearch.regressors.base import Context, Regressor
 from handsearch.regressors.inference import for_inference
 from handsearch.regressors.inputs import CropBatch, in_plane_angle
+from handsearch.regressors.patch_inference import (
+    SMALL_BATCH,
+    from_patch_np,
+    patch_offsets,
+    without_onednn,
+)
 from handsearch.regressors.patch_sampler import sample_rotated_patches
 from handsearch.regressors.pooling import MaxPool2x2, needs_grad
 from handsearch.regressors.proposals import Gaussian, Proposal
@@ -70,13 +75,6 @@ PATCH = 16
 SCALES = (0.5, 1.0, 2.0)
 #: Half-range (degrees) of HierCNN's test-time rotations (``rotations`` > 1).
 ROTATION_DEG = 10.0
-#: Patches per forward pass of a finger network at inference. One pass over all of
-#: HSO's patches (4 frames × N chains × 5 fingers) leaves the cache: on two threads,
-#: 4,000 patches took 48 ms in one pass and 26 ms in passes of 500 (2,000: 14 / 13 ms).
-INFERENCE_CHUNK = 512
-#: Up to this many patches a patch network infers with torch's native convolutions, not
-#: oneDNN's: one finger network on 5 patches (an environment step) took 200 against 310 µs.
-SMALL_BATCH = 16
 
 
 def _pyramid(x: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -141,17 +139,6 @@ class _GlobalNet(nn.Module):
         return self.head(feats).view(-1, self.joints, 3), first
 
 
-@contextlib.contextmanager
-def _without_onednn() -> Iterator[None]:
-    """oneDNN's kernels off inside the block (``torch.backends.mkldnn.flags`` also resets
-    the TF32 setting, with a warning on every CPU build)."""
-    before = torch.backends.mkldnn.set_flags(False, None, None, None)[0]
-    try:
-        yield
-    finally:
-        torch.backends.mkldnn.set_flags(before, None, None, None)
-
-
 class _PatchNet(nn.Module):
     """A small CNN on ``channels × 16 × 16`` patches plus a one-hot id -> 3 offsets."""
 
@@ -175,7 +162,7 @@ class _PatchNet(nn.Module):
         # oneDNN's convolutions cost ~60 µs a call whatever the size: for the few
         # patches of an environment step torch's own kernels are faster
         small = not training and len(patches) <= SMALL_BATCH
-        with _without_onednn() if small else contextlib.nullcontext():
+        with without_onednn() if small else contextlib.nullcontext():
             features = self.conv(patches.contiguous(memory_format=layout))
         return self.head(torch.cat([features.flatten(1), onehot], 1))
 
@@ -234,22 +221,32 @@ class HierNet(nn.Module):
         finger: torch.Tensor, layer: int,
     ) -> torch.Tensor:  # fmt: skip
         """Child joints ``(n, 3)`` from parents ``(n, 3)`` of images ``x[index]``."""
+        if not torch.is_grad_enabled():  # inference: the NumPy path, the same numbers
+            child = self.finger_infer(x[:, 0].numpy(), index.numpy(), parent.numpy(),
+                                      theta.numpy(), finger.numpy(), layer)  # fmt: skip
+            return torch.from_numpy(child).to(parent.dtype)
         b = self.b[layer - 1]
-        if torch.is_grad_enabled():
-            patches = sample_multiscale(x, index, parent[:, :2], theta, b, SCALES, PATCH)
-        else:  # inference: the same patches from the Numba kernel, twice as fast (measured)
-            patches = torch.from_numpy(sample_rotated_patches(
-                x[:, 0].numpy(), index.numpy(), parent[:, :2].numpy(), theta.numpy(),
-                np.multiply(b, SCALES), PATCH,
-            ))  # fmt: skip
-        net = self.fingers[layer - 1]
-        if torch.is_grad_enabled() or len(patches) <= INFERENCE_CHUNK:
-            offset = net(patches, finger)
-        else:
-            starts = range(0, len(patches), INFERENCE_CHUNK)
-            offset = torch.cat([net(patches[i : i + INFERENCE_CHUNK],
-                                    finger[i : i + INFERENCE_CHUNK]) for i in starts])  # fmt: skip
+        patches = sample_multiscale(x, index, parent[:, :2], theta, b, SCALES, PATCH)
+        offset = self.fingers[layer - 1](patches, finger)
         return from_patch(offset, parent, theta, b)
+
+    def finger_infer(
+        self, images: np.ndarray, index: np.ndarray, parent: np.ndarray, theta: np.ndarray,
+        finger: np.ndarray, layer: int,
+    ) -> np.ndarray:  # fmt: skip
+        """:meth:`finger_forward` at inference, NumPy in and out: children ``(n, 3)``
+        float64 from parents ``(n, 3)`` of one-channel ``images[index]`` ``(B, H, W)``.
+
+        The patches come from the Numba kernel (twice as fast as ``grid_sample``,
+        measured) and go through :func:`~handsearch.regressors.patch_inference.patch_offsets`.
+        """
+        b = self.b[layer - 1]
+        parent = np.asarray(parent, dtype=np.float64)
+        theta = np.asarray(theta, dtype=np.float64)
+        patches = sample_rotated_patches(images, index, parent[:, :2], theta,
+                                         np.multiply(b, SCALES), PATCH)  # fmt: skip
+        offset = patch_offsets(self.fingers[layer - 1], patches, finger)
+        return from_patch_np(offset, parent, theta, b)
 
 
 def _images(batch: CropBatch) -> torch.Tensor:
@@ -390,10 +387,10 @@ class HierCNN(_CNNRegressor):
     def propose(self, batch: CropBatch, context: Context) -> Proposal:
         net = for_inference(self._check_fitted())
         n = len(batch)
-        x = _images(batch)
         angles = self.angles()
         k = len(angles)
         if context.layer == 0:
+            x = _images(batch)
             chains = context.chains(n)
             if k == 1:
                 _, refined = net.palm_forward(x)
@@ -405,19 +402,18 @@ class HierCNN(_CNNRegressor):
             return self._gaussian(np.broadcast_to(mean, (n, chains, mean.shape[-1])), 0)
         fixed = context.require_fixed(n)
         chains = fixed.shape[1]
-        flat = torch.from_numpy(fixed.reshape(n * chains, NUM_JOINTS, 3).astype(np.float32))
-        theta = torch.from_numpy(in_plane_angle(fixed.reshape(-1, NUM_JOINTS, 3))).float()
-        index = torch.arange(n).repeat_interleave(chains)
+        flat = fixed.reshape(n * chains, NUM_JOINTS, 3)
         parents = [chain[context.layer - 1] for chain in FINGERS]
         parent = flat[:, parents].reshape(-1, 3)  # (n*chains*5, 3), finger fastest
-        theta = theta.repeat_interleave(5)
+        theta = np.repeat(in_plane_angle(flat), 5)
+        index = np.repeat(np.arange(n), chains * 5)
+        finger = np.tile(np.arange(5), n * chains)
         if not self.rotate_fingers:
             k = 1
         if k > 1:  # each patch read at every angle, in one call
-            theta = (theta[None] + angles[:, None]).reshape(-1)
-        child = net.finger_forward(
-            x, index.repeat_interleave(5).repeat(k), parent.repeat(k, 1), theta,
-            torch.arange(5).repeat(n * chains * k), context.layer,
-        )  # fmt: skip
-        mean = child.view(k, -1, 3).mean(0).numpy().astype(np.float64).reshape(n, chains, 15)
+            theta = (theta[None] + angles.numpy()[:, None]).reshape(-1)
+            index, parent, finger = np.tile(index, k), np.tile(parent, (k, 1)), np.tile(finger, k)
+        images = np.ascontiguousarray(batch.images, dtype=np.float32)
+        child = net.finger_infer(images, index, parent, theta, finger, context.layer)
+        mean = child.reshape(k, -1, 3).mean(0).reshape(n, chains, 15)
         return self._gaussian(mean, context.layer)
