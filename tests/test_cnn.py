@@ -291,3 +291,21 @@ def test_own_parents_train_whole_finger_chains_from_the_networks_estimates(fract
     assert share == fraction if fraction in (0.0, 1.0) else 0.25 < share < 0.75
     with pytest.raises(ValueError, match="own_parents is a fraction"):
         TrainConfig(own_parents=1.5)
+
+
+def test_finger_forward_without_grad_gives_the_differentiable_path():
+    # Inference (NumPy patches and network) and training (grid_sample, modules) give the
+    # same children, also for parents that carry a gradient (a caller inside no_grad).
+    from handsearch.regressors.cnn import HierNet
+
+    torch.manual_seed(1)
+    net = HierNet((0.3, 0.2, 0.2), 0.15, width=4).eval()
+    x = torch.randn(2, 1, 64, 64)
+    parent = (torch.rand(20, 3) - 0.5).requires_grad_()
+    args = (torch.arange(2).repeat_interleave(10), parent, torch.rand(20) * 6 - 3,
+            torch.arange(5).repeat(4), 2)  # fmt: skip
+    with torch.no_grad():
+        inferred = net.finger_forward(x, *args)
+    trained = net.finger_forward(x, *args)
+    assert trained.requires_grad and not inferred.requires_grad
+    torch.testing.assert_close(inferred, trained.detach(), rtol=1e-5, atol=1e-5)

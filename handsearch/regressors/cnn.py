@@ -222,8 +222,8 @@ class HierNet(nn.Module):
     ) -> torch.Tensor:  # fmt: skip
         """Child joints ``(n, 3)`` from parents ``(n, 3)`` of images ``x[index]``."""
         if not torch.is_grad_enabled():  # inference: the NumPy path, the same numbers
-            child = self.finger_infer(x[:, 0].numpy(), index.numpy(), parent.numpy(),
-                                      theta.numpy(), finger.numpy(), layer)  # fmt: skip
+            arrays = (t.detach().numpy() for t in (x[:, 0], index, parent, theta, finger))
+            child = self.finger_infer(*arrays, layer)
             return torch.from_numpy(child).to(parent.dtype)
         b = self.b[layer - 1]
         patches = sample_multiscale(x, index, parent[:, :2], theta, b, SCALES, PATCH)
