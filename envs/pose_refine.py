@@ -40,7 +40,14 @@ from handsearch.regressors.base import Regressor, chained_mean
 from handsearch.regressors.inputs import CropBatch
 from handsearch.render import render_poses
 from handsearch.report.canvas import figure_rgb, new_figure
-from handsearch.rl.actions import REFINE_ACTIONS, REFINE_REWARDS, REFINE_TERMS, reward_weights
+from handsearch.rl.actions import (
+    REFINE_ACTIONS,
+    REFINE_REWARDS,
+    REFINE_TERMS,
+    refine_search_steps,
+    reward_weights,
+)
+from handsearch.rl.refine_observations import refine_action_width
 
 __all__ = ["ACTION_SPACES", "PoseRefineEnv", "RefineSetup", "RefineSource"]
 
@@ -234,14 +241,33 @@ def mean_error(joints: np.ndarray, setup: RefineSetup, weight: float, index: int
 
 
 def check_options(
-    action_space: Any, max_steps: Any, reward_scale: Any, render_mode: Any, **steps: Any
-) -> tuple[int, float, dict[str, float]]:
-    """Refuse bad constructor options, naming the option; ``(max_steps, reward_scale, steps)``."""
+    action_space: Any,
+    max_steps: Any,
+    reward_scale: Any,
+    render_mode: Any,
+    search_samples: Any,
+    **steps: Any,
+) -> tuple[int, float, int, dict[str, float]]:
+    """Refuse bad constructor options, naming the option;
+    ``(max_steps, reward_scale, search_samples, steps)``."""
     check_choice("action_space", action_space, ACTION_SPACES)
     max_steps = check_int("max_steps", max_steps)
     reward_scale = check_real("reward_scale", reward_scale)
     check_choice("render_mode", render_mode, (None, "rgb_array"))
-    return max_steps, reward_scale, {k: check_real(k, v, positive=True) for k, v in steps.items()}
+    search_samples = check_int("search_samples", search_samples, high=100_000)
+    steps = {k: check_real(k, v, positive=True) for k, v in steps.items()}
+    return max_steps, reward_scale, search_samples, steps
+
+
+def search_pick(
+    candidates: np.ndarray, scale: float, golden: GoldenEnergy
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """The candidate parameters ``(k, 26)`` whose pose has the least golden energy:
+    its parameters, its joints ``(21, 3)`` mm and its energy (the first on ties)."""
+    joints = pose_joints(candidates, np.full(len(candidates), scale))
+    energies = golden(joints)
+    best = int(np.argmin(energies))
+    return candidates[best], joints[best], float(energies[best])
 
 
 def draw(image: np.ndarray, rendered: np.ndarray, joints_crop: np.ndarray) -> np.ndarray:
@@ -273,7 +299,7 @@ def observation_space(action_space: str, max_steps: int) -> spaces.Dict:
         "rendered": image,
         "joints": spaces.Box(-1.0, 1.0, (NUM_JOINTS, 3), np.float32),
     }
-    if action_space == "params":
+    if action_space != "joints":
         observation["params"] = params_space()
     observation["step"] = spaces.Discrete(max_steps + 1)
     return spaces.Dict(observation)
@@ -312,6 +338,15 @@ class PoseRefineEnv(gym.Env):
     times ``joint_step`` mm (5); joints stay inside the crop box. It starts from the
     regressor's joints themselves, and nothing keeps the bones at their lengths.
 
+    ``action_space="search"``: ``Box(-1, 1, (52,), float32)``, a distribution over
+    ``params`` steps rather than one step (:func:`handsearch.rl.actions.refine_search_steps`):
+    the first 26 numbers are its centre, the last 26 code its spread per parameter,
+    ``exp(-2 + 2b)`` of a step for a code ``b``. The environment draws
+    ``search_samples`` steps (16): no step, the centre, and the rest around the centre
+    (with ``self.np_random``), and takes the one whose pose has the least golden
+    energy. So the golden energy never rises; a policy learns where the search should
+    look.
+
     ## Observation Space
 
     A ``Dict``:
@@ -321,7 +356,7 @@ class PoseRefineEnv(gym.Env):
     | ``depth`` | ``Box(-1, 1, (64, 64))`` | the normalised observed depth crop (background 1) |
     | ``rendered`` | ``Box(-1, 1, (64, 64))`` | the current hypothesis rendered in the same crop |
     | ``joints`` | ``Box(-1, 1, (21, 3))`` | its joints, normalised crop uvd (clipped to the box) |
-    | ``params`` | ``Box(low, high, (26,))`` | its parameters (``"params"`` mode only) |
+    | ``params`` | ``Box(low, high, (26,))`` | its parameters (``params`` and ``search`` only) |
     | ``step`` | ``Discrete(max_steps + 1)`` | steps taken so far |
 
     Boxes are float32. ``params`` hold the rotation vector (rad, within ±π), the wrist
@@ -357,7 +392,8 @@ class PoseRefineEnv(gym.Env):
     ``data`` (a ``--data`` spec, default ``synthetic:third:test``), ``frames`` (how many
     frames of it; default all, up to 200), ``regressor`` (the name of a shipped regressor, default
     ``forest``; a model file, ``.npz`` or ``.pt``; or a ``Regressor`` instance),
-    ``action_space`` (``params`` or ``joints``), ``max_steps`` (10), ``reward``
+    ``action_space`` (``params``, ``joints`` or ``search``), ``search_samples`` (the
+    steps the search form tries, no step among them; 16), ``max_steps`` (10), ``reward``
     (``golden``, ``error``, ``both`` or weights), ``reward_scale``
     (finite, 0.01), ``rotation_step`` (rad, 0.05), ``translation_step`` (mm, 5.0),
     ``angle_step`` (rad, 0.1), ``joint_step`` (mm, 5.0; the steps finite and > 0),
@@ -396,20 +432,23 @@ class PoseRefineEnv(gym.Env):
         render_mode: str | None = None,
         center: str | os.PathLike[str] | CenterSource = DEFAULT_CENTER,
         reward: str | Mapping[str, float] = "golden",
+        search_samples: int = 16,
     ) -> None:
         self.weights = reward_weights(reward, REFINE_REWARDS, REFINE_TERMS)
-        max_steps, reward_scale, steps = check_options(
-            action_space, max_steps, reward_scale, render_mode, rotation_step=rotation_step,
-            translation_step=translation_step, angle_step=angle_step, joint_step=joint_step,
+        max_steps, reward_scale, self.search_samples, steps = check_options(
+            action_space, max_steps, reward_scale, render_mode, search_samples,
+            rotation_step=rotation_step, translation_step=translation_step,
+            angle_step=angle_step, joint_step=joint_step,
         )  # fmt: skip
         self.source = RefineSource(data, frames, regressor, center)
         self.mode, self.max_steps = action_space, max_steps
+        self.on_params = action_space != "joints"
         self.reward_scale = reward_scale
         self.steps = param_steps(steps["rotation_step"], steps["translation_step"],
                                  steps["angle_step"])  # fmt: skip
         self.joint_step = steps["joint_step"]
         self.render_mode = render_mode
-        width = NUM_PARAMS if action_space == "params" else NUM_JOINTS * 3
+        width = refine_action_width(action_space)
         self.action_space = spaces.Box(-1.0, 1.0, (width,), np.float32)
         self.observation_space = observation_space(action_space, self.max_steps)
         self._setup: RefineSetup | None = None
@@ -424,7 +463,7 @@ class PoseRefineEnv(gym.Env):
         self._params = setup.params.copy()
         self._joints = (
             pose_joints(self._params[None], [setup.scale])[0]
-            if self.mode == "params"
+            if self.on_params
             else setup.joints.copy()
         )
         self._step = 0
@@ -441,8 +480,16 @@ class PoseRefineEnv(gym.Env):
             raise RuntimeError("step() called after the episode was truncated; call reset()")
         action = as_actions(action, self.action_space.shape)
         setup = self._setup
-        if self.mode == "params":
-            center = setup.crop.center[None]
+        center = setup.crop.center[None]
+        golden = None
+        if self.mode == "search":
+            steps = refine_search_steps(action[None], self.search_samples, self.np_random)[0]
+            candidates = step_params(np.repeat(self._params[None], len(steps), 0), steps,
+                                     self.steps, center)  # fmt: skip
+            with single_thread():
+                self._params, self._joints, golden = search_pick(candidates, setup.scale,
+                                                                 setup.golden)  # fmt: skip
+        elif self.mode == "params":
             self._params = step_params(self._params[None], action[None], self.steps, center)[0]
             self._joints = pose_joints(self._params[None], [setup.scale])[0]
         else:
@@ -451,7 +498,8 @@ class PoseRefineEnv(gym.Env):
             self._joints = clip_to_crop(moved, setup.crop)
         self._step += 1
         with single_thread():
-            golden = float(setup.golden(self._joints[None])[0])
+            if golden is None:
+                golden = float(setup.golden(self._joints[None])[0])
             self._rendered = rendered_image(self._joints, setup)
         error = mean_error(self._joints, setup, self.weights["error"], self._index)
         gain = self.weights["golden"] * (self._golden - golden)
@@ -476,7 +524,7 @@ class PoseRefineEnv(gym.Env):
             "rendered": self._rendered.copy(),
             "joints": np.clip(setup.crop.xyz_to_crop(self._joints), -1.0, 1.0).astype(np.float32),
         }
-        if self.mode == "params":
+        if self.on_params:
             obs["params"] = observed_params(self._params, setup.crop)
         obs["step"] = self._step
         return obs

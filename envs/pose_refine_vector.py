@@ -32,6 +32,7 @@ from handsearch.envs.pose_refine import (
     param_steps,
     pose_joints,
     rendered_image,
+    search_pick,
     step_params,
 )
 from handsearch.hand.kinematics import NUM_PARAMS
@@ -39,7 +40,13 @@ from handsearch.hand.skeleton import NUM_JOINTS
 from handsearch.localize.centers import CenterSource
 from handsearch.names import DEFAULT_CENTER
 from handsearch.regressors.base import Regressor
-from handsearch.rl.actions import REFINE_REWARDS, REFINE_TERMS, reward_weights
+from handsearch.rl.actions import (
+    REFINE_REWARDS,
+    REFINE_TERMS,
+    refine_search_steps,
+    reward_weights,
+)
+from handsearch.rl.refine_observations import refine_action_width
 
 __all__ = ["PoseRefineVectorEnv"]
 
@@ -92,6 +99,7 @@ class PoseRefineVectorEnv(VectorEnv):
         render_mode: str | None = None,
         center: str | os.PathLike[str] | CenterSource = DEFAULT_CENTER,
         reward: str | Mapping[str, float] = "golden",
+        search_samples: int = 16,
     ) -> None:
         n = check_int("num_envs", num_envs)
         check_fits("num_envs", n, n * COPY_BYTES)
@@ -102,19 +110,21 @@ class PoseRefineVectorEnv(VectorEnv):
                 name, max_steps = "max_steps", 10
         check_int(name, max_steps)
         self.weights = reward_weights(reward, REFINE_REWARDS, REFINE_TERMS)
-        max_steps, reward_scale, steps = check_options(
-            action_space, max_steps, reward_scale, render_mode, rotation_step=rotation_step,
-            translation_step=translation_step, angle_step=angle_step, joint_step=joint_step,
+        max_steps, reward_scale, self.search_samples, steps = check_options(
+            action_space, max_steps, reward_scale, render_mode, search_samples,
+            rotation_step=rotation_step, translation_step=translation_step,
+            angle_step=angle_step, joint_step=joint_step,
         )  # fmt: skip
         self.num_envs = n
         self.source = RefineSource(data, frames, regressor, center)
         self.mode, self.max_steps = action_space, max_steps
+        self.on_params = action_space != "joints"
         self.reward_scale = reward_scale
         self.steps = param_steps(steps["rotation_step"], steps["translation_step"],
                                  steps["angle_step"])  # fmt: skip
         self.joint_step = steps["joint_step"]
         self.render_mode = render_mode
-        width = NUM_PARAMS if action_space == "params" else NUM_JOINTS * 3
+        width = refine_action_width(action_space)
         self.single_action_space = spaces.Box(-1.0, 1.0, (width,), np.float32)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.single_observation_space = observation_space(action_space, self.max_steps)
@@ -159,13 +169,14 @@ class PoseRefineVectorEnv(VectorEnv):
         actions = as_actions(actions, self.action_space.shape, "actions")
         restart = self._prev_done.copy()
         moving = ~restart
+        before, error_before = self._golden.copy(), self._error.copy()
         if moving.any():
             self._move(np.flatnonzero(moving), actions[moving])
         reward = np.zeros(n)
-        before, error_before = self._golden.copy(), self._error.copy()
         with single_thread():
             for i in np.flatnonzero(moving):
-                self._golden[i] = self._setups[i].golden(self._joints[i][None])[0]
+                if self.mode != "search":  # the search has its pick's energy already
+                    self._golden[i] = self._setups[i].golden(self._joints[i][None])[0]
                 self._rendered[i] = rendered_image(self._joints[i], self._setups[i])
                 self._error[i] = mean_error(self._joints[i], self._setups[i],
                                             self.weights["error"], int(self._index[i]))  # fmt: skip
@@ -193,11 +204,14 @@ class PoseRefineVectorEnv(VectorEnv):
     # --- what-if queries (search baselines) ----------------------------------------------
     def candidate_joints(self, actions: Any) -> np.ndarray:
         """The joints ``(N, K, 21, 3)`` mm each copy would reach with each of ``K``
-        candidate actions ``(N, K, D)``, as :meth:`step` would move it; nothing moves."""
+        candidate actions ``(N, K, D)``, as :meth:`step` would move it; nothing moves.
+        In the ``search`` form the candidates are parameter steps (``D`` = 26), the
+        steps its search draws from."""
         if not self._started:
             raise RuntimeError("candidate_joints() called before reset()")
         actions = np.asarray(actions, dtype=np.float64)
-        n, width = self.num_envs, self.single_action_space.shape[0]
+        n = self.num_envs
+        width = NUM_PARAMS if self.mode == "search" else self.single_action_space.shape[0]
         if actions.ndim != 3 or actions.shape[0] != n or actions.shape[2] != width:
             raise ValueError(f"candidate actions must have shape ({n}, K, {width}), "
                              f"got {actions.shape}")  # fmt: skip
@@ -236,7 +250,7 @@ class PoseRefineVectorEnv(VectorEnv):
             self._params[i] = setup.params
             if self.mode == "joints":
                 self._joints[i] = setup.joints
-        if self.mode == "params":
+        if self.on_params:
             self._joints[which] = pose_joints(self._params[which], self._scale[which])
         with single_thread():
             for i in which:
@@ -248,7 +262,22 @@ class PoseRefineVectorEnv(VectorEnv):
         self._step[which] = 0
 
     def _move(self, which: np.ndarray, actions: np.ndarray) -> None:
-        """Apply the actions ``(k, D)`` to the copies ``which``."""
+        """Apply the actions ``(k, D)`` to the copies ``which`` (the search form: each
+        copy's least-golden of its drawn steps, whose energy it keeps)."""
+        if self.mode == "search":
+            k = self.search_samples
+            steps = refine_search_steps(actions, k, self.np_random)  # (len(which), k, 26)
+            params = step_params(
+                np.repeat(self._params[which], k, 0), steps.reshape(-1, NUM_PARAMS), self.steps,
+                np.repeat(self._centers[which], k, 0),
+            ).reshape(len(which), k, NUM_PARAMS)  # fmt: skip
+            with single_thread():
+                for row, i in enumerate(which):
+                    setup = self._setups[i]
+                    self._params[i], self._joints[i], self._golden[i] = search_pick(
+                        params[row], setup.scale, setup.golden
+                    )
+            return
         params, joints = self._reach(which, actions)
         if params is not None:
             self._params[which] = params
@@ -257,7 +286,7 @@ class PoseRefineVectorEnv(VectorEnv):
     def _reach(self, rows: np.ndarray, actions: np.ndarray) -> tuple[np.ndarray | None, np.ndarray]:
         """Parameters (``params`` mode; else None) and joints after the actions ``(k, D)``
         from the copies ``rows`` (a copy may repeat), without moving any."""
-        if self.mode == "params":
+        if self.on_params:
             params = step_params(self._params[rows], actions, self.steps, self._centers[rows])
             return params, pose_joints(params, self._scale[rows])
         moved = (
@@ -274,7 +303,7 @@ class PoseRefineVectorEnv(VectorEnv):
             "rendered": self._rendered.copy(),
             "joints": np.clip(joints, -1.0, 1.0).astype(np.float32),
         }
-        if self.mode == "params":
+        if self.on_params:
             obs["params"] = np.stack([observed_params(p, c) for p, c in zip(self._params, crops)])
         obs["step"] = self._step.copy()
         return obs

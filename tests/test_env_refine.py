@@ -1,3 +1,4 @@
+import copy
 import warnings
 
 import gymnasium as gym
@@ -31,7 +32,7 @@ def make_vec(num_envs=4, mode="vector_entry_point", **kwargs):
     return gym.make_vec(ENV_ID, num_envs=num_envs, vectorization_mode=mode, frames=12, **kwargs)
 
 
-@pytest.mark.parametrize("action_space", ["params", "joints"])
+@pytest.mark.parametrize("action_space", ["params", "joints", "search"])
 def test_passes_gymnasiums_checker_without_warnings(action_space):
     env = make(action_space=action_space, render_mode="rgb_array")
     with warnings.catch_warnings(record=True) as caught:
@@ -42,7 +43,8 @@ def test_passes_gymnasiums_checker_without_warnings(action_space):
     assert env.render().shape[2] == 3
 
 
-@pytest.mark.parametrize(("action_space", "steps"), [("params", 1000), ("joints", 500)])
+@pytest.mark.parametrize(("action_space", "steps"),
+                         [("params", 1000), ("joints", 500), ("search", 200)])  # fmt: skip
 def test_random_rollouts_stay_in_the_spaces_and_finite(action_space, steps):
     env = make(action_space=action_space)
     env.action_space.seed(0)
@@ -63,7 +65,7 @@ def test_random_rollouts_stay_in_the_spaces_and_finite(action_space, steps):
             obs, info = env.reset()
             length = 0
     assert set(obs) == {"depth", "rendered", "joints", "step"} | (
-        {"params"} if action_space == "params" else set()
+        {"params"} if action_space != "joints" else set()
     )
 
 
@@ -126,12 +128,15 @@ def test_steps_towards_the_truth_are_rewarded_more_often_than_random_ones():
 
 
 def test_bad_options_and_actions():
-    with pytest.raises(ValueError, match="unknown action_space 'bones'; known: params, joints"):
+    known = "known: params, joints, search"
+    with pytest.raises(ValueError, match=f"unknown action_space 'bones'; {known}"):
         make(action_space="bones")
     with pytest.raises(ValueError, match="max_steps must be an integer >= 1, got -1"):
         make(max_steps=-1)
     with pytest.raises(ValueError, match="translation_step must be finite and > 0"):
         make(translation_step=0)
+    with pytest.raises(ValueError, match=r"search_samples must be an integer in 1..100000"):
+        make(action_space="search", search_samples=0)
     with pytest.raises(ValueError, match="unknown regressor 'tree'"):
         make(regressor="tree")
     env = make()
@@ -154,7 +159,7 @@ def test_bad_options_and_actions():
         vec.step(np.full((2, 26), np.nan))
 
 
-@pytest.mark.parametrize("action_space", ["params", "joints"])
+@pytest.mark.parametrize("action_space", ["params", "joints", "search"])
 def test_the_native_vector_env_steps_resets_and_is_seeded(action_space):
     def rollout(seed):
         env = make_vec(4, action_space=action_space)
@@ -234,6 +239,45 @@ def test_candidate_queries_predict_the_step_and_move_nothing(action_space):
         vec.candidate_joints(steps[0])
     with pytest.raises(ValueError, match="finite"):
         vec.candidate_golden(np.full((2, 1, width), np.nan))
+
+
+@pytest.mark.parametrize("vector", [False, True])
+def test_the_search_form_takes_the_least_golden_of_its_steps(vector):
+    from handsearch.envs.pose_refine import pose_joints, step_params
+    from handsearch.rl.actions import refine_search_steps
+
+    env = (make_vec(2, action_space="search", search_samples=6) if vector
+           else make(action_space="search", search_samples=6)).unwrapped  # fmt: skip
+    env.reset(seed=0)
+    rng = np.random.default_rng(5)
+    for _ in range(3):
+        action = rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
+        params = env._params.reshape(-1, 26).copy()
+        golden = np.atleast_1d(env._golden).copy()
+        steps = refine_search_steps(np.atleast_2d(action), 6, copy.deepcopy(env.np_random))
+        assert steps.shape == (len(params), 6, 26)
+        np.testing.assert_array_equal(steps[:, 0], 0.0)  # no step is always tried
+        np.testing.assert_allclose(steps[:, 1], np.atleast_2d(action)[:, :26], atol=1e-6)
+        *_, info = env.step(action)
+        for row in range(len(params)):
+            setup = env._setups[row] if vector else env._setup
+            tried = step_params(np.repeat(params[row][None], 6, 0), steps[row], env.steps,
+                                np.repeat(setup.crop.center[None], 6, 0))  # fmt: skip
+            energies = setup.golden(pose_joints(tried, np.full(6, setup.scale)))
+            best = int(np.argmin(energies))
+            assert np.atleast_1d(info["golden"])[row] == pytest.approx(energies[best])
+            np.testing.assert_allclose(env._params.reshape(-1, 26)[row], tried[best], atol=1e-12)
+            assert np.atleast_1d(info["golden"])[row] <= golden[row] + 1e-12  # never rises
+
+
+def test_a_search_of_one_step_never_moves():
+    env = make(action_space="search", search_samples=1).unwrapped
+    _, info = env.reset(seed=0)
+    start = env._params.copy()
+    for _ in range(3):
+        _, reward, *_, after = env.step(env.action_space.sample())
+        assert abs(reward) < 1e-9 and after["golden"] == pytest.approx(info["golden"])
+    np.testing.assert_allclose(env._params, start, atol=1e-9)  # rotation composed with 0
 
 
 def test_max_steps_sets_the_episode_length_of_both_envs():

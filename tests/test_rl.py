@@ -325,7 +325,8 @@ def test_chains_of_one_frame_share_the_image_features_and_answer_alike():
 
 
 @pytest.mark.parametrize(("action", "form", "share"),
-                         [("params", "image", False), ("joints", "flat", True)])  # fmt: skip
+                         [("params", "image", False), ("joints", "flat", True),
+                          ("search", "image", True)])  # fmt: skip
 def test_a_pose_refine_policy_trains_saves_and_loads(tmp_path, action, form, share):
     from handsearch.rl.train import train_ppo
 
@@ -345,7 +346,7 @@ def test_a_pose_refine_policy_trains_saves_and_loads(tmp_path, action, form, sha
     assert (loaded.env, loaded.action, loaded.form) == ("PoseRefine-v0", action, form)
     assert loaded.policy.share_features_extractor is share
     assert loaded.meta["learning_rate"] == 1e-4
-    width = 26 if action == "params" else 63
+    width = {"params": 26, "joints": 63, "search": 52}[action]
     obs = trained.policy.policy.observation_space.sample()
     batch = {k: v[None] for k, v in obs.items()} if isinstance(obs, dict) else obs[None]
     a = trained.policy.candidates(batch, 3, np.random.default_rng(0))

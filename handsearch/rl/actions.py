@@ -20,6 +20,12 @@ The ``search`` form answers with a search distribution instead of one point, as 
 ``rl`` optimizer uses a policy inside HSO: 18 residual offsets give its centre, 18
 codes its spread per coordinate (:func:`search_candidates`); the environment draws K
 candidates from it, the silver energy picks one, and that is the layer's answer.
+
+PoseRefine-v0 has a ``search`` form too (:func:`refine_search_steps`): 26 numbers give
+the centre of a distribution over parameter steps, 26 more its spread per parameter;
+the environment draws K steps from it, adds "no step", and takes the one whose pose
+has the least golden energy. The golden energy never rises, and what a policy can
+learn is where to look: which parameters to move, how far, in which direction.
 """
 
 from __future__ import annotations
@@ -39,6 +45,7 @@ __all__ = [
     "REWARD_TERMS",
     "SPREAD_FLOOR",
     "proposal_spread",
+    "refine_search_steps",
     "residual_to_joints",
     "reward_weights",
     "search_candidates",
@@ -46,7 +53,12 @@ __all__ = [
 
 ACTIONS = ("absolute", "residual", "search")
 #: PoseRefine-v0's action spaces: steps on the 26 kinematic parameters, or on the joints.
-REFINE_ACTIONS = ("params", "joints")
+REFINE_ACTIONS = ("params", "joints", "search")
+#: PoseRefine-v0's search form: 26 step centres, then 26 spread codes.
+REFINE_SEARCH_WIDTH = 52
+#: Its spread ``m = exp(REFINE_LOG_CENTER + REFINE_LOG_HALF · b)`` in action units for a
+#: code ``b`` in [-1, 1]: e^-4 ≈ 0.02 to e^0 = 1 of a step, e^-2 ≈ 0.14 at 0.
+REFINE_LOG_CENTER, REFINE_LOG_HALF = -2.0, 2.0
 #: The search form's action: 18 residual offsets, then 18 spread codes.
 SEARCH_WIDTH = 36
 #: The search form's spread multiplier ``m = exp(SEARCH_LOG_CENTER + SEARCH_LOG_HALF · b)``
@@ -151,3 +163,20 @@ def search_candidates(
     noise = rng.standard_normal((len(action), max(k - 1, 0), centre.shape[1]))
     out = np.concatenate([centre[:, None], centre[:, None] + spread[:, None] * noise], axis=1)
     return np.clip(out, -1.0, 1.0)
+
+
+def refine_search_steps(action: np.ndarray, k: int, rng: np.random.Generator) -> np.ndarray:
+    """``k`` parameter steps ``(B, k, 26)`` in [-1, 1] of PoseRefine-v0 search actions ``(B, 52)``.
+
+    The first is no step (all zeros), the second the centre (the first 26 numbers);
+    the others are drawn around the centre with standard deviation
+    ``exp(REFINE_LOG_CENTER + REFINE_LOG_HALF · b)`` per parameter for the codes ``b``
+    (the last 26). ``k`` >= 2 keeps both.
+    """
+    action = np.clip(np.asarray(action, dtype=np.float64), -1.0, 1.0)
+    width = action.shape[1] // 2
+    centre = action[:, None, :width]
+    spread = np.exp(REFINE_LOG_CENTER + REFINE_LOG_HALF * action[:, None, width:])
+    noise = rng.standard_normal((len(action), max(k - 2, 0), width))
+    steps = np.concatenate([np.zeros_like(centre), centre, centre + spread * noise], axis=1)[:, :k]
+    return np.clip(steps, -1.0, 1.0)

@@ -117,7 +117,7 @@ class PolicyFile:
     @property
     def action(self) -> str:
         """How a continuous policy's action is read: ``absolute``, ``residual`` or ``search``
-        (HierarchicalPose-v0), ``params`` or ``joints`` (PoseRefine-v0)."""
+        (HierarchicalPose-v0), ``params``, ``joints`` or ``search`` (PoseRefine-v0)."""
         return str(self.meta.get("action", "absolute"))
 
     @property

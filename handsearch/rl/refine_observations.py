@@ -19,7 +19,7 @@ from gymnasium import spaces
 
 from handsearch.hand.kinematics import NUM_PARAMS
 from handsearch.hand.skeleton import NUM_JOINTS
-from handsearch.rl.actions import REFINE_ACTIONS
+from handsearch.rl.actions import REFINE_ACTIONS, REFINE_SEARCH_WIDTH
 from handsearch.rl.observations import _check_form, depth_to_uint8
 
 __all__ = [
@@ -38,13 +38,14 @@ def _check_action(action_space: str) -> str:
 
 
 def refine_action_width(action_space: str) -> int:
-    """Numbers per action: 26 parameter steps, or 63 joint steps."""
-    return NUM_PARAMS if _check_action(action_space) == "params" else NUM_JOINTS * 3
+    """Numbers per action: 26 parameter steps, 63 joint steps, or a search form's 52."""
+    widths = {"params": NUM_PARAMS, "joints": NUM_JOINTS * 3, "search": REFINE_SEARCH_WIDTH}
+    return widths[_check_action(action_space)]
 
 
 def refine_state_width(action_space: str) -> int:
     """Length of the flat ``state`` vector: joints, (parameters), episode fraction."""
-    return NUM_JOINTS * 3 + (NUM_PARAMS if _check_action(action_space) == "params" else 0) + 1
+    return NUM_JOINTS * 3 + (NUM_PARAMS if _check_action(action_space) != "joints" else 0) + 1
 
 
 def refine_observation_space(

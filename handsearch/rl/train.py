@@ -107,9 +107,11 @@ def _vector_env(n: int, data: str, frames: int, regressor: str, samples: int, re
                         search_samples=search_samples)  # fmt: skip
 
 
-def _refine_env(n: int, data: str, frames: int, regressor: str, reward: Any, action: str) -> Any:
+def _refine_env(n: int, data: str, frames: int, regressor: str, reward: Any, action: str,
+                search_samples: int = 16) -> Any:  # fmt: skip
     return gym.make_vec(f"handsearch/{REFINE}", num_envs=n, data=data, frames=frames,
-                        regressor=regressor, reward=reward, action_space=action)  # fmt: skip
+                        regressor=regressor, reward=reward, action_space=action,
+                        search_samples=search_samples)  # fmt: skip
 
 
 def check_env_options(env: str, action: str | None, reward: Any, discrete: bool) -> tuple[str, Any]:
@@ -160,9 +162,11 @@ def train_ppo(
     ``eval_every`` (default: a tenth of ``timesteps``) sets how often the policy is
     evaluated on ``eval_frames`` frames of ``eval_data``; 0 evaluates only at the start
     and the end. The residual and search forms observe the proposals' spread; the search
-    form draws ``search_samples`` candidates per step. ``action`` and ``reward`` default
-    to the environment's (``absolute`` and ``silver`` on HierarchicalPose-v0, ``params``
-    and ``golden`` on PoseRefine-v0); ``samples`` and ``discrete`` are HierarchicalPose-v0's.
+    form draws ``search_samples`` candidates per step (PoseRefine-v0's search form too:
+    steps, no step among them, of which the golden energy takes one). ``action`` and
+    ``reward`` default to the environment's (``absolute`` and ``silver`` on
+    HierarchicalPose-v0, ``params`` and ``golden`` on PoseRefine-v0); ``samples`` and
+    ``discrete`` are HierarchicalPose-v0's.
     ``share_features=False`` gives PPO's and A2C's actor and critic an image network
     each, so that the value loss does not move the actions. ``learning_rate`` is the
     optimiser's (Adam) step size.
@@ -189,14 +193,21 @@ def train_ppo(
     spread = action in ("residual", "search")
     references: dict[str, tuple[Any, Answers]] = {}
     if env == REFINE:
-        train_env = _refine_env(n_envs, data, frames, regressor, reward, action)
+        train_env = _refine_env(n_envs, data, frames, regressor, reward, action, search_samples)
         native: NativeVecEnv = RefineVecEnv(train_env, form)
         eval_env = _refine_env(min(eval_frames, 25), eval_data, eval_frames, regressor, reward,
-                               action)  # fmt: skip
-        references["start"] = (eval_env, stay_answers(eval_env))
+                               action, search_samples)  # fmt: skip
+        # the references take parameter steps, whatever the policy's form
+        ref_env = (
+            eval_env
+            if action != "search"
+            else _refine_env(min(eval_frames, 25), eval_data, eval_frames, regressor, reward,
+                             "params")
+        )  # fmt: skip
+        references["start"] = (ref_env, stay_answers(ref_env))
         for name, by in (("search", "golden"), ("oracle", "error")):
-            answers = search_answers(eval_env, SEARCH_CANDIDATES, seed, by)
-            references[name] = (eval_env, answers)
+            answers = search_answers(ref_env, SEARCH_CANDIDATES, seed, by)
+            references[name] = (ref_env, answers)
     else:
         train_env = _vector_env(n_envs, data, frames, regressor, samples, reward, action,
                                 search_samples)  # fmt: skip

@@ -153,15 +153,17 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
             help="M, proposal samples per observation (cnn-pg: chains per crop, >= 2)")  # fmt: skip
     rl.add_argument("--discrete", action="store_true",
                     help="pick-a-proposal actions instead of joint positions")  # fmt: skip
-    rl.add_argument("--action", default=None, choices=RL_ACTIONS + RL_REFINE_ACTIONS,
+    rl.add_argument("--action", default=None,
+                    choices=tuple(dict.fromkeys(RL_ACTIONS + RL_REFINE_ACTIONS)),
                     help="HierarchicalPose-v0: continuous actions as joints (absolute, the "
                          "default), as offsets from the proposals' mean in units of their "
                          "spread, ±3σ (residual), or as a search distribution whose "
                          "least-silver candidate answers (search); PoseRefine-v0: steps on "
-                         "the 26 kinematic parameters (params, the default) or on the "
-                         "joints (joints)")  # fmt: skip
+                         "the 26 kinematic parameters (params, the default), on the "
+                         "joints (joints), or a distribution over parameter steps whose "
+                         "least-golden step is taken, no step among them (search)")  # fmt: skip
     add_int(rl, "--search-samples", default=16, high=100_000,
-            help="search: candidates drawn per step")  # fmt: skip
+            help="search: candidates per step (PoseRefine-v0: no step among them)")  # fmt: skip
     rl.add_argument("--reward", default=None, metavar="NAME|TERM=W,...",
                     help="silver (HierarchicalPose-v0's default), golden (PoseRefine-v0's), "
                          "both, error (privileged: decrease of the joint error against the "
