@@ -362,12 +362,28 @@ def search_answer(
     rng: np.random.Generator,
 ) -> tuple[np.ndarray, float]:
     """The ``search`` form's answer: the least-silver of ``k`` candidates, and its energy."""
-    n = len(ids)
-    drawn = search_candidates(action[None], mean[None], std[None], k, rng)[0]
-    joints = drawn[:, : 3 * n].reshape(k, n, 3)
-    energies = silver.from_crop(joints, ids)
-    best = int(np.argmin(energies))
-    return joints[best], float(energies[best])
+    joints, energies = search_answers(action[None], mean[None], std[None], ids, [silver], k, rng)
+    return joints[0], float(energies[0])
+
+
+def search_answers(
+    actions: np.ndarray,
+    mean: np.ndarray,
+    std: np.ndarray,
+    ids: Sequence[int],
+    silvers: Sequence[SilverEnergy],
+    k: int,
+    rng: np.random.Generator,
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`search_answer` of ``B`` copies at once (row ``b`` on ``silvers[b]``'s frame):
+    joints ``(B, K, 3)`` and energies ``(B,)``; the draws are those of ``B`` calls in turn."""
+    b, n = len(actions), len(ids)
+    drawn = search_candidates(actions, mean, std, k, rng)  # (B, k, 18)
+    joints = drawn[:, :, : 3 * n].reshape(b, k, n, 3)
+    energies = SilverEnergy.from_crop_frames(silvers, joints, ids)  # (B, k)
+    best = np.argmin(energies, axis=1)
+    rows = np.arange(b)
+    return joints[rows, best], energies[rows, best]
 
 
 def answer_joints(

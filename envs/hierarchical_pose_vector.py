@@ -12,6 +12,7 @@ from gymnasium.vector.utils import batch_space
 
 from handsearch._resources import check_fits, single_thread
 from handsearch.data.sources import load_frames
+from handsearch.energy import SilverEnergy
 from handsearch.envs._checks import (
     DEFAULT_FRAMES,
     as_actions,
@@ -33,7 +34,7 @@ from handsearch.envs.hierarchical_pose import (
     make_proposer,
     observation_space,
     render_rgb,
-    search_answer,
+    search_answers,
 )
 from handsearch.hand.skeleton import NUM_JOINTS
 from handsearch.localize.centers import CenterSource
@@ -222,20 +223,15 @@ class HierarchicalPoseVectorEnv(VectorEnv):
             rows = np.flatnonzero(active & (self._layer == layer))
             ids = _LAYER_IDS[layer]
             mean = self._mean[rows]
-            if self.action_form == "search":  # SilverEnergy is one frame's: one call per copy
-                joints = np.empty((len(rows), len(ids), 3))
-                for j, row in enumerate(rows):
-                    joints[j], silver[row] = search_answer(
-                        actions[row], self._mean[row], self._std[row], ids,
-                        self._cache[self._index[row]].silver, self.search_samples,
-                        self.np_random,
-                    )  # fmt: skip
+            energies = [self._cache[self._index[row]].silver for row in rows]
+            if self.action_form == "search":  # K candidates per copy, the least silver answers
+                joints, silver[rows] = search_answers(actions[rows], mean, self._std[rows], ids,
+                                                      energies, self.search_samples,
+                                                      self.np_random)  # fmt: skip
             else:
                 joints = answer_joints(actions[rows], mean, self._std[rows], len(ids),
                                        self.action_form)  # fmt: skip
-                for row, these in zip(rows, joints):  # one call per copy (its own frame)
-                    energy = self._cache[self._index[row]].silver
-                    silver[row] = energy.from_crop(these[None], ids)[0]
+                silver[rows] = SilverEnergy.from_crop_frames(energies, joints[:, None], ids)[:, 0]
             self._pose[rows[:, None], ids] = joints
             self._fixed[rows[:, None], ids] = 1
             xyz = self._cache.to_xyz(self._index[rows], joints)

@@ -193,3 +193,28 @@ def test_silver_kernel_equals_its_numpy_twin(frames, space):
     ids = np.array([1, 6, 7, 8, 9])
     for a, b in zip(silver._terms_at(u, v, depth, ids), silver.reference_terms(u, v, depth, ids)):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9)
+
+
+def test_silver_of_many_frames_in_one_call_equals_each_frame_s_own(frames):
+    from handsearch.camera import Crop
+
+    rng = np.random.default_rng(5)
+    picked = frames[:4]
+    base = [SilverEnergy(f).crop for f in picked]
+    # crops of different cubes (sized for the hand), both occlusion modes, other caps
+    crops = [Crop(c.camera, c.center, cube_mm=cube, size=c.size)
+             for c, cube in zip(base, (250.0, 200.0, 310.0, 250.0))]  # fmt: skip
+    modes = zip(("cap", "aware", "cap", "aware"), (40.0, 40.0, 5.0, np.inf))
+    energies = [SilverEnergy(f, crop=c, occlusion=occ, behind_cap_mm=cap)
+                for f, c, (occ, cap) in zip(picked, crops, modes)]  # fmt: skip
+    ids = list(LAYERS[1])
+    uvd = rng.uniform(-1.3, 1.3, (4, 7, len(ids), 3))  # inside and outside the crop
+    together = SilverEnergy.from_crop_frames(energies, uvd, ids)
+    each = np.stack([e.from_crop(x, ids) for e, x in zip(energies, uvd)])
+    np.testing.assert_array_equal(together, each)
+    with pytest.raises(ValueError, match=r"shape \(4, P, K, 3\)"):
+        SilverEnergy.from_crop_frames(energies, uvd[:3], ids)
+    with pytest.raises(ValueError, match="NaN or inf"):
+        SilverEnergy.from_crop_frames(energies, np.full_like(uvd, np.nan), ids)
+    with pytest.raises(ValueError, match="crop-space energies"):
+        SilverEnergy.from_crop_frames([SilverEnergy(picked[0], space="sensor")], uvd[:1], ids)

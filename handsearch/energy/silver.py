@@ -84,32 +84,61 @@ def _check_cap(cap: object) -> float:
     return value
 
 
-@numba.njit(cache=True)
-def _terms_kernel(u, v, depth, thickness, bg_px, surface, fx, cap, aware):  # pragma: no cover
-    """Background and depth terms of joints at pixels (u, v) and depth, one pass (serial).
+@numba.njit(cache=True, inline="always")
+def _joint_terms(uu, vv, d, thick, bg_px, surface, fx, cap, aware):  # pragma: no cover
+    """Background and depth term of one joint at pixel (uu, vv) and depth d (mm).
 
     ``aware``: no "behind" charge at a pixel inside the image and the silhouette.
     """
     height, width = bg_px.shape
+    iu = min(max(np.rint(uu), 0.0), width - 1.0)
+    iv = min(max(np.rint(vv), 0.0), height - 1.0)
+    outside = uu < -0.5 or uu > width - 0.5 or vv < -0.5 or vv > height - 0.5
+    off = np.hypot(uu - iu, vv - iv) if outside else 0.0
+    x, y = int(iu), int(iv)
+    background = (bg_px[y, x] + off) * max(d, 1.0) / fx
+    s = surface[y, x]
+    front = max(s - d, 0.0)
+    behind = min(max(d - s - thick, 0.0), cap)
+    if aware and not outside and bg_px[y, x] == 0.0:
+        behind = 0.0
+    return background, front + behind
+
+
+@numba.njit(cache=True)
+def _terms_kernel(u, v, depth, thickness, bg_px, surface, fx, cap, aware):  # pragma: no cover
+    """Background and depth terms ``(P, K)`` of joints at pixels (u, v) and depth (serial)."""
     p, k = u.shape
     background = np.empty((p, k))
     depth_term = np.empty((p, k))
     for i in range(p):
         for j in range(k):
-            uu, vv, d = u[i, j], v[i, j], depth[i, j]
-            iu = min(max(np.rint(uu), 0.0), width - 1.0)
-            iv = min(max(np.rint(vv), 0.0), height - 1.0)
-            outside = uu < -0.5 or uu > width - 0.5 or vv < -0.5 or vv > height - 0.5
-            off = np.hypot(uu - iu, vv - iv) if outside else 0.0
-            x, y = int(iu), int(iv)
-            background[i, j] = (bg_px[y, x] + off) * max(d, 1.0) / fx
-            s = surface[y, x]
-            front = max(s - d, 0.0)
-            behind = min(max(d - s - thickness[j], 0.0), cap)
-            if aware and not outside and bg_px[y, x] == 0.0:
-                behind = 0.0
-            depth_term[i, j] = front + behind
+            background[i, j], depth_term[i, j] = _joint_terms(
+                u[i, j], v[i, j], depth[i, j], thickness[j], bg_px, surface, fx, cap, aware
+            )
     return background, depth_term
+
+
+@numba.njit(cache=True)
+def _frames_energy_kernel(
+    uvd, half, center_z, thickness, bg_px, surface, fx, cap, aware
+):  # pragma: no cover
+    """Silver energies ``(B, P)`` of crop-uvd joints ``(B, P, K, 3)``, row b on frame b."""
+    b_n, p, k, _ = uvd.shape
+    size = bg_px.shape[1]
+    out = np.zeros((b_n, p))
+    for b in range(b_n):
+        for i in range(p):
+            total = 0.0
+            for j in range(k):
+                uu = (uvd[b, i, j, 0] + 1.0) * (0.5 * size) - 0.5
+                vv = (uvd[b, i, j, 1] + 1.0) * (0.5 * size) - 0.5
+                d = uvd[b, i, j, 2] * half[b] + center_z[b]
+                bg, dt = _joint_terms(uu, vv, d, thickness[b, j], bg_px[b], surface[b], fx[b],
+                                      cap[b], aware[b])  # fmt: skip
+                total += bg + dt
+            out[b, i] = total
+    return out
 
 
 class SilverEnergy:
@@ -245,6 +274,41 @@ class SilverEnergy:
     def __call__(self, joints: np.ndarray, joint_ids: Sequence[int]) -> np.ndarray:
         """Silver energy ``(P,)`` of partial poses ``(P, K, 3)``: the sum over their joints."""
         return self.per_joint(joints, joint_ids).sum(axis=1)
+
+    @staticmethod
+    def from_crop_frames(
+        energies: Sequence[SilverEnergy], uvd_n: np.ndarray, joint_ids: Sequence[int]
+    ) -> np.ndarray:
+        """Silver energies ``(B, P)``: row ``b`` of ``uvd_n (B, P, K, 3)`` (normalised crop
+        uvd) scored by ``energies[b]``, in one kernel call.
+
+        What :meth:`from_crop` gives per energy, for many frames at once (a vector
+        environment's copies each have their own frame). Every energy must be in crop
+        space with crops of one size.
+        """
+        if not energies:
+            raise ValueError("from_crop_frames needs at least one energy")
+        uvd_n = np.asarray(uvd_n, dtype=np.float64)
+        if uvd_n.ndim != 4 or uvd_n.shape[0] != len(energies):
+            raise ValueError(f"crop coordinates must have shape ({len(energies)}, P, K, 3), "
+                             f"got {uvd_n.shape}")  # fmt: skip
+        SilverEnergy._check(uvd_n.reshape(-1, *uvd_n.shape[2:]), joint_ids, "crop coordinates")
+        ids = np.asarray(joint_ids, dtype=np.int64).reshape(-1)
+        crops = [e.crop for e in energies]
+        if any(e.observation.space != "crop" for e in energies) or \
+                len({c.size for c in crops}) != 1:  # fmt: skip
+            raise ValueError("from_crop_frames needs crop-space energies with crops of one size")
+        return _frames_energy_kernel(
+            uvd_n,
+            np.array([c.cube_mm / 2 for c in crops], dtype=np.float64),
+            np.array([c.center[2] for c in crops], dtype=np.float64),
+            np.stack([e.shape.thickness[ids] for e in energies]).astype(np.float64),
+            np.stack([e._bg_px for e in energies]),
+            np.stack([e._surface for e in energies]),
+            np.array([e._cam[0] for e in energies], dtype=np.float64),
+            np.array([e.behind_cap_mm for e in energies], dtype=np.float64),
+            np.array([e.occlusion == "aware" for e in energies]),
+        )
 
     def partial(self, joint_ids: Sequence[int]) -> Callable[[np.ndarray], np.ndarray]:
         """The energy of flat partial poses ``X (P, 3K)`` (joint-position search space)."""
