@@ -218,3 +218,24 @@ def test_silver_of_many_frames_in_one_call_equals_each_frame_s_own(frames):
         SilverEnergy.from_crop_frames(energies, np.full_like(uvd, np.nan), ids)
     with pytest.raises(ValueError, match="crop-space energies"):
         SilverEnergy.from_crop_frames([SilverEnergy(picked[0], space="sensor")], uvd[:1], ids)
+
+
+def test_silver_kernel_on_threads_equals_the_serial_one(frames):
+    from handsearch.energy import silver as module
+
+    rng = np.random.default_rng(8)
+    silver = SilverEnergy(frames[2], occlusion="aware")
+    width, height = silver._cam[4], silver._cam[5]
+    shape = (module.PARALLEL_JOINTS // 4 + 7, 4)  # above the threshold: the threaded kernel
+    u = rng.uniform(-20, width + 20, shape)
+    v = rng.uniform(-20, height + 20, shape)
+    depth = rng.uniform(-10, 900, shape)
+    ids = np.array([1, 2, 3, 4])
+    threaded = silver._terms_at(u, v, depth, ids)
+    serial = module._terms_kernel(u, v, depth, silver.shape.thickness[ids], silver._bg_px,
+                                  silver._surface, float(silver._cam[0]), silver.behind_cap_mm,
+                                  True)  # fmt: skip
+    for a, b in zip(threaded, serial):
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(threaded, silver.reference_terms(u, v, depth, ids)):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9)

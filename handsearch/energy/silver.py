@@ -119,6 +119,27 @@ def _terms_kernel(u, v, depth, thickness, bg_px, surface, fx, cap, aware):  # pr
     return background, depth_term
 
 
+@numba.njit(cache=True, parallel=True)
+def _terms_kernel_parallel(
+    u, v, depth, thickness, bg_px, surface, fx, cap, aware
+):  # pragma: no cover
+    """:func:`_terms_kernel` with the hypotheses shared out over Numba's threads."""
+    p, k = u.shape
+    background = np.empty((p, k))
+    depth_term = np.empty((p, k))
+    for i in numba.prange(p):
+        for j in range(k):
+            background[i, j], depth_term[i, j] = _joint_terms(
+                u[i, j], v[i, j], depth[i, j], thickness[j], bg_px, surface, fx, cap, aware
+            )
+    return background, depth_term
+
+
+#: Joints per call from which the silver terms run on Numba's threads (HSO's calls:
+#: 100 chains x 30 particles x 4-5 joints); below it thread start-up costs more than it saves.
+PARALLEL_JOINTS = 4096
+
+
 @numba.njit(cache=True)
 def _frames_energy_kernel(
     uvd, half, center_z, thickness, bg_px, surface, fx, cap, aware
@@ -235,7 +256,8 @@ class SilverEnergy:
     ) -> tuple[np.ndarray, np.ndarray]:
         """Terms of joints at image position ``(u, v)`` (pixels) and depth (mm)."""
         thickness = np.ascontiguousarray(self.shape.thickness[ids], dtype=np.float64)
-        return _terms_kernel(
+        kernel = _terms_kernel_parallel if np.size(u) >= PARALLEL_JOINTS else _terms_kernel
+        return kernel(
             np.ascontiguousarray(u, dtype=np.float64), np.ascontiguousarray(v, dtype=np.float64),
             np.ascontiguousarray(depth, dtype=np.float64), thickness, self._bg_px,
             self._surface, float(self._cam[0]), self.behind_cap_mm, self.occlusion == "aware",
