@@ -157,6 +157,21 @@ def as_actions(actions: Any, shape: tuple[int, ...], name: str = "action") -> np
     return array
 
 
+def as_choices(actions: Any, shape: tuple[int, ...], n: int, name: str = "action") -> np.ndarray:
+    """``actions`` as an int64 array of exactly ``shape``, each a choice in ``0..n-1``
+    (whole numbers in a float array are taken too); errors name ``name``."""
+    array = np.asarray(actions)
+    if array.shape != shape:
+        raise ValueError(f"{name} must have shape {shape}, got {array.shape}")
+    if not (np.issubdtype(array.dtype, np.integer) or np.issubdtype(array.dtype, np.floating)):
+        raise TypeError(f"{name} must hold integers, got dtype {array.dtype}")
+    if not (np.isfinite(array).all() and np.all(array == np.round(array))):
+        raise ValueError(f"{name} must hold whole numbers (a choice in 0..{n - 1}), got {array}")
+    if array.size and (array.min() < 0 or array.max() >= n):
+        raise ValueError(f"{name} must be in 0..{n - 1}, got {array}")
+    return array.astype(np.int64)
+
+
 def resolve_regressor(regressor: Any) -> Regressor:
     """The regressor an environment's ``regressor`` argument names.
 

@@ -21,6 +21,7 @@ from handsearch.energy import GoldenEnergy
 from handsearch.envs._checks import (
     DEFAULT_FRAMES,
     as_actions,
+    as_choices,
     check_center,
     check_choice,
     check_data,
@@ -42,12 +43,14 @@ from handsearch.render import render_poses
 from handsearch.report.canvas import figure_rgb, new_figure
 from handsearch.rl.actions import (
     REFINE_ACTIONS,
+    REFINE_PARTS,
     REFINE_REWARDS,
     REFINE_TERMS,
+    refine_part_steps,
     refine_search_steps,
     reward_weights,
 )
-from handsearch.rl.refine_observations import refine_action_width
+from handsearch.rl.refine_observations import refine_action_space
 
 __all__ = ["ACTION_SPACES", "PoseRefineEnv", "RefineSetup", "RefineSource"]
 
@@ -259,6 +262,26 @@ def check_options(
     return max_steps, reward_scale, search_samples, steps
 
 
+#: The action forms whose step is the least-golden of steps the environment draws.
+SEARCHED = ("search", "parts")
+
+
+def checked_actions(mode: str, actions: Any, shape: tuple[int, ...], name: str) -> np.ndarray:
+    """The actions as the form reads them: part indices for ``parts``, else floats."""
+    if mode == "parts":
+        return as_choices(actions, shape, len(REFINE_PARTS), name)
+    return as_actions(actions, shape, name)
+
+
+def drawn_steps(
+    mode: str, actions: np.ndarray, k: int, part_spread: float, rng: np.random.Generator
+) -> np.ndarray:
+    """The ``k`` parameter steps ``(B, k, 26)`` a searched form tries for actions ``(B, ...)``."""
+    if mode == "search":
+        return refine_search_steps(actions, k, rng)
+    return refine_part_steps(actions, k, part_spread, rng)
+
+
 def search_pick(
     candidates: np.ndarray, scale: float, golden: GoldenEnergy
 ) -> tuple[np.ndarray, np.ndarray, float]:
@@ -347,6 +370,12 @@ class PoseRefineEnv(gym.Env):
     energy. So the golden energy never rises; a policy learns where the search should
     look.
 
+    ``action_space="parts"``: ``Discrete(7)``, the part of the hand to refine
+    (:data:`handsearch.rl.actions.REFINE_PARTS`: 0 the global rotation, 1 the wrist's
+    position, 2-6 thumb, index, middle, ring, pinky). The environment draws
+    ``search_samples`` steps of that part's parameters alone (normal, ``part_spread``
+    steps wide, 0.6; no step among them) and takes the least-golden one, as above.
+
     ## Observation Space
 
     A ``Dict``:
@@ -356,7 +385,7 @@ class PoseRefineEnv(gym.Env):
     | ``depth`` | ``Box(-1, 1, (64, 64))`` | the normalised observed depth crop (background 1) |
     | ``rendered`` | ``Box(-1, 1, (64, 64))`` | the current hypothesis rendered in the same crop |
     | ``joints`` | ``Box(-1, 1, (21, 3))`` | its joints, normalised crop uvd (clipped to the box) |
-    | ``params`` | ``Box(low, high, (26,))`` | its parameters (``params`` and ``search`` only) |
+    | ``params`` | ``Box(low, high, (26,))`` | its parameters (all forms but ``joints``) |
     | ``step`` | ``Discrete(max_steps + 1)`` | steps taken so far |
 
     Boxes are float32. ``params`` hold the rotation vector (rad, within ±π), the wrist
@@ -392,8 +421,9 @@ class PoseRefineEnv(gym.Env):
     ``data`` (a ``--data`` spec, default ``synthetic:third:test``), ``frames`` (how many
     frames of it; default all, up to 200), ``regressor`` (the name of a shipped regressor, default
     ``forest``; a model file, ``.npz`` or ``.pt``; or a ``Regressor`` instance),
-    ``action_space`` (``params``, ``joints`` or ``search``), ``search_samples`` (the
-    steps the search form tries, no step among them; 16), ``max_steps`` (10), ``reward``
+    ``action_space`` (``params``, ``joints``, ``search`` or ``parts``), ``search_samples``
+    (the steps the search and parts forms try, no step among them; 16),
+    ``part_spread`` (the parts form's spread, in steps; 0.6), ``max_steps`` (10), ``reward``
     (``golden``, ``error``, ``both`` or weights), ``reward_scale``
     (finite, 0.01), ``rotation_step`` (rad, 0.05), ``translation_step`` (mm, 5.0),
     ``angle_step`` (rad, 0.1), ``joint_step`` (mm, 5.0; the steps finite and > 0),
@@ -433,13 +463,15 @@ class PoseRefineEnv(gym.Env):
         center: str | os.PathLike[str] | CenterSource = DEFAULT_CENTER,
         reward: str | Mapping[str, float] = "golden",
         search_samples: int = 16,
+        part_spread: float = 0.6,
     ) -> None:
         self.weights = reward_weights(reward, REFINE_REWARDS, REFINE_TERMS)
         max_steps, reward_scale, self.search_samples, steps = check_options(
             action_space, max_steps, reward_scale, render_mode, search_samples,
             rotation_step=rotation_step, translation_step=translation_step,
-            angle_step=angle_step, joint_step=joint_step,
+            angle_step=angle_step, joint_step=joint_step, part_spread=part_spread,
         )  # fmt: skip
+        self.part_spread = steps["part_spread"]
         self.source = RefineSource(data, frames, regressor, center)
         self.mode, self.max_steps = action_space, max_steps
         self.on_params = action_space != "joints"
@@ -448,8 +480,7 @@ class PoseRefineEnv(gym.Env):
                                  steps["angle_step"])  # fmt: skip
         self.joint_step = steps["joint_step"]
         self.render_mode = render_mode
-        width = refine_action_width(action_space)
-        self.action_space = spaces.Box(-1.0, 1.0, (width,), np.float32)
+        self.action_space = refine_action_space(action_space)
         self.observation_space = observation_space(action_space, self.max_steps)
         self._setup: RefineSetup | None = None
 
@@ -478,12 +509,13 @@ class PoseRefineEnv(gym.Env):
             raise RuntimeError("step() called before reset()")
         if self._step >= self.max_steps:
             raise RuntimeError("step() called after the episode was truncated; call reset()")
-        action = as_actions(action, self.action_space.shape)
+        action = checked_actions(self.mode, action, self.action_space.shape, "action")
         setup = self._setup
         center = setup.crop.center[None]
         golden = None
-        if self.mode == "search":
-            steps = refine_search_steps(action[None], self.search_samples, self.np_random)[0]
+        if self.mode in SEARCHED:
+            steps = drawn_steps(self.mode, action[None], self.search_samples, self.part_spread,
+                                self.np_random)[0]  # fmt: skip
             candidates = step_params(np.repeat(self._params[None], len(steps), 0), steps,
                                      self.steps, center)  # fmt: skip
             with single_thread():

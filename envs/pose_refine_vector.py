@@ -7,13 +7,11 @@ from collections.abc import Mapping
 from typing import Any, ClassVar
 
 import numpy as np
-from gymnasium import spaces
 from gymnasium.vector import AutoresetMode, VectorEnv
 from gymnasium.vector.utils import batch_space
 
 from handsearch._resources import check_fits, single_thread
 from handsearch.envs._checks import (
-    as_actions,
     check_frame_indices,
     check_int,
     check_reset_mask,
@@ -21,11 +19,14 @@ from handsearch.envs._checks import (
 )
 from handsearch.envs.pose_refine import (
     CROP_SIZE,
+    SEARCHED,
     RefineSetup,
     RefineSource,
     check_options,
+    checked_actions,
     clip_to_crop,
     draw,
+    drawn_steps,
     mean_error,
     observation_space,
     observed_params,
@@ -40,13 +41,8 @@ from handsearch.hand.skeleton import NUM_JOINTS
 from handsearch.localize.centers import CenterSource
 from handsearch.names import DEFAULT_CENTER
 from handsearch.regressors.base import Regressor
-from handsearch.rl.actions import (
-    REFINE_REWARDS,
-    REFINE_TERMS,
-    refine_search_steps,
-    reward_weights,
-)
-from handsearch.rl.refine_observations import refine_action_width
+from handsearch.rl.actions import REFINE_REWARDS, REFINE_TERMS, reward_weights
+from handsearch.rl.refine_observations import refine_action_space
 
 __all__ = ["PoseRefineVectorEnv"]
 
@@ -100,6 +96,7 @@ class PoseRefineVectorEnv(VectorEnv):
         center: str | os.PathLike[str] | CenterSource = DEFAULT_CENTER,
         reward: str | Mapping[str, float] = "golden",
         search_samples: int = 16,
+        part_spread: float = 0.6,
     ) -> None:
         n = check_int("num_envs", num_envs)
         check_fits("num_envs", n, n * COPY_BYTES)
@@ -113,8 +110,9 @@ class PoseRefineVectorEnv(VectorEnv):
         max_steps, reward_scale, self.search_samples, steps = check_options(
             action_space, max_steps, reward_scale, render_mode, search_samples,
             rotation_step=rotation_step, translation_step=translation_step,
-            angle_step=angle_step, joint_step=joint_step,
+            angle_step=angle_step, joint_step=joint_step, part_spread=part_spread,
         )  # fmt: skip
+        self.part_spread = steps["part_spread"]
         self.num_envs = n
         self.source = RefineSource(data, frames, regressor, center)
         self.mode, self.max_steps = action_space, max_steps
@@ -124,8 +122,7 @@ class PoseRefineVectorEnv(VectorEnv):
                                  steps["angle_step"])  # fmt: skip
         self.joint_step = steps["joint_step"]
         self.render_mode = render_mode
-        width = refine_action_width(action_space)
-        self.single_action_space = spaces.Box(-1.0, 1.0, (width,), np.float32)
+        self.single_action_space = refine_action_space(action_space)
         self.action_space = batch_space(self.single_action_space, self.num_envs)
         self.single_observation_space = observation_space(action_space, self.max_steps)
         self.observation_space = batch_space(self.single_observation_space, self.num_envs)
@@ -166,7 +163,7 @@ class PoseRefineVectorEnv(VectorEnv):
         if not self._started:
             raise RuntimeError("step() called before reset()")
         n = self.num_envs
-        actions = as_actions(actions, self.action_space.shape, "actions")
+        actions = checked_actions(self.mode, actions, self.action_space.shape, "actions")
         restart = self._prev_done.copy()
         moving = ~restart
         before, error_before = self._golden.copy(), self._error.copy()
@@ -175,7 +172,7 @@ class PoseRefineVectorEnv(VectorEnv):
         reward = np.zeros(n)
         with single_thread():
             for i in np.flatnonzero(moving):
-                if self.mode != "search":  # the search has its pick's energy already
+                if self.mode not in SEARCHED:  # a search has its pick's energy already
                     self._golden[i] = self._setups[i].golden(self._joints[i][None])[0]
                 self._rendered[i] = rendered_image(self._joints[i], self._setups[i])
                 self._error[i] = mean_error(self._joints[i], self._setups[i],
@@ -205,13 +202,13 @@ class PoseRefineVectorEnv(VectorEnv):
     def candidate_joints(self, actions: Any) -> np.ndarray:
         """The joints ``(N, K, 21, 3)`` mm each copy would reach with each of ``K``
         candidate actions ``(N, K, D)``, as :meth:`step` would move it; nothing moves.
-        In the ``search`` form the candidates are parameter steps (``D`` = 26), the
-        steps its search draws from."""
+        In the ``search`` and ``parts`` forms the candidates are parameter steps
+        (``D`` = 26), the steps their search draws from."""
         if not self._started:
             raise RuntimeError("candidate_joints() called before reset()")
         actions = np.asarray(actions, dtype=np.float64)
         n = self.num_envs
-        width = NUM_PARAMS if self.mode == "search" else self.single_action_space.shape[0]
+        width = NUM_PARAMS if self.mode in SEARCHED else self.single_action_space.shape[0]
         if actions.ndim != 3 or actions.shape[0] != n or actions.shape[2] != width:
             raise ValueError(f"candidate actions must have shape ({n}, K, {width}), "
                              f"got {actions.shape}")  # fmt: skip
@@ -262,11 +259,11 @@ class PoseRefineVectorEnv(VectorEnv):
         self._step[which] = 0
 
     def _move(self, which: np.ndarray, actions: np.ndarray) -> None:
-        """Apply the actions ``(k, D)`` to the copies ``which`` (the search form: each
+        """Apply the actions ``(k, D)`` to the copies ``which`` (the searched forms: each
         copy's least-golden of its drawn steps, whose energy it keeps)."""
-        if self.mode == "search":
+        if self.mode in SEARCHED:
             k = self.search_samples
-            steps = refine_search_steps(actions, k, self.np_random)  # (len(which), k, 26)
+            steps = drawn_steps(self.mode, actions, k, self.part_spread, self.np_random)
             params = step_params(
                 np.repeat(self._params[which], k, 0), steps.reshape(-1, NUM_PARAMS), self.steps,
                 np.repeat(self._centers[which], k, 0),

@@ -101,7 +101,7 @@ RL_ALGOS: tuple[str, ...] = ("ppo", "a2c", "sac")
 #: Action forms of HierarchicalPose-v0 (:data:`handsearch.rl.actions.ACTIONS`).
 RL_ACTIONS: tuple[str, ...] = ("absolute", "residual", "search")
 #: Action forms of PoseRefine-v0 (:data:`handsearch.rl.actions.REFINE_ACTIONS`).
-RL_REFINE_ACTIONS: tuple[str, ...] = ("params", "joints", "search")
+RL_REFINE_ACTIONS: tuple[str, ...] = ("params", "joints", "search", "parts")
 
 #: Where ``--backend`` runs a command's tasks (:data:`handsearch.scale.BACKENDS`).
 BACKENDS: tuple[str, ...] = ("local", "ray")

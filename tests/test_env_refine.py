@@ -32,7 +32,7 @@ def make_vec(num_envs=4, mode="vector_entry_point", **kwargs):
     return gym.make_vec(ENV_ID, num_envs=num_envs, vectorization_mode=mode, frames=12, **kwargs)
 
 
-@pytest.mark.parametrize("action_space", ["params", "joints", "search"])
+@pytest.mark.parametrize("action_space", ["params", "joints", "search", "parts"])
 def test_passes_gymnasiums_checker_without_warnings(action_space):
     env = make(action_space=action_space, render_mode="rgb_array")
     with warnings.catch_warnings(record=True) as caught:
@@ -44,7 +44,8 @@ def test_passes_gymnasiums_checker_without_warnings(action_space):
 
 
 @pytest.mark.parametrize(("action_space", "steps"),
-                         [("params", 1000), ("joints", 500), ("search", 200)])  # fmt: skip
+                         [("params", 1000), ("joints", 500), ("search", 200),
+                          ("parts", 200)])  # fmt: skip
 def test_random_rollouts_stay_in_the_spaces_and_finite(action_space, steps):
     env = make(action_space=action_space)
     env.action_space.seed(0)
@@ -54,7 +55,9 @@ def test_random_rollouts_stay_in_the_spaces_and_finite(action_space, steps):
         assert env.observation_space.contains(obs)
         assert obs["step"] == length
         # actions beyond the box are clipped, not refused
-        action = env.action_space.sample() * 1.5
+        action = env.action_space.sample()
+        if action_space != "parts":
+            action = action * 1.5
         obs, reward, terminated, truncated, info = env.step(action)
         length += 1
         assert np.isfinite(reward) and np.isfinite(info["golden"]) and info["golden"] >= 0
@@ -128,7 +131,7 @@ def test_steps_towards_the_truth_are_rewarded_more_often_than_random_ones():
 
 
 def test_bad_options_and_actions():
-    known = "known: params, joints, search"
+    known = "known: params, joints, search, parts"
     with pytest.raises(ValueError, match=f"unknown action_space 'bones'; {known}"):
         make(action_space="bones")
     with pytest.raises(ValueError, match="max_steps must be an integer >= 1, got -1"):
@@ -137,6 +140,16 @@ def test_bad_options_and_actions():
         make(translation_step=0)
     with pytest.raises(ValueError, match=r"search_samples must be an integer in 1..100000"):
         make(action_space="search", search_samples=0)
+    with pytest.raises(ValueError, match="part_spread must be finite and > 0"):
+        make(action_space="parts", part_spread=-1.0)
+    parts = make(action_space="parts")
+    parts.reset(seed=0)
+    with pytest.raises(ValueError, match=r"action must be in 0..6, got 7"):
+        parts.step(7)
+    with pytest.raises(ValueError, match="whole numbers"):
+        parts.step(2.5)
+    with pytest.raises(ValueError, match=r"action must have shape \(\), got \(2,\)"):
+        parts.step(np.array([1, 2]))
     with pytest.raises(ValueError, match="unknown regressor 'tree'"):
         make(regressor="tree")
     env = make()
@@ -159,7 +172,7 @@ def test_bad_options_and_actions():
         vec.step(np.full((2, 26), np.nan))
 
 
-@pytest.mark.parametrize("action_space", ["params", "joints", "search"])
+@pytest.mark.parametrize("action_space", ["params", "joints", "search", "parts"])
 def test_the_native_vector_env_steps_resets_and_is_seeded(action_space):
     def rollout(seed):
         env = make_vec(4, action_space=action_space)
@@ -242,22 +255,30 @@ def test_candidate_queries_predict_the_step_and_move_nothing(action_space):
 
 
 @pytest.mark.parametrize("vector", [False, True])
-def test_the_search_form_takes_the_least_golden_of_its_steps(vector):
-    from handsearch.envs.pose_refine import pose_joints, step_params
-    from handsearch.rl.actions import refine_search_steps
+@pytest.mark.parametrize("form", ["search", "parts"])
+def test_the_searched_forms_take_the_least_golden_of_their_steps(vector, form):
+    from handsearch.envs.pose_refine import drawn_steps, pose_joints, step_params
+    from handsearch.rl.actions import PART_PARAMS
 
-    env = (make_vec(2, action_space="search", search_samples=6) if vector
-           else make(action_space="search", search_samples=6)).unwrapped  # fmt: skip
+    env = (make_vec(2, action_space=form, search_samples=6) if vector
+           else make(action_space=form, search_samples=6)).unwrapped  # fmt: skip
     env.reset(seed=0)
-    rng = np.random.default_rng(5)
+    env.action_space.seed(5)
     for _ in range(3):
-        action = rng.uniform(-1, 1, env.action_space.shape).astype(np.float32)
+        action = env.action_space.sample()
+        actions = np.atleast_2d(action) if form == "search" else np.atleast_1d(action)
         params = env._params.reshape(-1, 26).copy()
         golden = np.atleast_1d(env._golden).copy()
-        steps = refine_search_steps(np.atleast_2d(action), 6, copy.deepcopy(env.np_random))
+        steps = drawn_steps(form, actions, 6, env.part_spread, copy.deepcopy(env.np_random))
         assert steps.shape == (len(params), 6, 26)
         np.testing.assert_array_equal(steps[:, 0], 0.0)  # no step is always tried
-        np.testing.assert_allclose(steps[:, 1], np.atleast_2d(action)[:, :26], atol=1e-6)
+        if form == "search":
+            np.testing.assert_allclose(steps[:, 1], actions[:, :26], atol=1e-6)
+        else:  # only the part's parameters move
+            for row, part in enumerate(actions):
+                others = np.setdiff1d(np.arange(26), PART_PARAMS[part])
+                np.testing.assert_array_equal(steps[row][:, others], 0.0)
+                assert np.all(steps[row, 1:][:, list(PART_PARAMS[part])] != 0.0)
         *_, info = env.step(action)
         for row in range(len(params)):
             setup = env._setups[row] if vector else env._setup

@@ -326,7 +326,7 @@ def test_chains_of_one_frame_share_the_image_features_and_answer_alike():
 
 @pytest.mark.parametrize(("action", "form", "share"),
                          [("params", "image", False), ("joints", "flat", True),
-                          ("search", "image", True)])  # fmt: skip
+                          ("search", "image", True), ("parts", "image", True)])  # fmt: skip
 def test_a_pose_refine_policy_trains_saves_and_loads(tmp_path, action, form, share):
     from handsearch.rl.train import train_ppo
 
@@ -335,7 +335,8 @@ def test_a_pose_refine_policy_trains_saves_and_loads(tmp_path, action, form, sha
                         action=action, form=form, reward="error", eval_frames=4,
                         eval_every=0, progress=False, share_features=share,
                         learning_rate=1e-4)  # fmt: skip
-    assert set(trained.references) == {"start", "search", "oracle"}
+    extra = {"random part"} if action == "parts" else set()
+    assert set(trained.references) == {"start", "search", "oracle"} | extra
     start = trained.references["start"]
     assert start.mean_return == pytest.approx(0.0, abs=1e-9)  # no step: no gain, no loss
     assert 0 < start.error_mm < 100 and len(trained.curve) == 2
@@ -346,13 +347,14 @@ def test_a_pose_refine_policy_trains_saves_and_loads(tmp_path, action, form, sha
     assert (loaded.env, loaded.action, loaded.form) == ("PoseRefine-v0", action, form)
     assert loaded.policy.share_features_extractor is share
     assert loaded.meta["learning_rate"] == 1e-4
-    width = {"params": 26, "joints": 63, "search": 52}[action]
+    shape = {"params": (1, 3, 26), "joints": (1, 3, 63), "search": (1, 3, 52),
+             "parts": (1, 3)}[action]  # the parts form: the three likeliest parts  # fmt: skip
     obs = trained.policy.policy.observation_space.sample()
     batch = {k: v[None] for k, v in obs.items()} if isinstance(obs, dict) else obs[None]
     a = trained.policy.candidates(batch, 3, np.random.default_rng(0))
     np.testing.assert_allclose(a, loaded.candidates(batch, 3, np.random.default_rng(0)),
                                atol=1e-6)  # fmt: skip
-    assert a.shape == (1, 3, width)
+    assert a.shape == shape
     # a full-pose policy cannot answer HSO's layers, and says so
     from handsearch.optimizers.rl_policy import RLPolicy
 
@@ -364,6 +366,7 @@ def test_a_pose_refine_policy_trains_saves_and_loads(tmp_path, action, form, sha
     ({"action": "residual"}, "unknown action form 'residual' for PoseRefine-v0"),
     ({"reward": "silver"}, "unknown reward 'silver'"),
     ({"discrete": True}, "no pick-a-proposal form"),
+    ({"action": "parts", "algo": "sac"}, "a parts policy needs ppo or a2c"),
     ({"env": "CartPole-v1"}, "train rl supports"),
 ])  # fmt: skip
 def test_pose_refine_training_refuses_options_of_the_other_env(tmp_path, kwargs, message):

@@ -25,7 +25,10 @@ PoseRefine-v0 has a ``search`` form too (:func:`refine_search_steps`): 26 number
 the centre of a distribution over parameter steps, 26 more its spread per parameter;
 the environment draws K steps from it, adds "no step", and takes the one whose pose
 has the least golden energy. The golden energy never rises, and what a policy can
-learn is where to look: which parameters to move, how far, in which direction.
+learn is where to look: which parameters to move, how far, in which direction. Its
+``parts`` form asks only where: the action picks one part of the hand
+(:data:`REFINE_PARTS`: the global rotation, the wrist's position or one finger) and the
+environment searches that part's parameters alone (:func:`refine_part_steps`).
 """
 
 from __future__ import annotations
@@ -38,6 +41,7 @@ import numpy as np
 __all__ = [
     "ACTIONS",
     "REFINE_ACTIONS",
+    "REFINE_PARTS",
     "REFINE_REWARDS",
     "REFINE_TERMS",
     "RESIDUAL_SIGMAS",
@@ -45,6 +49,7 @@ __all__ = [
     "REWARD_TERMS",
     "SPREAD_FLOOR",
     "proposal_spread",
+    "refine_part_steps",
     "refine_search_steps",
     "residual_to_joints",
     "reward_weights",
@@ -53,7 +58,13 @@ __all__ = [
 
 ACTIONS = ("absolute", "residual", "search")
 #: PoseRefine-v0's action spaces: steps on the 26 kinematic parameters, or on the joints.
-REFINE_ACTIONS = ("params", "joints", "search")
+REFINE_ACTIONS = ("params", "joints", "search", "parts")
+#: The parts of the ``parts`` form, in action order, and the kinematic parameters of each
+#: (:data:`handsearch.hand.kinematics.PARAM_NAMES`: rotation, translation, 4 per finger).
+REFINE_PARTS: tuple[str, ...] = ("rotation", "wrist", "thumb", "index", "middle", "ring", "pinky")
+PART_PARAMS: tuple[tuple[int, ...], ...] = (
+    (0, 1, 2), (3, 4, 5), *(tuple(range(6 + 4 * f, 10 + 4 * f)) for f in range(5)),
+)  # fmt: skip
 #: PoseRefine-v0's search form: 26 step centres, then 26 spread codes.
 REFINE_SEARCH_WIDTH = 52
 #: Its spread ``m = exp(REFINE_LOG_CENTER + REFINE_LOG_HALF · b)`` in action units for a
@@ -180,3 +191,21 @@ def refine_search_steps(action: np.ndarray, k: int, rng: np.random.Generator) ->
     noise = rng.standard_normal((len(action), max(k - 2, 0), width))
     steps = np.concatenate([np.zeros_like(centre), centre, centre + spread * noise], axis=1)[:, :k]
     return np.clip(steps, -1.0, 1.0)
+
+
+def refine_part_steps(
+    parts: np.ndarray, k: int, spread: float, rng: np.random.Generator
+) -> np.ndarray:
+    """``k`` parameter steps ``(B, k, 26)`` in [-1, 1] for the parts ``(B,)`` of ``parts`` actions.
+
+    The first is no step; the others move only the part's parameters
+    (:data:`PART_PARAMS`), each by a normal draw of standard deviation ``spread`` (in
+    steps), clipped to [-1, 1]; the other parameters stay.
+    """
+    parts = np.asarray(parts, dtype=np.int64).reshape(-1)
+    steps = np.zeros((len(parts), k, 26))
+    for row, part in enumerate(parts):
+        cols = list(PART_PARAMS[part])
+        drawn = spread * rng.standard_normal((max(k - 1, 0), len(cols)))
+        steps[row, 1:, cols] = np.clip(drawn, -1.0, 1.0).T
+    return steps

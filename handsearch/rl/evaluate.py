@@ -18,7 +18,9 @@ and, on PoseRefine-v0, against
   candidate steps (no step, and K − 1 uniform in the action box) whose pose has the
   least golden energy;
 - the same search choosing by the true error (``by="error"``, privileged): not a
-  method but the headroom, how far the K steps tried can take the pose.
+  method but the headroom, how far the K steps tried can take the pose;
+- :func:`random_answers` — uniform draws from the action space (for the ``parts``
+  form: a random part each step), the level a policy must beat to have learnt.
 """
 
 from __future__ import annotations
@@ -36,6 +38,7 @@ __all__ = [
     "evaluate_answers",
     "mean_answers",
     "naive_answers",
+    "random_answers",
     "search_answers",
     "stay_answers",
 ]
@@ -109,6 +112,18 @@ def search_answers(env: Any, candidates: int = 64, seed: int = 0, by: str = "gol
         steps = np.concatenate([np.zeros((n, 1, width)), tried], axis=1)
         best = np.argmin(score(steps), axis=1)
         return steps[np.arange(n), best].astype(np.float32)
+
+    return answer
+
+
+def random_answers(env: Any, seed: int = 0) -> Answers:
+    """Actions drawn uniformly from the environment's action space (seeded): what a
+    policy that has learnt nothing would answer (PoseRefine-v0's ``parts``: a random part)."""
+    space = env.action_space
+    space.seed(seed)
+
+    def answer(obs: dict[str, np.ndarray]) -> np.ndarray:
+        return space.sample()
 
     return answer
 

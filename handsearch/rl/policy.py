@@ -27,7 +27,7 @@ from gymnasium import spaces
 from handsearch.data.shards import atomic_write_bytes
 from handsearch.rl.actions import ACTIONS, REFINE_ACTIONS, SEARCH_WIDTH
 from handsearch.rl.observations import MAX_JOINTS, _check_form, observation_space
-from handsearch.rl.refine_observations import refine_action_width, refine_observation_space
+from handsearch.rl.refine_observations import refine_action_space, refine_observation_space
 from handsearch.safe_load import check_model_header, load_torch
 
 __all__ = [
@@ -84,8 +84,7 @@ def build_policy(meta: dict[str, Any]):
     """A fresh SB3 actor-critic policy network for a header (see :class:`PolicyFile`)."""
     if meta.get("env", HIERARCHICAL) == REFINE:
         obs_space = refine_observation_space(str(meta["action"]), meta["form"])
-        action_space = spaces.Box(-1.0, 1.0, (refine_action_width(str(meta["action"])),),
-                                  np.float32)  # fmt: skip
+        action_space = refine_action_space(str(meta["action"]))
     else:
         obs_space = observation_space(int(meta["samples"]), meta["form"],
                                       spread=bool(meta.get("spread", False)))  # fmt: skip
@@ -117,7 +116,7 @@ class PolicyFile:
     @property
     def action(self) -> str:
         """How a continuous policy's action is read: ``absolute``, ``residual`` or ``search``
-        (HierarchicalPose-v0), ``params``, ``joints`` or ``search`` (PoseRefine-v0)."""
+        (HierarchicalPose-v0), ``params``, ``joints``, ``search`` or ``parts`` (PoseRefine-v0)."""
         return str(self.meta.get("action", "absolute"))
 
     @property
@@ -152,7 +151,8 @@ class PolicyFile:
         Continuous: ``(B, k, A)`` (A: the action's width, 18 on HierarchicalPose-v0) —
         the deterministic action, then ``k - 1`` samples of
         the action distribution (drawn from ``rng``), clipped to the crop box.
-        Discrete: ``(B, k)`` proposal indices, most probable first (``k <= M``).
+        Discrete: ``(B, k)`` proposal indices (PoseRefine-v0's ``parts``: part indices),
+        most probable first (``k`` at most the number of choices).
         """
         import torch
 
@@ -161,7 +161,7 @@ class PolicyFile:
             if self.meta.get("algo") == "sac":
                 return self._squashed_candidates(obs, k, rng)
             dist = self.policy.get_distribution(obs).distribution
-            if self.discrete:
+            if self.discrete or isinstance(self.policy.action_space, spaces.Discrete):
                 probs = dist.probs.cpu().numpy()
                 return np.argsort(-probs, axis=1, kind="stable")[:, : min(k, probs.shape[1])]
             mean = dist.mean.cpu().numpy().astype(np.float64)

@@ -19,11 +19,12 @@ from gymnasium import spaces
 
 from handsearch.hand.kinematics import NUM_PARAMS
 from handsearch.hand.skeleton import NUM_JOINTS
-from handsearch.rl.actions import REFINE_ACTIONS, REFINE_SEARCH_WIDTH
+from handsearch.rl.actions import REFINE_ACTIONS, REFINE_PARTS, REFINE_SEARCH_WIDTH
 from handsearch.rl.observations import _check_form, depth_to_uint8
 
 __all__ = [
     "encode_refine",
+    "refine_action_space",
     "refine_action_width",
     "refine_observation_space",
     "refine_state_width",
@@ -38,9 +39,18 @@ def _check_action(action_space: str) -> str:
 
 
 def refine_action_width(action_space: str) -> int:
-    """Numbers per action: 26 parameter steps, 63 joint steps, or a search form's 52."""
-    widths = {"params": NUM_PARAMS, "joints": NUM_JOINTS * 3, "search": REFINE_SEARCH_WIDTH}
+    """Numbers per action: 26 parameter steps, 63 joint steps, a search form's 52, or
+    the ``parts`` form's one part index."""
+    widths = {"params": NUM_PARAMS, "joints": NUM_JOINTS * 3, "search": REFINE_SEARCH_WIDTH,
+              "parts": 1}  # fmt: skip
     return widths[_check_action(action_space)]
+
+
+def refine_action_space(action_space: str) -> spaces.Space:
+    """One copy's action space: ``Box(-1, 1, (width,))``, or ``Discrete(7)`` for ``parts``."""
+    if _check_action(action_space) == "parts":
+        return spaces.Discrete(len(REFINE_PARTS))
+    return spaces.Box(-1.0, 1.0, (refine_action_width(action_space),), np.float32)
 
 
 def refine_state_width(action_space: str) -> int:

@@ -48,6 +48,7 @@ from handsearch.rl.evaluate import (
     evaluate_answers,
     mean_answers,
     naive_answers,
+    random_answers,
     search_answers,
     stay_answers,
 )
@@ -178,6 +179,8 @@ def train_ppo(
         raise ValueError("a pick-a-proposal (discrete) policy has no residual form")
     if discrete and algo == "sac":
         raise ValueError("SAC acts in continuous spaces: a pick-a-proposal policy needs ppo or a2c")
+    if action == "parts" and algo == "sac":
+        raise ValueError("SAC acts in continuous spaces: a parts policy needs ppo or a2c")
     if not (np.isfinite(learning_rate) and 0 < learning_rate <= 1):
         raise ValueError(f"learning_rate must be in (0, 1], got {learning_rate}")
     if timesteps < 1 or samples < 1 or n_envs < 1 or eval_frames < 1:
@@ -200,7 +203,7 @@ def train_ppo(
         # the references take parameter steps, whatever the policy's form
         ref_env = (
             eval_env
-            if action != "search"
+            if action in ("params", "joints")
             else _refine_env(min(eval_frames, 25), eval_data, eval_frames, regressor, reward,
                              "params")
         )  # fmt: skip
@@ -208,6 +211,8 @@ def train_ppo(
         for name, by in (("search", "golden"), ("oracle", "error")):
             answers = search_answers(ref_env, SEARCH_CANDIDATES, seed, by)
             references[name] = (ref_env, answers)
+        if action == "parts":  # what a policy that has learnt nothing does
+            references["random part"] = (eval_env, random_answers(eval_env, seed))
     else:
         train_env = _vector_env(n_envs, data, frames, regressor, samples, reward, action,
                                 search_samples)  # fmt: skip
@@ -256,6 +261,8 @@ def train_ppo(
         picks = trained.policy.candidates(native.encode(obs), 1, np.random.default_rng(0))
         if discrete:
             return obs["proposals"][np.arange(len(picks)), picks[:, 0]]
+        if action == "parts":  # the most probable part
+            return picks[:, 0]
         return picks[:, 0].astype(np.float32)
 
     def evaluate(step: int) -> None:
@@ -331,7 +338,8 @@ def _plot_curve(trained: TrainedPolicy, path: Path, meta: dict[str, Any]) -> Non
     styles = {"mean": ("--", "proposals' mean"), "naive": (":", "naive (least silver of M)"),
               "start": ("--", "the pose it starts from"),
               "search": (":", f"golden search ({SEARCH_CANDIDATES} tried per step)"),
-              "oracle": ("-.", "the same choosing by the true error")}  # fmt: skip
+              "oracle": ("-.", "the same choosing by the true error"),
+              "random part": ("-", "a random part each step")}  # fmt: skip
     for name, ref in trained.references.items():
         style, label = styles[name]
         right.axhline(ref.error_mm, ls=style, c="grey", label=f"{label}: {ref.error_mm:.1f}")

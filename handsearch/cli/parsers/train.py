@@ -160,10 +160,13 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
                          "spread, ±3σ (residual), or as a search distribution whose "
                          "least-silver candidate answers (search); PoseRefine-v0: steps on "
                          "the 26 kinematic parameters (params, the default), on the "
-                         "joints (joints), or a distribution over parameter steps whose "
-                         "least-golden step is taken, no step among them (search)")  # fmt: skip
+                         "joints (joints), a distribution over parameter steps whose "
+                         "least-golden step is taken, no step among them (search), or the "
+                         "part of the hand to search so (parts: rotation, wrist or one "
+                         "finger)")  # fmt: skip
     add_int(rl, "--search-samples", default=16, high=100_000,
-            help="search: candidates per step (PoseRefine-v0: no step among them)")  # fmt: skip
+            help="search, parts: candidates per step (PoseRefine-v0: no step among them)",
+            )  # fmt: skip
     rl.add_argument("--reward", default=None, metavar="NAME|TERM=W,...",
                     help="silver (HierarchicalPose-v0's default), golden (PoseRefine-v0's), "
                          "both, error (privileged: decrease of the joint error against the "
