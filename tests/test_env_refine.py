@@ -381,3 +381,13 @@ def test_a_frame_s_start_does_not_depend_on_the_frames_asked_for_with_it():
     mixed = together.setups([3, 10, 7])[1]
     np.testing.assert_array_equal(first.params, mixed.params)
     np.testing.assert_array_equal(first.joints, mixed.joints)
+
+
+@pytest.mark.parametrize("action_space", ["params", "joints", "search", "parts"])
+def test_stable_baselines3s_checker_passes_every_action_form(action_space):
+    sb3_checker = pytest.importorskip("stable_baselines3.common.env_checker")
+    env = make(action_space=action_space).unwrapped
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        sb3_checker.check_env(env)  # raises on an error; warns on the raw 2-D crops only
+    assert all("unconventional shape" in str(w.message) for w in caught)
