@@ -239,3 +239,16 @@ def test_silver_kernel_on_threads_equals_the_serial_one(frames):
         np.testing.assert_array_equal(a, b)
     for a, b in zip(threaded, silver.reference_terms(u, v, depth, ids)):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-9)
+
+
+@pytest.mark.parametrize("occlusion", ["cap", "aware"])
+@pytest.mark.parametrize("chains", [3, 2000])  # serial and threaded kernels
+def test_silver_from_crop_is_the_sum_of_its_crop_terms(frames, occlusion, chains):
+    rng = np.random.default_rng(9)
+    silver = SilverEnergy(frames[5], occlusion=occlusion, behind_cap_mm=20.0)
+    ids = list(LAYERS[3])
+    uvd = rng.uniform(-1.3, 1.3, (chains, len(ids), 3))  # inside and outside the crop
+    background, depth = silver.crop_terms(uvd, ids)
+    np.testing.assert_array_equal(silver.from_crop(uvd, ids), (background + depth).sum(axis=1))
+    with pytest.raises(ValueError, match="NaN or inf"):
+        silver.from_crop(np.full_like(uvd, np.nan), ids)

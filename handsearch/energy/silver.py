@@ -140,25 +140,55 @@ def _terms_kernel_parallel(
 PARALLEL_JOINTS = 4096
 
 
+@numba.njit(cache=True, inline="always")
+def _crop_energy(
+    uvd, i, half, center_z, thickness, bg_px, surface, fx, cap, aware
+):  # pragma: no cover
+    """Silver energy of hypothesis ``i`` of crop-uvd joints ``uvd (P, K, 3)`` on one frame."""
+    size = bg_px.shape[1]
+    total = 0.0
+    for j in range(uvd.shape[1]):
+        uu = (uvd[i, j, 0] + 1.0) * (0.5 * size) - 0.5
+        vv = (uvd[i, j, 1] + 1.0) * (0.5 * size) - 0.5
+        d = uvd[i, j, 2] * half + center_z
+        bg, dt = _joint_terms(uu, vv, d, thickness[j], bg_px, surface, fx, cap, aware)
+        total += bg + dt
+    return total
+
+
+@numba.njit(cache=True)
+def _crop_energy_kernel(
+    uvd, half, center_z, thickness, bg_px, surface, fx, cap, aware
+):  # pragma: no cover
+    """Silver energies ``(P,)`` of crop-uvd joints ``(P, K, 3)`` on one frame (serial)."""
+    out = np.empty(uvd.shape[0])
+    for i in range(uvd.shape[0]):
+        out[i] = _crop_energy(uvd, i, half, center_z, thickness, bg_px, surface, fx, cap, aware)
+    return out
+
+
+@numba.njit(cache=True, parallel=True)
+def _crop_energy_kernel_parallel(
+    uvd, half, center_z, thickness, bg_px, surface, fx, cap, aware
+):  # pragma: no cover
+    """:func:`_crop_energy_kernel` with the hypotheses shared out over Numba's threads."""
+    out = np.empty(uvd.shape[0])
+    for i in numba.prange(uvd.shape[0]):
+        out[i] = _crop_energy(uvd, i, half, center_z, thickness, bg_px, surface, fx, cap, aware)
+    return out
+
+
 @numba.njit(cache=True)
 def _frames_energy_kernel(
     uvd, half, center_z, thickness, bg_px, surface, fx, cap, aware
 ):  # pragma: no cover
     """Silver energies ``(B, P)`` of crop-uvd joints ``(B, P, K, 3)``, row b on frame b."""
-    b_n, p, k, _ = uvd.shape
-    size = bg_px.shape[1]
+    b_n, p = uvd.shape[0], uvd.shape[1]
     out = np.zeros((b_n, p))
     for b in range(b_n):
         for i in range(p):
-            total = 0.0
-            for j in range(k):
-                uu = (uvd[b, i, j, 0] + 1.0) * (0.5 * size) - 0.5
-                vv = (uvd[b, i, j, 1] + 1.0) * (0.5 * size) - 0.5
-                d = uvd[b, i, j, 2] * half[b] + center_z[b]
-                bg, dt = _joint_terms(uu, vv, d, thickness[b, j], bg_px[b], surface[b], fx[b],
-                                      cap[b], aware[b])  # fmt: skip
-                total += bg + dt
-            out[b, i] = total
+            out[b, i] = _crop_energy(uvd[b], i, half[b], center_z[b], thickness[b], bg_px[b],
+                                     surface[b], fx[b], cap[b], aware[b])  # fmt: skip
     return out
 
 
@@ -284,9 +314,23 @@ class SilverEnergy:
         return background, front + behind
 
     def from_crop(self, uvd_n: np.ndarray, joint_ids: Sequence[int]) -> np.ndarray:
-        """Silver energy ``(P,)`` of partial poses in normalised crop uvd ``(P, K, 3)``."""
-        background, depth = self.crop_terms(uvd_n, joint_ids)
-        return (background + depth).sum(axis=1)
+        """Silver energy ``(P,)`` of partial poses in normalised crop uvd ``(P, K, 3)``.
+
+        In crop space one kernel pass maps the coordinates to pixels and sums the terms
+        (the numbers of :meth:`crop_terms` summed over the joints).
+        """
+        if self.observation.space != "crop":
+            background, depth = self.crop_terms(uvd_n, joint_ids)
+            return (background + depth).sum(axis=1)
+        uvd_n, ids = self._check(uvd_n, joint_ids, "crop coordinates")
+        crop = self.crop
+        big = uvd_n.shape[0] * uvd_n.shape[1] >= PARALLEL_JOINTS
+        kernel = _crop_energy_kernel_parallel if big else _crop_energy_kernel
+        return kernel(
+            np.ascontiguousarray(uvd_n), crop.cube_mm / 2, float(crop.center[2]),
+            np.ascontiguousarray(self.shape.thickness[ids], dtype=np.float64), self._bg_px,
+            self._surface, float(self._cam[0]), self.behind_cap_mm, self.occlusion == "aware",
+        )  # fmt: skip
 
     def per_joint(self, joints: np.ndarray, joint_ids: Sequence[int]) -> np.ndarray:
         """``B + D`` per joint ``(P, K)`` in mm."""
