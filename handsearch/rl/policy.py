@@ -161,7 +161,7 @@ class PolicyFile:
             if self.meta.get("algo") == "sac":
                 return self._squashed_candidates(obs, k, rng)
             dist = self.policy.get_distribution(obs).distribution
-            if self.discrete or isinstance(self.policy.action_space, spaces.Discrete):
+            if isinstance(self.policy.action_space, spaces.Discrete):  # pick-a-proposal, parts
                 probs = dist.probs.cpu().numpy()
                 return np.argsort(-probs, axis=1, kind="stable")[:, : min(k, probs.shape[1])]
             mean = dist.mean.cpu().numpy().astype(np.float64)

@@ -135,7 +135,7 @@ class RefineVecEnv(NativeVecEnv):
     def __init__(self, env: Any, form: str = "image") -> None:
         single = env.single_observation_space
         params = single.spaces.get("params")
-        self.action_form = str(env.unwrapped.mode)  # params, joints or search
+        self.action_form = str(env.unwrapped.mode)  # params, joints, search or parts
         self._bounds = None if params is None else (params.low, params.high)
         self.max_steps = int(env.max_steps)
         size = int(single["depth"].shape[0])
