@@ -67,6 +67,9 @@ REGRESSOR_NAMES: tuple[str, ...] = (
     "cnn-pg",
 )  # fmt: skip
 
+#: Regressors with test-time rotations (the hierarchical CNNs: ``HierCNN.rotations``).
+ROTATED_REGRESSORS: tuple[str, ...] = ("cnn", "cnn-ego", "cnn-pg")
+
 #: Regressors whose shipped model is egocentric: trained on ``synthetic:ego:train`` by
 #: default (Chapter 6's density networks, the egocentric HierCNN and Chapter 4's three
 #: egocentric baselines); the rest third-person.

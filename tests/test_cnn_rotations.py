@@ -111,3 +111,28 @@ def test_run_records_its_rotations_and_refuses_them_for_a_forest_in_one_line(tmp
                  "--quiet", "--out", str(tmp_path / "f")]) == 1  # fmt: skip
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "no test-time rotations" in err, err
+
+
+def test_rotated_regressors_are_the_ones_with_rotations():
+    from handsearch.names import ROTATED_REGRESSORS
+    from handsearch.regressors.zoo import REGRESSORS
+
+    rotated = tuple(name for name, cls in REGRESSORS.items() if hasattr(cls(), "rotations"))
+    assert ROTATED_REGRESSORS == rotated
+
+
+@shipped
+@pytest.mark.parametrize(
+    ("args", "expected"),
+    [(["--regressor", "cnn", "--optimizer", "pso"], 3),  # the pair's default: the palm turned
+     (["--regressor", "cnn", "--optimizer", "pso", "--rotations", "1"], 1),
+     (["--regressor", "forest", "--optimizer", "pso"], 1),  # no rotations to turn
+     (["--variant", "HS_CO_P"], 1)],  # the thesis' variant as the thesis defines it
+)  # fmt: skip
+def test_run_turns_the_palm_three_ways_by_default_for_a_cnn_pair_only(tmp_path, args, expected):
+    import json
+
+    out = tmp_path / "run"
+    assert main(["run", *args, "--N", "3", "--M", "4", "--frames", "1", "--quiet",
+                 "--out", str(out)]) == 0  # fmt: skip
+    assert json.loads((out / "metrics.json").read_text())["config"]["rotations"] == expected

@@ -18,9 +18,10 @@ from handsearch.cli.common import (
     check_out_dir,
     float64_bytes,
 )
-from handsearch.cli.parsers.run import DEFAULT_PAIR_SELECT, RUN_FRAMES
+from handsearch.cli.parsers.run import DEFAULT_PAIR_ROTATIONS, DEFAULT_PAIR_SELECT, RUN_FRAMES
 from handsearch.data.sources import load_frames
 from handsearch.hand.skeleton import NUM_JOINTS
+from handsearch.names import ROTATED_REGRESSORS
 from handsearch.regressors.zoo import REGRESSORS, default_model_path
 from handsearch.scale import Backend, make_backend
 from handsearch.search.grid import BATCH, grid_cells, grid_models, run_grid
@@ -95,11 +96,16 @@ def _recipe(args: argparse.Namespace, optimizer: str | None, options: dict,
                   model_path=args.model, center=args.center, silver_options=silver_options,
                   golden_options=golden_options,
                   recombine_average=args.recombine_average, spread=args.spread,
-                  rotations=args.rotations, crop_scale=args.crop_scale)  # fmt: skip
+                  crop_scale=args.crop_scale)  # fmt: skip
     if args.variant:
-        return dict(variant=args.variant, select=args.select, **common)
-    return dict(regressor=args.regressor or "cnn", optimizer=optimizer, space=args.space,
-                select=args.select or DEFAULT_PAIR_SELECT, **common)  # fmt: skip
+        return dict(variant=args.variant, select=args.select, rotations=args.rotations or 1,
+                    **common)  # fmt: skip
+    regressor = args.regressor or "cnn"
+    rotations = args.rotations or (DEFAULT_PAIR_ROTATIONS if regressor in ROTATED_REGRESSORS
+                                   else 1)  # fmt: skip
+    return dict(regressor=regressor, optimizer=optimizer, space=args.space,
+                select=args.select or DEFAULT_PAIR_SELECT, rotations=rotations,
+                **common)  # fmt: skip
 
 
 def run_command(args: argparse.Namespace) -> int:
@@ -152,7 +158,7 @@ def run_command(args: argparse.Namespace) -> int:
               "center": args.center, "silver_options": silver_options,
               "golden_options": golden_options, "select": pipeline.select,
               "recombine_average": pipeline.recombine_average,
-              "spread": pipeline.spread, "rotations": args.rotations,
+              "spread": pipeline.spread, "rotations": recipe["rotations"],
               "crop_scale": args.crop_scale}  # fmt: skip
     metrics = summarize_run(frames, result.estimates, result.seconds, variant, config,
                             fps=result.fps, warmup_s=result.first_batch_seconds)  # fmt: skip

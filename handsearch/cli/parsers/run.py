@@ -29,6 +29,9 @@ SELECTIONS = ("golden", "recombine")
 RECOMBINE_AVERAGE = 10
 #: The selection of a --regressor/--optimizer run without --select.
 DEFAULT_PAIR_SELECT = "recombine"
+#: --rotations of a --regressor/--optimizer run with a hierarchical CNN, without
+#: --rotations (the palm's crop turned three ways; README, *Test-time rotations*).
+DEFAULT_PAIR_ROTATIONS = 3
 #: --golden-arm's choices (energy.golden.ARM_MODES, kept light to import).
 GOLDEN_ARM = ("count", "ignore")
 #: --golden-tau, --golden-background and --golden-thickness's defaults, and the last
@@ -194,11 +197,12 @@ def _add_run(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter]
                      help="scale each draw's distance from its proposal's mean by S (a "
                           "Gaussian's standard deviation times S); default: the variant's "
                           "own, 1 for --regressor/--optimizer")  # fmt: skip
-    add_int(run, "--rotations", default=1, low=1, high=9, metavar="K",
+    add_int(run, "--rotations", default=None, low=1, high=9, metavar="K",
             help="hierarchical CNNs (cnn, cnn-ego, cnn-pg): average K estimates, the crop "
                  "turned in-plane over +-10 degrees for the palm and, for the CNN alone, the "
                  "finger patches too (a search's N chains would make those cost K times; "
-                 "not in the thesis)")  # fmt: skip
+                 "not in the thesis); default: 1 for a --variant and for other regressors, "
+                 f"{DEFAULT_PAIR_ROTATIONS} for --regressor cnn|cnn-ego|cnn-pg")  # fmt: skip
     run.add_argument(
         "--crop-scale", choices=list(CROP_SCALES), default=CROP_SCALES[0],
         help="the crop cube's size: palm (the default) grows or shrinks it for a hand whose "
