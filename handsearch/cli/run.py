@@ -96,7 +96,7 @@ def _recipe(args: argparse.Namespace, optimizer: str | None, options: dict,
                   model_path=args.model, center=args.center, silver_options=silver_options,
                   golden_options=golden_options,
                   recombine_average=args.recombine_average, spread=args.spread,
-                  crop_scale=args.crop_scale)  # fmt: skip
+                  crop_scale=args.crop_scale, verifier=args.verifier)  # fmt: skip
     if args.variant:
         return dict(variant=args.variant, select=args.select, rotations=args.rotations or 1,
                     **common)  # fmt: skip
@@ -114,6 +114,9 @@ def run_command(args: argparse.Namespace) -> int:
         raise UsageError(
             "handsearch run: give --variant or --regressor/--optimizer/--space, not both"
         )
+    if args.verifier is not None and not (args.select or "").startswith("verifier"):
+        raise UsageError("handsearch run: --verifier is used by --select verifier or "
+                         "verifier+golden only")  # fmt: skip
     options = _parse_options(args.option)
     spec = data_spec("run", args.data)
     center = center_source("run", args.center, args.data)
@@ -159,6 +162,7 @@ def run_command(args: argparse.Namespace) -> int:
               "golden_options": golden_options, "select": pipeline.select,
               "recombine_average": pipeline.recombine_average,
               "spread": pipeline.spread, "rotations": recipe["rotations"],
+              "verifier": args.verifier,
               "crop_scale": args.crop_scale}  # fmt: skip
     metrics = summarize_run(frames, result.estimates, result.seconds, variant, config,
                             fps=result.fps, warmup_s=result.first_batch_seconds)  # fmt: skip

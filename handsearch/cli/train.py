@@ -20,6 +20,7 @@ from handsearch.cli.parsers.train import (
     NORM_TRAINED,
     RL_FRAMES,
     TRAIN_FRAMES,
+    VERIFIER_FRAMES,
     WIDTH_TRAINED,
 )
 from handsearch.data.sources import load_frames
@@ -182,6 +183,43 @@ def _train_localizer(args: argparse.Namespace) -> int:
     return 0
 
 
+def _train_verifier(args: argparse.Namespace) -> int:
+    from handsearch.verify.training import VerifierConfig, run_verifier_training
+
+    for flag, given in (("--init", args.init is not None),
+                        ("--anchor", args.anchor != 1.0),
+                        ("--draw-scale", args.draw_scale != 1.0)):  # fmt: skip
+        if given:
+            raise UsageError(f"handsearch train verifier: {flag} is not an option of the verifier")
+    frames = _data_frames(args, VERIFIER_FRAMES)
+    if args.data is None and frames < 2:
+        raise UsageError("handsearch train verifier: --frames must be >= 2 for synthetic data")
+    bar = tqdm(total=frames or None, desc="hypotheses", unit="frame", disable=args.quiet,
+               file=sys.stderr)  # fmt: skip
+    epochs = tqdm(total=args.epochs, desc="train verifier", unit="epoch", disable=args.quiet,
+                  file=sys.stderr)  # fmt: skip
+
+    def progress(epoch: int, loss: float, val_mm) -> None:
+        epochs.set_postfix(loss=f"{loss:.3f}", pick_mm=f"{val_mm[0]:.2f}")
+        epochs.update(1)
+
+    try:
+        card = run_verifier_training(
+            args.out, data=args.data, frames=frames, config=VerifierConfig(epochs=args.epochs),
+            seed=args.seed, command=_command(), on_frame=lambda: bar.update(1),
+            progress=progress,
+        )  # fmt: skip
+    finally:
+        bar.close()
+        epochs.close()
+    val = card["validation"]
+    print(f"wrote {args.out} ({card['size_bytes'] / 1e3:.0f} kB); on {val['frames']} held-out "
+          f"frames its pick is {val['verifier_pick_mm']:.2f} mm off, the golden energy's "
+          f"{val['golden_pick_mm']:.2f} (best hypothesis {val['best_mm']:.2f}, median "
+          f"{val['median_mm']:.2f}); card {args.out}.card.json")  # fmt: skip
+    return 0
+
+
 def _check_init(name: str, path: str) -> None:
     """``--init`` must be a model file of the kind ``name`` is fine-tuned from or goes on from."""
     from handsearch.regressors.zoo import REGRESSORS, model_file_kind
@@ -204,7 +242,7 @@ def _command() -> str:
 
 def train_command(args: argparse.Namespace) -> int:
     """Train a regressor (or an RL policy) and write the model with its figure and card."""
-    named = args.regressor in ("rl", "localizer")
+    named = args.regressor in ("rl", "localizer", "verifier")
     check_out_file(f"train {args.regressor}" if named else "train", args.out)
     if named and args.center is not None:
         raise UsageError(f"handsearch train {args.regressor}: --center has no effect here (it "
@@ -244,6 +282,8 @@ def train_command(args: argparse.Namespace) -> int:
         return _train_rl(args)
     if args.regressor == "localizer":
         return _train_localizer(args)
+    if args.regressor == "verifier":
+        return _train_verifier(args)
     finetuned = args.regressor in FINETUNED
     if not finetuned and args.init is not None and args.regressor not in WARM_STARTED:
         raise UsageError(f"handsearch train {args.regressor}: --init is an option of "

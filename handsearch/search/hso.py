@@ -28,6 +28,7 @@ from __future__ import annotations
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -52,6 +53,7 @@ from handsearch.regressors.inputs import CropBatch
 from handsearch.regressors.proposals import Proposal
 from handsearch.search.bone_space import BoneSpace
 from handsearch.search.recombine import RECOMBINE_AVERAGE, SELECTIONS, recombine, recombine_mean
+from handsearch.verify.verifier import Verifier, load_verifier
 
 __all__ = ["GOLDEN_OPTIONS", "HSO", "SEARCH_SILVER", "SELECTION_GOLDEN", "THICKNESS_MODES",
            "Estimate"]  # fmt: skip
@@ -169,7 +171,11 @@ class HSO:
     ``recombine_average`` k > 1 (the default 10) the consensus form: the mean of the k
     chains of lowest golden energy, then each finger the mean of its k best candidates;
     with 1 the greedy form: from the golden pick, each finger from whichever chain
-    lowers the golden energy of the whole pose. ``spread`` scales every draw's distance
+    lowers the golden energy of the whole pose. ``"verifier"`` picks the chain the
+    learned verifier ranks first (``verifier``: a :class:`~handsearch.verify.Verifier`
+    or its model file; default the shipped ``verifier.pt``), ``"verifier+golden"`` the
+    chain whose within-frame ranks by the verifier and by the golden energy sum lowest
+    (ties to the lower golden energy). ``spread`` scales every draw's distance
     from its proposal's mean (``x ← μ + spread · (x − μ)``; a Gaussian's standard
     deviation times ``spread``): the thesis jitters the CNN's estimate "with manually
     set variance" (Chapter 6.1), and the golden pick gains from tighter draws than the
@@ -201,6 +207,7 @@ class HSO:
         recombine_average: int = RECOMBINE_AVERAGE,
         spread: float = 1.0,
         crop_scale: str = "palm",
+        verifier: Verifier | str | Path | None = None,
     ) -> None:
         if crop_scale not in CROP_SCALES:
             raise ValueError(f"unknown crop scale {crop_scale!r}; known: {', '.join(CROP_SCALES)}")
@@ -217,6 +224,12 @@ class HSO:
                 f"recombine_average must be an integer >= 1, got {recombine_average!r}"
             )
         self.select, self.recombine_passes = select, recombine_passes
+        self.verifier = None
+        if select.startswith("verifier"):
+            self.verifier = verifier if isinstance(verifier, Verifier) else load_verifier(verifier)
+        elif verifier is not None:
+            raise ValueError(f"a verifier is used by select='verifier' or 'verifier+golden' "
+                             f"only, not select={select!r}")  # fmt: skip
         self.recombine_average = recombine_average
         if chains < 1 or samples < 1:
             raise ValueError(f"chains and samples must be >= 1, got N={chains}, M={samples}")
@@ -319,6 +332,8 @@ class HSO:
                     energy, thickness = fit_thickness(energy, poses[b], energies=golden)
                     golden = golden if thickness == 1.0 else energy(poses[b])
             best = int(np.nanargmin(golden)) if chains > 1 else 0
+            if chains > 1 and self.verifier is not None:
+                best = self._verified_pick(batch.images[b], poses[b], batch.crops[b], golden)
             pose = poses[b, best]
             if chains > 1 and self.select == "recombine" and self.recombine_average > 1:
                 pose, _ = recombine_mean(energy, poses[b], k=self.recombine_average,
@@ -332,6 +347,19 @@ class HSO:
         for r in results:
             r.seconds = {k: v / n for k, v in times.items()}
         return results
+
+    def _verified_pick(self, image: np.ndarray, poses: np.ndarray, crop: Any,
+                       golden: np.ndarray) -> int:  # fmt: skip
+        """The chain the verifier picks (``select="verifier"``), or the lowest sum of its and
+        the golden energy's within-frame ranks (``"verifier+golden"``)."""
+        scores = self.verifier.score_poses(image, poses, crop)
+        if self.select == "verifier":
+            return int(np.argmin(scores))
+        by_golden = np.argsort(golden, kind="stable")
+        ranks = np.empty(len(golden), dtype=np.int64)
+        ranks[by_golden] = np.arange(len(golden))
+        both = ranks + np.argsort(np.argsort(scores, kind="stable"), kind="stable")
+        return int(by_golden[np.argmin(both[by_golden])])  # ties: the lower golden energy
 
     def _draw(self, proposal: Proposal, m: int, rng: np.random.Generator) -> np.ndarray:
         """``m`` draws of each proposal, pulled to its mean by :attr:`spread`."""

@@ -34,8 +34,10 @@ from handsearch.hand.skeleton import FINGERS
 
 __all__ = ["RECOMBINE_AVERAGE", "SELECTIONS", "recombine", "recombine_mean"]
 
-#: How HSO chooses its answer among the chains (``HSO(select=...)``).
-SELECTIONS: tuple[str, ...] = ("golden", "recombine")
+#: How HSO chooses its answer among the chains (``HSO(select=...)``): the golden pick,
+#: recombination, the learned verifier's pick (:mod:`handsearch.verify`), or the chain
+#: whose two within-frame ranks (verifier and golden energy) sum lowest.
+SELECTIONS: tuple[str, ...] = ("golden", "recombine", "verifier", "verifier+golden")
 #: How many of the best chains and candidates HSO's recombination averages by default
 #: (``HSO(recombine_average=)``; 1: the greedy form).
 RECOMBINE_AVERAGE = 10

@@ -138,6 +138,7 @@ def build(
     spread: float | None = None,
     rotations: int = 1,
     crop_scale: str = "palm",
+    verifier: Any = None,
 ) -> tuple[HSO, Variant]:
     """An HSO pipeline for a named variant, or for any regressor × optimizer pair.
 
@@ -155,7 +156,9 @@ def build(
     every layer's for the CNN alone, the palm's only in a search, whose N chains would
     make the fingers' turns cost K times the network's time (for HS_CO_P on 100 test
     frames with the 8-wide CNN, 10.1 mm either way, at 2.4 times the time with the
-    fingers turned). ``crop_scale`` sizes the crops for the hand (:class:`HSO`).
+    fingers turned). ``crop_scale`` sizes the crops for the hand (:class:`HSO`);
+    ``verifier`` (a model file or a :class:`~handsearch.verify.Verifier`) is the learned
+    verifier of ``select="verifier"`` or ``"verifier+golden"`` (default: the shipped one).
     """
     if variant is not None:
         if regressor is not None or optimizer is not None:
@@ -190,5 +193,5 @@ def build(
                    select=select or spec.select,
                    recombine_average=recombine_average,
                    spread=spec.spread if spread is None else spread,
-                   crop_scale=crop_scale)  # fmt: skip
+                   crop_scale=crop_scale, verifier=verifier)  # fmt: skip
     return pipeline, spec

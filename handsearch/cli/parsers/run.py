@@ -24,7 +24,7 @@ MAX_CHAINS = MAX_SAMPLES = 1_000_000
 #: --silver-occlusion's choices (energy.silver.OCCLUSION_MODES, kept light to import).
 SILVER_OCCLUSION = ("cap", "aware")
 #: --select's choices (search.recombine.SELECTIONS, kept light to import).
-SELECTIONS = ("golden", "recombine")
+SELECTIONS = ("golden", "recombine", "verifier", "verifier+golden")
 #: --recombine-average's default (search.recombine.RECOMBINE_AVERAGE, kept light to import).
 RECOMBINE_AVERAGE = 10
 #: The selection of a --regressor/--optimizer run without --select.
@@ -212,10 +212,15 @@ def _add_run(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter]
     run.add_argument(
         "--select", choices=list(SELECTIONS), default=None,
         help="how the answer is chosen among the N chains: golden (the chain of lowest golden "
-             "energy, the thesis) or recombine (finger by finger from the chains, scored by "
-             "the golden energy of the whole pose; see --recombine-average); default: the "
+             "energy, the thesis), recombine (finger by finger from the chains, scored by "
+             "the golden energy of the whole pose; see --recombine-average), verifier (the "
+             "chain the learned verifier ranks first; --verifier) or verifier+golden (the "
+             "lowest sum of both rankings); default: the "
              f"variant's own, {DEFAULT_PAIR_SELECT} for --regressor/--optimizer",
     )  # fmt: skip
+    run.add_argument("--verifier", default=None, metavar="FILE",
+                     help="with --select verifier or verifier+golden: the verifier model "
+                          "(default: the shipped one; handsearch train verifier)")  # fmt: skip
     add_int(run, "--recombine-average", default=RECOMBINE_AVERAGE, low=1, high=MAX_CHAINS,
             metavar="K",
             help="recombine: start from the mean of the K chains of lowest golden energy and "

@@ -22,6 +22,7 @@ __all__ = [
     "MAX_TRAIN_FRAMES",
     "RL_FRAMES",
     "TRAIN_FRAMES",
+    "VERIFIER_FRAMES",
     "add_parsers",
 ]
 
@@ -31,6 +32,8 @@ TRAIN_FRAMES = 10_000
 RL_FRAMES = 200
 #: Frames the localizer trains on without --frames (synthetic, with a forearm).
 LOCALIZER_FRAMES = 8000
+#: Frames whose HS_CO_P chains a verifier trains on without --frames (100 hypotheses each).
+VERIFIER_FRAMES = 1000
 #: Training frames at most: their 64×64 float32 crops stay in memory (about 3.3 GB).
 MAX_TRAIN_FRAMES = 200_000
 #: The regressors that take --augment, and its default for them (augmented copies per crop).
@@ -51,7 +54,7 @@ MAX_TREES = 64
 def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatter]) -> None:
     """Add ``train``."""
     train = jobs.add_parser(
-        "train", help="train a regressor, the hand localizer or an RL policy",
+        "train", help="train a regressor, the hand localizer, the verifier or an RL policy",
         formatter_class=fmt,
         description="Train a regressor on labelled frames (any --data spec; default the "
                     "built-in training frames synthetic:third:train, or synthetic:ego:train for "
@@ -60,11 +63,16 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
                     "CNNs are checkpointed atomically after every improvement and stop early. "
                     "'train localizer' trains the hand-centre refiner (default data: "
                     f"{LOCALIZER_FRAMES} synthetic frames with a forearm, third-person and "
-                    "egocentric alternating, seed 1) and writes FILE and FILE.card.json.",
+                    "egocentric alternating, seed 1) and writes FILE and FILE.card.json. "
+                    "'train verifier' trains the learned verifier on the HS_CO_P chains of "
+                    f"{VERIFIER_FRAMES} labelled frames (default synthetic:third:train) and "
+                    "writes FILE and FILE.card.json.",
     )  # fmt: skip
-    train.add_argument("regressor", choices=[*sorted(REGRESSOR_NAMES), "localizer", "rl"],
-                       help="a regressor, localizer: the hand-centre refiner, or rl: a PPO "
-                            "policy for the rl optimizer")  # fmt: skip
+    train.add_argument("regressor",
+                       choices=[*sorted(REGRESSOR_NAMES), "localizer", "verifier", "rl"],
+                       help="a regressor, localizer: the hand-centre refiner, verifier: a "
+                            "network that ranks full-pose hypotheses, or rl: a PPO policy for "
+                            "the rl optimizer")  # fmt: skip
     train.add_argument(
         "--data",
         metavar="SPEC",
@@ -79,10 +87,11 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
         low=0,
         high=MAX_TRAIN_FRAMES,
         help=f"frames to use (0 = all of --data); default "
-        f"{TRAIN_FRAMES} for a regressor, {RL_FRAMES} for rl (with --data: all of it, up to "
-        f"that)",
+        f"{TRAIN_FRAMES} for a regressor, {RL_FRAMES} for rl, {VERIFIER_FRAMES} for the "
+        f"verifier (with --data: all of it, up to that)",
     )
-    add_int(train, "--epochs", default=30, high=10_000, help="CNN, SGN, MDN, HMDN epochs at most")
+    add_int(train, "--epochs", default=30, high=10_000,
+            help="CNN, SGN, MDN, HMDN, localizer and verifier epochs at most")  # fmt: skip
     add_int(train, "--components", default=20, high=1000,
             help="mdn, hmdn: C, Gaussians of the occluded mixture")  # fmt: skip
     train.add_argument("--loss", choices=["soft", "hard"], default="soft",
