@@ -1,14 +1,14 @@
 """Does the learned verifier pick better HSO chains than the golden energy (issue 17)?
 
     python benchmarks/verifier_experiment.py [--model FILE] [--data SPEC] [--frames 100]
-                                             [--seed 0] [--out DIR]
+                                             [--seed 0] [--variant V] [--out DIR]
 
-Runs HS_CO_P (N = 100, M = 150, the shipped models) on the first ``--frames`` frames
-of ``--data`` (default the built-in test set), keeps every chain, renders each into
-its frame's crop and compares, on the same hypotheses: the golden energy's pick, the
-verifier's pick (``select="verifier"``), the pick by the sum of both within-frame
-ranks (``"verifier+golden"``), the best and the median chain; the within-frame rank
-correlation of each score with the true error; and the verifier's cost per
+Runs ``--variant`` (default HS_CO_P; N = 100, M = 150, the shipped models) on the first
+``--frames`` frames of ``--data`` (default the built-in test set), keeps every chain,
+renders each into its frame's crop and compares, on the same hypotheses: the golden
+energy's pick, the verifier's pick (``select="verifier"``), the pick by the sum of both
+within-frame ranks (``"verifier+golden"``), the best and the median chain; the within-
+frame rank correlation of each score with the true error; and the verifier's cost per
 hypothesis (render and score). Prints JSON and writes ``DIR/verifier.json``. Train
 the verifier with ``handsearch train verifier`` (README, *A learned verifier*).
 """
@@ -39,11 +39,12 @@ def main() -> None:
     parser.add_argument("--data", default="synthetic:third:test")
     parser.add_argument("--frames", type=int, default=100)
     parser.add_argument("--seed", type=int, default=0, help="HSO's search seed")
+    parser.add_argument("--variant", default="HS_CO_P", help="whose chains are picked from")
     parser.add_argument("--out", default="runs/verifier")
     args = parser.parse_args()
     verifier = load_verifier(args.model)
     frames = list(load_frames(args.data, args.frames))
-    hyp = collect_hypotheses(frames, seed=args.seed)
+    hyp = collect_hypotheses(frames, variant=args.variant, seed=args.seed)
     t0 = time.perf_counter()
     score = np.stack([verifier.score(o, r.astype(np.float32))
                       for o, r in zip(hyp.observed, hyp.rendered)])  # fmt: skip
@@ -60,6 +61,7 @@ def main() -> None:
     result = {
         "data": args.data, "frames": len(frames), "chains": int(err.shape[1]),
         "model": str(args.model or "shipped verifier.pt"), "seed": args.seed,
+        "variant": args.variant,
         "golden_pick_mm": float(err[rows, np.argmin(golden, axis=1)].mean()),
         "verifier_pick_mm": float(err[rows, np.argmin(score, axis=1)].mean()),
         "verifier_plus_golden_pick_mm": float(err[rows, combined].mean()),

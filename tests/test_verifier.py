@@ -198,3 +198,14 @@ def test_a_verifier_is_refused_where_the_selection_does_not_use_it(tmp_path, cap
                      str(tmp_path / "run"), *args]) != 0  # fmt: skip
         err = capsys.readouterr().err.strip()
         assert len(err.splitlines()) == 1 and words in err, err
+
+
+def test_the_shipped_verifier_loads_and_ranks_the_true_pose_above_a_far_one(frames):
+    from handsearch.verify import load_verifier
+
+    verifier = load_verifier()
+    batch = CropBatch.from_frames(frames[:1])
+    far = frames[0].joints + np.array([0.0, 40.0, 0.0])  # the whole hand 40 mm off
+    scores = verifier.score_poses(batch.images[0], np.stack([frames[0].joints, far]),
+                                  batch.crops[0])  # fmt: skip
+    assert np.all(np.isfinite(scores)) and scores[0] < scores[1]

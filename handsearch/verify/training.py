@@ -115,7 +115,7 @@ def run_verifier_training(
     data: str | None = None,
     frames: int = 1000,
     config: VerifierConfig | None = None,
-    variant: str = "HS_CO_P",
+    variant: str = "HS_CO_P+R",
     seed: int = 0,
     command: str = "",
     on_frame: Callable[[], None] | None = None,
@@ -123,7 +123,13 @@ def run_verifier_training(
 ) -> dict:
     """``handsearch train verifier``: hypotheses of ``frames`` frames of ``data`` (default
     the built-in training frames), a verifier trained on them, written to ``out`` with
-    ``out.card.json``; returns the card."""
+    ``out.card.json``; returns the card.
+
+    The hypotheses are ``variant``'s chains: by default HS_CO_P+R's, drawn at the
+    proposals' full spread, diverse enough to learn from. HS_CO_P's (drawn at 0.25 of
+    it) lie so near one another (best 7.86, median 9.47 mm on 100 held-out frames) that
+    a verifier trained on them learned nothing: its held-out pick 9.51 mm.
+    """
     config = config or VerifierConfig()
     spec = data or DEFAULT_DATA
     t0 = time.perf_counter()

@@ -32,7 +32,7 @@ TRAIN_FRAMES = 10_000
 RL_FRAMES = 200
 #: Frames the localizer trains on without --frames (synthetic, with a forearm).
 LOCALIZER_FRAMES = 8000
-#: Frames whose HS_CO_P chains a verifier trains on without --frames (100 hypotheses each).
+#: Frames whose HS_CO_P+R chains a verifier trains on without --frames (100 hypotheses each).
 VERIFIER_FRAMES = 1000
 #: Training frames at most: their 64×64 float32 crops stay in memory (about 3.3 GB).
 MAX_TRAIN_FRAMES = 200_000
@@ -64,7 +64,7 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
                     "'train localizer' trains the hand-centre refiner (default data: "
                     f"{LOCALIZER_FRAMES} synthetic frames with a forearm, third-person and "
                     "egocentric alternating, seed 1) and writes FILE and FILE.card.json. "
-                    "'train verifier' trains the learned verifier on the HS_CO_P chains of "
+                    "'train verifier' trains the learned verifier on the HS_CO_P+R chains of "
                     f"{VERIFIER_FRAMES} labelled frames (default synthetic:third:train) and "
                     "writes FILE and FILE.card.json.",
     )  # fmt: skip
