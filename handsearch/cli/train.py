@@ -145,16 +145,22 @@ def _check_fine_of(path: str) -> None:
                          "stage; give its first stage's file")  # fmt: skip
 
 
+def _bars(args: argparse.Namespace, frames: int, data: str, train: str) -> tuple[tqdm, tqdm]:
+    """A localizer's or verifier's two progress bars: its frames' data, then its epochs."""
+    bar = tqdm(total=frames or None, desc=data, unit="frame", disable=args.quiet,
+               file=sys.stderr)  # fmt: skip
+    epochs = tqdm(total=args.epochs, desc=train, unit="epoch", disable=args.quiet,
+                  file=sys.stderr)  # fmt: skip
+    return bar, epochs
+
+
 def _train_localizer(args: argparse.Namespace) -> int:
     if args.fine_of is not None:
         _check_fine_of(args.fine_of)
     frames = _data_frames(args, LOCALIZER_FRAMES)
     if args.data is None and frames < 10:
         raise UsageError("handsearch train localizer: --frames must be >= 10 for synthetic data")
-    bar = tqdm(total=frames or None, desc="crops", unit="frame", disable=args.quiet,
-               file=sys.stderr)  # fmt: skip
-    epochs = tqdm(total=args.epochs, desc="train localizer", unit="epoch", disable=args.quiet,
-                  file=sys.stderr)  # fmt: skip
+    bar, epochs = _bars(args, frames, "crops", "train localizer")
 
     def progress(epoch: int, loss: float, val_mm) -> None:
         epochs.set_postfix(loss=f"{loss:.4f}", median_mm=f"{val_mm[0]:.1f}",
@@ -194,10 +200,7 @@ def _train_verifier(args: argparse.Namespace) -> int:
     frames = _data_frames(args, VERIFIER_FRAMES)
     if args.data is None and frames < 2:
         raise UsageError("handsearch train verifier: --frames must be >= 2 for synthetic data")
-    bar = tqdm(total=frames or None, desc="hypotheses", unit="frame", disable=args.quiet,
-               file=sys.stderr)  # fmt: skip
-    epochs = tqdm(total=args.epochs, desc="train verifier", unit="epoch", disable=args.quiet,
-                  file=sys.stderr)  # fmt: skip
+    bar, epochs = _bars(args, frames, "hypotheses", "train verifier")
 
     def progress(epoch: int, loss: float, val_mm) -> None:
         epochs.set_postfix(loss=f"{loss:.3f}", pick_mm=f"{val_mm[0]:.2f}")
