@@ -25,12 +25,8 @@ from scipy.stats import spearmanr
 
 from handsearch.data.sources import load_frames
 from handsearch.regressors.inputs import CropBatch
-from handsearch.verify import load_verifier, render_hypotheses
+from handsearch.verify import load_verifier, rank_sum_pick, render_hypotheses
 from handsearch.verify.hypotheses import collect_hypotheses
-
-
-def _ranks(x: np.ndarray) -> np.ndarray:
-    return np.argsort(np.argsort(x, axis=1, kind="stable"), axis=1, kind="stable")
 
 
 def main() -> None:
@@ -55,9 +51,7 @@ def main() -> None:
     render_hypotheses(poses, crop)
     render_us = (time.perf_counter() - t1) / len(poses) * 1e6
     err, golden, rows = hyp.errors, hyp.golden, np.arange(len(hyp))
-    both = _ranks(golden) + _ranks(score)
-    by_golden = np.argsort(golden, axis=1, kind="stable")
-    combined = by_golden[rows, np.argmin(np.take_along_axis(both, by_golden, axis=1), axis=1)]
+    combined = np.array([rank_sum_pick(s, g) for s, g in zip(score, golden)])  # HSO's own
     result = {
         "data": args.data, "frames": len(frames), "chains": int(err.shape[1]),
         "model": str(args.model or "shipped verifier.pt"), "seed": args.seed,

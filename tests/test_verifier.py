@@ -209,3 +209,10 @@ def test_the_shipped_verifier_loads_and_ranks_the_true_pose_above_a_far_one(fram
     scores = verifier.score_poses(batch.images[0], np.stack([frames[0].joints, far]),
                                   batch.crops[0])  # fmt: skip
     assert np.all(np.isfinite(scores)) and scores[0] < scores[1]
+
+
+def test_rank_sum_pick_sums_the_two_rankings_and_breaks_ties_by_golden():
+    from handsearch.verify import rank_sum_pick
+
+    assert rank_sum_pick(np.array([0.0, 5.0, 1.0]), np.array([1.0, 0.0, 2.0])) == 0
+    assert rank_sum_pick(np.array([0.0, 1.0, 2.0]), np.array([2.0, 1.0, 0.0])) == 2  # all tie

@@ -53,7 +53,7 @@ from handsearch.regressors.inputs import CropBatch
 from handsearch.regressors.proposals import Proposal
 from handsearch.search.bone_space import BoneSpace
 from handsearch.search.recombine import RECOMBINE_AVERAGE, SELECTIONS, recombine, recombine_mean
-from handsearch.verify.verifier import Verifier, load_verifier
+from handsearch.verify.verifier import Verifier, load_verifier, rank_sum_pick
 
 __all__ = ["GOLDEN_OPTIONS", "HSO", "SEARCH_SILVER", "SELECTION_GOLDEN", "THICKNESS_MODES",
            "Estimate"]  # fmt: skip
@@ -355,11 +355,7 @@ class HSO:
         scores = self.verifier.score_poses(image, poses, crop)
         if self.select == "verifier":
             return int(np.argmin(scores))
-        by_golden = np.argsort(golden, kind="stable")
-        ranks = np.empty(len(golden), dtype=np.int64)
-        ranks[by_golden] = np.arange(len(golden))
-        both = ranks + np.argsort(np.argsort(scores, kind="stable"), kind="stable")
-        return int(by_golden[np.argmin(both[by_golden])])  # ties: the lower golden energy
+        return rank_sum_pick(scores, golden)
 
     def _draw(self, proposal: Proposal, m: int, rng: np.random.Generator) -> np.ndarray:
         """``m`` draws of each proposal, pulled to its mean by :attr:`spread`."""

@@ -7,6 +7,12 @@ frames and :mod:`handsearch.verify.training` fits a verifier to them (``handsear
 train verifier``); this package's top imports only the scorer, so HSO can import it.
 """
 
-from handsearch.verify.verifier import Verifier, VerifierNet, load_verifier, render_hypotheses
+from handsearch.verify.verifier import (
+    Verifier,
+    VerifierNet,
+    load_verifier,
+    rank_sum_pick,
+    render_hypotheses,
+)
 
-__all__ = ["Verifier", "VerifierNet", "load_verifier", "render_hypotheses"]
+__all__ = ["Verifier", "VerifierNet", "load_verifier", "rank_sum_pick", "render_hypotheses"]

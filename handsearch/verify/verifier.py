@@ -23,6 +23,7 @@ from torch import nn
 
 from handsearch.camera import Crop
 from handsearch.data.shards import atomic_write_bytes
+from handsearch.hand.skeleton import NUM_JOINTS
 from handsearch.regressors.weights import loaded_state, stored_state
 from handsearch.render.poses import render_poses
 from handsearch.safe_load import check_model_header, load_torch
@@ -35,6 +36,7 @@ __all__ = [
     "Verifier",
     "VerifierNet",
     "load_verifier",
+    "rank_sum_pick",
     "render_hypotheses",
 ]
 
@@ -71,10 +73,22 @@ def render_hypotheses(poses_mm: np.ndarray, crop: Crop) -> np.ndarray:
     """Full poses ``(N, 21, 3)`` mm rendered into ``crop`` as its image is: ``(N, S, S)``
     float32 normalised depth (background 1), the default hand shape."""
     poses = np.asarray(poses_mm, dtype=np.float64)
-    if poses.ndim != 3 or poses.shape[1:] != (21, 3) or not np.all(np.isfinite(poses)):
-        raise ValueError(f"hypotheses must be finite poses (N, 21, 3) mm, got {poses.shape}")
+    if (poses.ndim != 3 or poses.shape[1:] != (NUM_JOINTS, 3)
+            or not np.all(np.isfinite(poses))):  # fmt: skip
+        raise ValueError(f"hypotheses must be finite poses (N, {NUM_JOINTS}, 3) mm, got "
+                         f"{poses.shape}")  # fmt: skip
     depth, _ = render_poses(poses, crop.crop_camera)
     return crop.normalize_depth(depth).astype(np.float32)
+
+
+def rank_sum_pick(scores: np.ndarray, golden: np.ndarray) -> int:
+    """The hypothesis whose within-frame ranks by ``scores`` and by ``golden`` (both lower
+    is better, ``(N,)``) sum lowest; ties go to the lower golden energy."""
+    by_golden = np.argsort(golden, kind="stable")
+    ranks = np.empty(len(golden), dtype=np.int64)
+    ranks[by_golden] = np.arange(len(golden))
+    both = ranks + np.argsort(np.argsort(scores, kind="stable"), kind="stable")
+    return int(by_golden[np.argmin(both[by_golden])])
 
 
 class Verifier:
