@@ -21,7 +21,7 @@ from scipy.spatial.transform import Rotation
 from handsearch.camera import Camera
 from handsearch.cli import main
 from handsearch.data.frame import Frame
-from handsearch.data.scene import ArmDraw, ArmModel, BackgroundModel
+from handsearch.data.scene import ARM_REDRAWS, ArmDraw, ArmModel, BackgroundModel
 from handsearch.data.sensor import (
     REAL_SENSORS,
     SENSOR_PRESETS,
@@ -36,6 +36,7 @@ from handsearch.hand.kinematics import forward_kinematics
 from handsearch.hand.shape import HandShape, ShapeModel
 from handsearch.hand.spheres import FOREARM_LABEL, build_spheres, forearm_chain
 from handsearch.render.poses import hand_inside, render_poses
+from handsearch.render.rasterize import render_spheres
 from handsearch.render.visibility import part_pixel_counts, visibility_from_parts
 
 ICVL = Camera.preset("icvl")
@@ -254,6 +255,49 @@ def test_in_ego_frames_a_long_arm_comes_towards_the_camera_or_leaves_the_image()
     assert toward / len(frames) >= 0.75
 
 
+def _hidden_by_arm(frame: Frame) -> float:
+    """The fraction of the hand's own pixels the arm covers (clean sensor, no background)."""
+    spheres = build_spheres(frame.joints, frame.shape)
+    hand, _ = render_spheres(spheres.centers, spheres.radii, spheres.labels, frame.camera)
+    inside = hand[0] > 0
+    return float((inside & (frame.parts == FOREARM_LABEL)).sum()) / inside.sum()
+
+
+def test_the_arm_hides_at_most_half_of_the_hand_and_is_turned_only_when_it_would():
+    # long egocentric arms: without the limit, many of them cross in front of the hand
+    limited = SyntheticConfig(view="ego", arm=ArmModel(length_mm=(250.0, 300.0)), sensor="clean")
+    free = SyntheticConfig(view="ego", arm=ArmModel(length_mm=(250.0, 300.0), max_hidden=1.0),
+                           sensor="clean")  # fmt: skip
+    turned = 0
+    for i in range(16):
+        a = generate_frame(limited, np.random.default_rng([3, i]))
+        b = generate_frame(free, np.random.default_rng([3, i]))
+        assert b.meta["arm"]["turns"] == 0
+        turns = a.meta["arm"]["turns"]
+        assert 0 <= turns <= ARM_REDRAWS
+        if turns == 0:  # within the limit at once: no draw more, the very same frame
+            np.testing.assert_array_equal(a.depth, b.depth)
+            assert a.meta["arm"] == b.meta["arm"]
+        else:
+            turned += 1
+            assert _hidden_by_arm(b) > 0.5  # the free arm did hide more than half
+            if turns < ARM_REDRAWS:
+                assert _hidden_by_arm(a) <= 0.5
+            # only the arm's angles were drawn again
+            keep = ("length_mm", "wrist_radius", "far_radius", "wrist_aspect", "far_aspect")
+            assert all(a.meta["arm"][k] == b.meta["arm"][k] for k in keep)
+            np.testing.assert_array_equal(a.joints, b.joints)
+    assert turned >= 1
+
+
+def test_an_arm_that_cannot_keep_clear_of_the_hand_keeps_its_least_hiding_turn():
+    config = SyntheticConfig(view="ego", arm=ArmModel(length_mm=(250.0, 300.0), max_hidden=0.0),
+                             sensor="clean")  # fmt: skip
+    frame = generate_frame(config, np.random.default_rng([3, 1]))
+    assert frame.meta["arm"]["turns"] == ARM_REDRAWS  # the arm always covers some wrist
+    assert _hidden_by_arm(frame) < 0.5
+
+
 def test_visibility_and_part_counts_ignore_the_forearm_label():
     frame = generate_frame(
         SyntheticConfig(view="ego", arm=ArmModel(length_mm=(250.0, 300.0))),
@@ -308,6 +352,8 @@ def test_conflicting_or_unknown_options_are_refused(kwargs, message):
         (lambda: ArmModel(flexion_deg=(-95.0, 0.0)), r"ArmModel\.flexion_deg"),
         (lambda: ArmModel(wrist_aspect=(0.5, 1.0)), r"ArmModel\.wrist_aspect"),
         (lambda: ArmModel(length_mm=5.0), r"ArmModel\.length_mm must be a range"),
+        (lambda: ArmModel(max_hidden=1.5), r"ArmModel\.max_hidden must be a fraction"),
+        (lambda: ArmModel(max_hidden="half"), r"ArmModel\.max_hidden must be a fraction"),
         (lambda: BackgroundModel(probability=1.5), r"BackgroundModel\.probability"),
         (lambda: BackgroundModel(coverage=(0.5, 2.0)), r"BackgroundModel\.coverage"),
         (lambda: BackgroundModel(tilt_deg=-3.0), r"BackgroundModel\.tilt_deg"),

@@ -25,8 +25,16 @@ Per frame it draws
 
 The chain ends where it comes within 50 mm of the camera's plane (out of any sensor's
 range). In the egocentric view the natural direction points down and towards the
-camera, so the arm comes in from the image border, as in egocentric recordings. The
-ranges are chosen, not fitted to any data set.
+camera, so the arm comes in from the image border, as in egocentric recordings.
+
+The arm may hide at most ``max_hidden`` (half) of the hand's pixels: a draw whose arm
+passes in front of more of the hand is turned again (flexion and deviation drawn
+anew, up to :data:`ARM_REDRAWS` times; failing that, the least hiding of the draws is
+kept). Without the limit 11 % of egocentric frames had more than half of the hand
+behind the arm, 2 % more than three quarters, down to hands with no joint visible: an
+arm crossing the line of sight in front of the hand, its near end 50-150 mm from a
+head-worn camera, which needs the elbow at the eye, and a frame no data set could label
+(third-person: 0.3 %). The ranges and the limit are chosen, not fitted to any data set.
 
 **Background surface** (:class:`BackgroundModel`). A plane behind the hand — a body
 or a table — drawn with a probability: 50-400 mm behind the wrist along the viewing
@@ -41,7 +49,7 @@ and go through the same sensor model as the hand.
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -50,10 +58,12 @@ from handsearch.camera import Camera
 from handsearch.hand.shape import HandShape
 from handsearch.hand.spheres import forearm_chain
 
-__all__ = ["ArmDraw", "ArmModel", "BackgroundDraw", "BackgroundModel"]
+__all__ = ["ARM_REDRAWS", "ArmDraw", "ArmModel", "BackgroundDraw", "BackgroundModel"]
 
 #: The arm's chain ends where its spheres come nearer than this to the camera plane (mm).
 ARM_NEAR_LIMIT_MM = 50.0
+#: How often a frame's arm is turned again when it hides more of the hand than allowed.
+ARM_REDRAWS = 20
 
 
 def _check_range(owner: str, name: str, value: object, low: float, high: float) -> tuple:
@@ -127,7 +137,8 @@ class ArmModel:
     at the wrist relative to the hand's wrist sphere; ``far_radius``: the half-thickness
     at ``taper_mm`` relative to the wrist's; ``wrist_aspect``, ``far_aspect``: width /
     thickness there; ``flexion_deg``: wrist flexion (+ towards the palm);
-    ``deviation_deg``: radial (-) / ulnar (+) deviation.
+    ``deviation_deg``: radial (-) / ulnar (+) deviation; ``max_hidden``: the largest
+    fraction of the hand's pixels the arm may hide (1: no limit; module docstring).
     """
 
     length_mm: tuple[float, float] = (0.0, 300.0)
@@ -137,8 +148,13 @@ class ArmModel:
     far_aspect: tuple[float, float] = (1.0, 1.25)
     flexion_deg: tuple[float, float] = (-70.0, 70.0)
     deviation_deg: tuple[float, float] = (-20.0, 35.0)
+    max_hidden: float = 0.5
 
     def __post_init__(self) -> None:
+        hidden = self.max_hidden
+        if not (isinstance(hidden, (int, float)) and 0.0 <= hidden <= 1.0):
+            raise ValueError(f"ArmModel.max_hidden must be a fraction in [0, 1], got {hidden!r}")
+        object.__setattr__(self, "max_hidden", float(hidden))
         limits = {
             "length_mm": (0.0, 1000.0),
             "wrist_radius": (0.1, 5.0),
@@ -164,9 +180,14 @@ class ArmModel:
             deviation_deg=float(rng.uniform(*self.deviation_deg)),
         )
 
-    def describe(self) -> dict[str, list[float]]:
+    def turned(self, draw: ArmDraw, rng: np.random.Generator) -> ArmDraw:
+        """``draw`` with its flexion and deviation drawn again (length and shape kept)."""
+        return replace(draw, flexion_deg=float(rng.uniform(*self.flexion_deg)),
+                       deviation_deg=float(rng.uniform(*self.deviation_deg)))  # fmt: skip
+
+    def describe(self) -> dict[str, list[float] | float]:
         """The ranges as JSON values (what a data set's recipe records)."""
-        return {k: list(v) for k, v in asdict(self).items()}
+        return {k: v if isinstance(v, float) else list(v) for k, v in asdict(self).items()}
 
 
 @dataclass(frozen=True)

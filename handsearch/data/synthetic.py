@@ -49,7 +49,7 @@ from handsearch.data.alternatives import (
 )
 from handsearch.data.frame import Frame
 from handsearch.data.pose_bank import PoseBank, load_bank
-from handsearch.data.scene import ArmModel, BackgroundModel
+from handsearch.data.scene import ARM_REDRAWS, ArmDraw, ArmModel, BackgroundModel
 from handsearch.data.sensor import (
     REAL_SENSORS,
     RealisticSensor,
@@ -296,19 +296,19 @@ def generate_frame(config: SyntheticConfig, rng: np.random.Generator) -> Frame:
     clean, parts = clean[0], parts[0]
     meta: dict[str, object] = {"view": config.view}
     if arm is not None:
-        centers, radii = arm.spheres(joints, rotation, shape)
+        arm, centers, radii, arm_depth, turns = _place_arm(
+            config.arm, arm, joints, rotation, shape, clean, camera, rng
+        )
         direction = arm.geometry(joints, rotation)[0]
         reach = (centers - joints[0]) @ direction if radii.size else np.zeros(1)
         meta["arm"] = {
             **arm.describe(),
             "visible_length_mm": float(reach.max()),
             "far_end": [float(c) for c in joints[0] + reach.max() * direction],
+            "turns": turns,
         }
-        if radii.size:
-            arm_depth, _ = render_spheres(
-                centers[None], radii[None], np.zeros(radii.size, dtype=np.int8), camera
-            )
-            clean, parts = _composite(clean, parts, arm_depth[0], FOREARM_LABEL)
+        if arm_depth is not None:
+            clean, parts = _composite(clean, parts, arm_depth, FOREARM_LABEL)
     if config.background is not None:
         plane = config.background.sample(rng, joints[0], spheres.centers[0], spheres.radii[0])
         if plane is not None:
@@ -341,6 +341,33 @@ def generate_frame(config: SyntheticConfig, rng: np.random.Generator) -> Frame:
             depth_tolerance_mm=sensor.quantize_mm,
         ).joints
     return frame
+
+
+def _place_arm(
+    model: ArmModel, arm: ArmDraw, joints: np.ndarray, rotation: np.ndarray,
+    shape: HandShape, hand_depth: np.ndarray, camera: Camera, rng: np.random.Generator,
+) -> tuple[ArmDraw, np.ndarray, np.ndarray, np.ndarray | None, int]:  # fmt: skip
+    """The frame's arm, turned until it hides at most ``model.max_hidden`` of the hand's
+    pixels (:mod:`handsearch.data.scene`): the draw, its spheres, its depth (None: no
+    sphere) and how many times it was turned. A draw within the limit draws nothing more;
+    after :data:`ARM_REDRAWS` turns the least hiding draw is kept."""
+    hand = hand_depth > 0
+    area = max(int(hand.sum()), 1)
+    tried = []
+    for turns in range(ARM_REDRAWS + 1):
+        centers, radii = arm.spheres(joints, rotation, shape)
+        if not radii.size:
+            return arm, centers, radii, None, turns
+        depth = render_spheres(centers[None], radii[None], np.zeros(radii.size, np.int8),
+                               camera)[0][0]  # fmt: skip
+        hidden = float((hand & (depth > 0) & (depth < hand_depth)).sum()) / area
+        if hidden <= model.max_hidden:
+            return arm, centers, radii, depth, turns
+        tried.append((hidden, turns, arm, centers, radii, depth))
+        if turns < ARM_REDRAWS:
+            arm = model.turned(arm, rng)
+    _, _, arm, centers, radii, depth = min(tried, key=lambda t: (t[0], t[1]))
+    return arm, centers, radii, depth, ARM_REDRAWS
 
 
 def _composite(
