@@ -577,7 +577,7 @@ def test_cli_synth_realistic_and_its_options(tmp_path, capsys):
     out = tmp_path / "real"
     argv = ["data", "synth", "--frames", "2", "--view", "ego", "--realistic", "--quiet"]
     assert main([*argv, "--out", str(out)]) == 0
-    assert "forearm 0-300 mm" in capsys.readouterr().out
+    assert "forearm 0-300 mm hiding at most 50% of the hand" in capsys.readouterr().out
     recipe = json.loads((out / "synth.json").read_text())
     assert recipe["arm"]["length_mm"] == [0.0, 300.0] and recipe["background"]["probability"] == 0.3
     assert "shape_model" in recipe and "drawn_per_frame" in recipe["sensor"]
@@ -587,6 +587,13 @@ def test_cli_synth_realistic_and_its_options(tmp_path, capsys):
     recipe = json.loads((custom / "synth.json").read_text())
     assert recipe["arm"]["length_mm"] == [0.0, 120.0] and "background" not in recipe
     assert recipe["sensor"]["preset"] == "time-of-flight"
+    assert recipe["arm"]["max_hidden"] == 0.5
+    capsys.readouterr()
+    free = tmp_path / "free"
+    assert main([*argv, "--arm-max-hidden", "1", "--out", str(free)]) == 0
+    assert "hiding at most" not in capsys.readouterr().out
+    recipe = json.loads((free / "synth.json").read_text())
+    assert recipe["arm"]["max_hidden"] == 1.0 and recipe["arm"]["length_mm"] == [0.0, 300.0]
 
 
 @pytest.mark.parametrize(
@@ -599,6 +606,8 @@ def test_cli_synth_realistic_and_its_options(tmp_path, capsys):
         (["--sensor", "kinect"], "--sensor: invalid choice"),
         (["--shape", "global"], "--shape: invalid choice"),
         (["--realistic", "--alternatives", "2"], "--alternatives needs the plain scene"),
+        (["--arm-max-hidden", "0.3"], "--arm-max-hidden limits the forearm"),
+        (["--realistic", "--arm-max-hidden", "2"], "--arm-max-hidden: expected a number in [0, 1]"),
     ],
 )
 def test_cli_synth_bad_options_exit_2_naming_the_option(tmp_path, capsys, extra, message):

@@ -40,8 +40,16 @@ __all__ = [
 def _synth_config(args: argparse.Namespace) -> SyntheticConfig:
     """The generator settings of ``data synth``: today's defaults, ``--realistic``, overrides."""
     realism: dict[str, object] = {}
+    hidden = {} if args.arm_max_hidden is None else {"max_hidden": args.arm_max_hidden}
     if args.arm_length is not None:
-        realism["arm"] = ArmModel(length_mm=args.arm_length)
+        realism["arm"] = ArmModel(length_mm=args.arm_length, **hidden)
+    elif hidden and args.realistic:
+        realism["arm"] = ArmModel(**hidden)
+    elif hidden:
+        raise UsageError(
+            "handsearch data synth: --arm-max-hidden limits the forearm; give --arm-length "
+            "or --realistic too"
+        )
     if args.sensor is not None:
         realism["sensor"] = args.sensor
     if args.background is not None:
@@ -105,6 +113,8 @@ def synth_command(args: argparse.Namespace) -> int:
     if config.arm is not None:
         low, high = config.arm.length_mm
         poses += f", forearm {low:g}-{high:g} mm"
+        if config.arm.max_hidden < 1:
+            poses += f" hiding at most {config.arm.max_hidden:.0%} of the hand"
     if config.shape is not None:
         poses += ", per-bone hand shapes"
     if args.sensor is not None or args.realistic:

@@ -104,6 +104,11 @@ def _add_synth(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatte
         "flexion ±70°, deviation -20..+35°; default: no forearm",
     )  # fmt: skip
     synth.add_argument(
+        "--arm-max-hidden", type=fraction, default=None, metavar="F",
+        help="the largest fraction of the hand's pixels the forearm may hide; an arm that "
+        "hides more is turned (default 0.5; 1: no limit); needs a forearm",
+    )  # fmt: skip
+    synth.add_argument(
         "--sensor", choices=(*SENSOR_PRESETS, "random"), default=None,
         help="sensor model preset (random: one of structured-light, time-of-flight, "
         "coded-light per frame); default: legacy",
