@@ -255,9 +255,10 @@ def generate_frame(config: SyntheticConfig, rng: np.random.Generator) -> Frame:
     """One synthetic frame drawn with ``rng``; the hand lies fully inside the image.
 
     Draw order: hand shape, articulation, viewpoint, forearm (with ``arm``), distance
-    and position, background plane (with ``background``), sensor (when there are
-    several), sensor noise; the options that are off draw nothing, so the default
-    frames do not depend on them.
+    and position, the forearm's turns (only when it hides too much of the hand),
+    background plane (with ``background``), sensor (when there are several), sensor
+    noise; the options that are off draw nothing, so the default frames do not depend
+    on them. ``meta["arm"]["turns"]`` says how often the arm was turned.
     """
     camera = config.camera
     if config.shape is None:
