@@ -44,8 +44,9 @@ SENSOR_PRESETS: tuple[str, ...] = (
 )
 
 #: Recipes of the built-in synthetic sets: ``realistic`` (the default: forearm, hand
-#: shape, real-sensor presets, background) and ``plain`` (the segmented hand of wave 1).
-RECIPES: tuple[str, ...] = ("realistic", "plain")
+#: shape, real-sensor presets, background), ``plain`` (the segmented hand of wave 1)
+#: and ``free-arm`` (realistic before 2026-12-25: a forearm that may hide the hand).
+RECIPES: tuple[str, ...] = ("realistic", "plain", "free-arm")
 
 #: Where crops go unless told (``--center``): the shipped refiner's centre, which every
 #: shipped regressor is trained on (a forearm pulls the depth-only estimate off the hand).

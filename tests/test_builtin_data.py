@@ -1,11 +1,13 @@
 """One spec, one data set: the built-in synthetic splits and frame counts honoured or refused."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from handsearch.data.builtin import CACHE_BLOCK, SPLITS, synthetic_set
 from handsearch.data.sources import frame_count, load_frames, open_source, parse_spec
-from handsearch.data.synthetic import SyntheticConfig, generate_frames
+from handsearch.data.synthetic import SyntheticConfig, generate_frames, synthesis_recipe
 
 
 @pytest.fixture
@@ -38,6 +40,22 @@ def test_the_default_recipe_is_realistic_and_plain_is_kept_by_name():
         parse_spec("synthetic:third:test:noisy")
     with pytest.raises(ValueError, match="unknown recipe 'realistic'"):
         parse_spec("synthetic:third:test:realistic")  # one name per set: the default is unwritten
+
+
+def test_free_arm_is_the_realistic_recipe_without_the_arm_limit():
+    free, realistic = open_source("synthetic:ego:test:free-arm"), open_source("synthetic:ego:test")
+    assert free.config.arm.max_hidden == 1.0 and realistic.config.arm.max_hidden == 0.5
+    assert free.config == dataclasses.replace(
+        realistic.config, arm=dataclasses.replace(realistic.config.arm, max_hidden=1.0)
+    )
+    # the recipe written before the limit existed: old directories resume under free-arm
+    assert "max_hidden" not in synthesis_recipe(free.config, 1)["arm"]
+    assert synthesis_recipe(realistic.config, 1)["arm"]["max_hidden"] == 0.5
+    # test frame 85: the unlimited arm hides the whole hand; the limited one is turned
+    assert free[85].visible.sum() == 0 and free[85].meta["arm"]["turns"] == 0
+    assert realistic[85].visible.sum() > 0 and realistic[85].meta["arm"]["turns"] > 0
+    np.testing.assert_array_equal(free[3].depth, realistic[3].depth)  # frame 3 was never turned
+    assert str(parse_spec("synthetic:ego:train:free-arm")) == "synthetic:ego:train:free-arm"
 
 
 def test_train_and_test_frames_differ():

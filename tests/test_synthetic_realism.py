@@ -593,7 +593,7 @@ def test_cli_synth_realistic_and_its_options(tmp_path, capsys):
     assert main([*argv, "--arm-max-hidden", "1", "--out", str(free)]) == 0
     assert "hiding at most" not in capsys.readouterr().out
     recipe = json.loads((free / "synth.json").read_text())
-    assert recipe["arm"]["max_hidden"] == 1.0 and recipe["arm"]["length_mm"] == [0.0, 300.0]
+    assert "max_hidden" not in recipe["arm"] and recipe["arm"]["length_mm"] == [0.0, 300.0]
 
 
 @pytest.mark.parametrize(

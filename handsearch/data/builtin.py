@@ -6,7 +6,10 @@ is ``third``, ``ego`` or ``full``). The recipe is ``realistic`` unless named:
 real-sensor preset per frame and a background plane in 30 % of the frames, because
 every real depth frame shows a wrist and an arm. ``plain`` is the segmented hand of
 wave 1 (``SyntheticConfig(view=VIEW)``: no arm, one sensor model, as in MSRA or
-BigHand), kept by name for the results and models that were measured on it:
+BigHand), kept by name for the results and models that were measured on it, and
+``free-arm`` is the realistic recipe before 2026-12-25, whose forearm could hide the
+whole hand (:class:`~handsearch.data.scene.ArmModel` ``max_hidden=1``; the earlier
+shipped models' training frames):
 
 ========  ======  ===============  ===================================================
 split     seed    frames           use
@@ -27,6 +30,7 @@ cheaper to render than to store and are generated on the fly.
 
 from __future__ import annotations
 
+import dataclasses
 import hashlib
 import json
 import os
@@ -128,7 +132,12 @@ def recipe_config(view: str, recipe: str = "realistic") -> SyntheticConfig:
         raise ValueError(f"unknown synthetic view {view!r}; views: {', '.join(VIEWS)}")
     if recipe not in RECIPES:
         raise ValueError(f"unknown synthetic recipe {recipe!r}; recipes: {', '.join(RECIPES)}")
-    return SyntheticConfig.realistic(view) if recipe == "realistic" else SyntheticConfig(view=view)
+    if recipe == "plain":
+        return SyntheticConfig(view=view)
+    config = SyntheticConfig.realistic(view)
+    if recipe == "free-arm":  # before the arm's limit (handsearch.data.scene)
+        return dataclasses.replace(config, arm=dataclasses.replace(config.arm, max_hidden=1.0))
+    return config
 
 
 def set_name(view: str, split: str, recipe: str = "realistic") -> str:

@@ -186,8 +186,13 @@ class ArmModel:
                        deviation_deg=float(rng.uniform(*self.deviation_deg)))  # fmt: skip
 
     def describe(self) -> dict[str, list[float] | float]:
-        """The ranges as JSON values (what a data set's recipe records)."""
-        return {k: v if isinstance(v, float) else list(v) for k, v in asdict(self).items()}
+        """The ranges as JSON values (what a data set's recipe records); ``max_hidden``
+        only when it limits (at 1 the recipe is the one written before the limit existed,
+        so those directories still resume)."""
+        ranges = {k: v if isinstance(v, float) else list(v) for k, v in asdict(self).items()}
+        if self.max_hidden >= 1.0:
+            del ranges["max_hidden"]
+        return ranges
 
 
 @dataclass(frozen=True)

@@ -132,8 +132,10 @@ def parse_spec(text: str | DataSpec) -> DataSpec:
                              f"synthetic:{view}:train (seed 1, for training)")  # fmt: skip
         if recipe and recipe not in RECIPES[1:]:
             raise ValueError(f"data spec {text!r}: unknown recipe {recipe!r}; expected "
-                             f"synthetic:{view}:{split} (realistic) or "
-                             f"synthetic:{view}:{split}:plain (the segmented hand)")  # fmt: skip
+                             f"synthetic:{view}:{split} (realistic), "
+                             f"synthetic:{view}:{split}:plain (the segmented hand) or "
+                             f"synthetic:{view}:{split}:free-arm (realistic, the forearm "
+                             f"unlimited)")  # fmt: skip
         return DataSpec("synthetic", None, view, split, recipe or "realistic")
     if not rest:
         raise ValueError(f"data spec {text!r} needs a path: {kind}:DIR")
