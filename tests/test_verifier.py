@@ -216,3 +216,6 @@ def test_rank_sum_pick_sums_the_two_rankings_and_breaks_ties_by_golden():
 
     assert rank_sum_pick(np.array([0.0, 5.0, 1.0]), np.array([1.0, 0.0, 2.0])) == 0
     assert rank_sum_pick(np.array([0.0, 1.0, 2.0]), np.array([2.0, 1.0, 0.0])) == 2  # all tie
+    # equal scores share a rank, so they leave the golden order alone (not the index order)
+    assert rank_sum_pick(np.zeros(4), np.array([3.0, 1.0, 2.0, 0.0])) == 3
+    assert rank_sum_pick(np.array([1.0, 0.0, 0.0]), np.array([0.0, 2.0, 1.0])) == 2

@@ -19,6 +19,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from scipy.stats import rankdata
 from torch import nn
 
 from handsearch.camera import Crop
@@ -83,12 +84,11 @@ def render_hypotheses(poses_mm: np.ndarray, crop: Crop) -> np.ndarray:
 
 def rank_sum_pick(scores: np.ndarray, golden: np.ndarray) -> int:
     """The hypothesis whose within-frame ranks by ``scores`` and by ``golden`` (both lower
-    is better, ``(N,)``) sum lowest; ties go to the lower golden energy."""
-    by_golden = np.argsort(golden, kind="stable")
-    ranks = np.empty(len(golden), dtype=np.int64)
-    ranks[by_golden] = np.arange(len(golden))
-    both = ranks + np.argsort(np.argsort(scores, kind="stable"), kind="stable")
-    return int(by_golden[np.argmin(both[by_golden])])
+    is better, ``(N,)``) sum lowest; equal values share their rank (the average), and
+    ties of the sum go to the lower golden energy, then the lower index."""
+    golden = np.asarray(golden, dtype=np.float64)
+    both = rankdata(golden) + rankdata(np.asarray(scores, dtype=np.float64))
+    return int(np.lexsort((np.arange(len(golden)), golden, both))[0])
 
 
 class Verifier:
