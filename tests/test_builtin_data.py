@@ -1,6 +1,7 @@
 """One spec, one data set: the built-in synthetic splits and frame counts honoured or refused."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -56,6 +57,24 @@ def test_free_arm_is_the_realistic_recipe_without_the_arm_limit():
     assert realistic[85].visible.sum() > 0 and realistic[85].meta["arm"]["turns"] > 0
     np.testing.assert_array_equal(free[3].depth, realistic[3].depth)  # frame 3 was never turned
     assert str(parse_spec("synthetic:ego:train:free-arm")) == "synthetic:ego:train:free-arm"
+
+
+def test_a_conversion_records_the_generator_and_refuses_another(tmp_path):
+    from handsearch.data.builtin import source_digest
+    from handsearch.data.convert import RECIPE_FILE, convert
+    from handsearch.data.shards import ShardError
+
+    out = tmp_path / "c"
+    convert("synthetic:ego:train", out, shard_size=2, limit=2)
+    recipe = json.loads((out / RECIPE_FILE).read_text())
+    assert recipe["generator"] == source_digest(open_source("synthetic:ego:train"))
+    assert recipe["generator"] != source_digest(open_source("synthetic:ego:train:free-arm"))
+    (out / "shard-00000.npz").unlink()
+    (out / "dataset.json").unlink()
+    # an older directory whose generator differs (the same spec name) is not resumed
+    (out / RECIPE_FILE).write_text(json.dumps({**recipe, "generator": "0123456789"}))
+    with pytest.raises(ShardError, match="other settings"):
+        convert("synthetic:ego:train", out, shard_size=2, limit=2)
 
 
 def test_train_and_test_frames_differ():

@@ -3,7 +3,9 @@
 Real data sets become shards like synthetic ones: depth in mm, our 21 joints
 (unlabelled ones completed by the model fit), estimated part labels and visibility,
 the camera. ``dataset.json`` records where the frames came from and which joints are
-real labels. The spec, frame count and shard size are kept in ``convert.json``; a
+real labels. The spec, frame count and shard size are kept in ``convert.json`` (for a
+built-in synthetic set also the digest of its generator settings, so that frames of a
+changed generator never join shards of the old one); a
 second run with the same ones keeps the shards already written (each is written to
 a temporary name and renamed, so a shard on disk is always whole) and writes the
 rest, so an interrupted conversion resumes where it stopped.
@@ -16,6 +18,7 @@ from collections.abc import Callable, Sequence
 from functools import lru_cache, partial
 from typing import TYPE_CHECKING, Any
 
+from handsearch.data.builtin import SyntheticSource, source_digest
 from handsearch.data.frame import Frame
 from handsearch.data.shards import CONVERT_RECIPE, ShardDataset, shard_bytes, write_resumable
 from handsearch.data.sources import open_source, parse_spec
@@ -84,6 +87,8 @@ def convert(
     }
     if skip:  # absent when 0, so that the recipes of earlier conversions still match
         recipe["skip"] = skip
+    if isinstance(frames, SyntheticSource):  # a changed generator must not resume old shards
+        recipe["generator"] = source_digest(frames)
     info = {"converted_from": recipe["source"], **dict(getattr(frames, "info", {}) or {})}
     if skip:
         info["first_source_frame"] = skip
