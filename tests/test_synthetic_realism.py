@@ -354,6 +354,8 @@ def test_conflicting_or_unknown_options_are_refused(kwargs, message):
         (lambda: ArmModel(length_mm=5.0), r"ArmModel\.length_mm must be a range"),
         (lambda: ArmModel(max_hidden=1.5), r"ArmModel\.max_hidden must be a fraction"),
         (lambda: ArmModel(max_hidden="half"), r"ArmModel\.max_hidden must be a fraction"),
+        (lambda: ArmModel(max_hidden=np.nan), r"ArmModel\.max_hidden must be a fraction"),
+        (lambda: ArmModel(max_hidden=True), r"ArmModel\.max_hidden must be a fraction"),
         (lambda: BackgroundModel(probability=1.5), r"BackgroundModel\.probability"),
         (lambda: BackgroundModel(coverage=(0.5, 2.0)), r"BackgroundModel\.coverage"),
         (lambda: BackgroundModel(tilt_deg=-3.0), r"BackgroundModel\.tilt_deg"),

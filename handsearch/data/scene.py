@@ -32,8 +32,8 @@ passes in front of more of the hand is turned again (flexion and deviation drawn
 anew, up to :data:`ARM_REDRAWS` times; failing that, the least hiding of the draws is
 kept). Without the limit 11 % of egocentric frames had more than half of the hand
 behind the arm, 2 % more than three quarters, down to hands with no joint visible: an
-arm crossing the line of sight in front of the hand, its near end 50-150 mm from a
-head-worn camera, which needs the elbow at the eye, and a frame no data set could label
+arm crossing the line of sight in front of the hand, its near end a median 105-160 mm
+from a head-worn camera, which needs the elbow at the eye, and a frame no data set could label
 (third-person: 0.3 %). The ranges and the limit are chosen, not fitted to any data set.
 
 **Background surface** (:class:`BackgroundModel`). A plane behind the hand — a body
@@ -50,6 +50,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import asdict, dataclass, replace
+from numbers import Real
 
 import numpy as np
 from scipy.spatial.transform import Rotation
@@ -152,7 +153,7 @@ class ArmModel:
 
     def __post_init__(self) -> None:
         hidden = self.max_hidden
-        if not (isinstance(hidden, (int, float)) and 0.0 <= hidden <= 1.0):
+        if isinstance(hidden, bool) or not (isinstance(hidden, Real) and 0.0 <= hidden <= 1.0):
             raise ValueError(f"ArmModel.max_hidden must be a fraction in [0, 1], got {hidden!r}")
         object.__setattr__(self, "max_hidden", float(hidden))
         limits = {
