@@ -30,7 +30,14 @@ from typing import Any
 import numpy as np
 from numpy.lib import format as npy_format
 
-__all__ = ["ArrayHeader", "check_model_header", "load_npz", "load_torch", "npz_headers"]
+__all__ = [
+    "ArrayHeader",
+    "check_model_header",
+    "load_model_file",
+    "load_npz",
+    "load_torch",
+    "npz_headers",
+]
 
 #: Deflate expands at most about 1032:1; a member claiming more is not a real archive.
 _MAX_DEFLATE_RATIO = 1100
@@ -212,3 +219,13 @@ def check_model_header(meta: object, where: str, fmt: str, version: int, kind: s
     if meta.get("kind") != kind:
         raise ValueError(f"{where}: holds a {meta.get('kind')!r} model, not {kind!r}")
     return meta
+
+
+def load_model_file(
+    path: str | os.PathLike[str], what: str, fmt: str, version: int, kind: str
+) -> tuple[dict, dict]:
+    """A model file saved as ``{"meta": header, ...}`` by ``torch.save``: the whole blob
+    and its header, read by :func:`load_torch` and checked by :func:`check_model_header`."""
+    blob = load_torch(path, what)
+    meta = blob.get("meta") if isinstance(blob, dict) else None
+    return blob, check_model_header(meta, str(path), fmt, version, kind)

@@ -43,7 +43,7 @@ from handsearch.data.frame import Frame
 from handsearch.data.shards import atomic_write_bytes
 from handsearch.regressors.inference import for_inference
 from handsearch.regressors.weights import loaded_state, stored_state
-from handsearch.safe_load import check_model_header, load_torch
+from handsearch.safe_load import load_model_file
 
 __all__ = ["DEFAULT_LOCALIZER", "FORMAT", "CenterNet", "CenterRefiner", "load_localizer"]
 
@@ -357,9 +357,7 @@ class CenterRefiner:
     def load(cls, path: str | Path) -> CenterRefiner:
         """A refiner written by :meth:`save`; refuses other formats, versions and shapes."""
         path = Path(path)
-        blob = load_torch(path, "handsearch localizer file")
-        meta = blob.get("meta") if isinstance(blob, dict) else None
-        check_model_header(meta, str(path), FORMAT, VERSION, KIND)
+        blob, meta = load_model_file(path, "handsearch localizer file", FORMAT, VERSION, KIND)
         model = cls._stage(meta, blob.get("state"), path, "")
         if meta.get("fine") is not None:
             model.fine = cls._stage(meta["fine"], blob.get("fine_state"), path, "fine stage ")

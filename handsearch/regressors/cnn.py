@@ -64,7 +64,7 @@ from handsearch.regressors.pooling import MaxPool2x2, needs_grad
 from handsearch.regressors.proposals import Gaussian, Proposal
 from handsearch.regressors.transforms import from_patch, sample_multiscale, sample_patches
 from handsearch.regressors.weights import loaded_state, stored_state
-from handsearch.safe_load import check_model_header, load_torch
+from handsearch.safe_load import load_model_file
 
 __all__ = ["HierCNN", "HolisticCNN", "MultiResTrunk", "refine_by_attention", "theta_of"]
 
@@ -288,9 +288,8 @@ class _CNNRegressor(Regressor):
     def load(cls, path: str | Path) -> _CNNRegressor:
         """Load a model written by :meth:`save`; refuses other kinds, versions and shapes."""
         path = Path(path)
-        blob = load_torch(path, "handsearch CNN file")  # weights_only; refusals name the file
-        meta = blob.get("meta") if isinstance(blob, dict) else None
-        check_model_header(meta, str(path), FORMAT, VERSION, cls.kind)
+        # weights_only; refusals name the file
+        blob, meta = load_model_file(path, "handsearch CNN file", FORMAT, VERSION, cls.kind)
         model = cls._from_meta(meta)
         net = model._build()
         try:

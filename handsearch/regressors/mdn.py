@@ -56,7 +56,7 @@ from handsearch.regressors.occlusion_proposal import OcclusionProposal
 from handsearch.regressors.pooling import max_pool
 from handsearch.regressors.proposals import Gaussian, GaussianMixture, Independent, Proposal
 from handsearch.regressors.weights import loaded_state, stored_state
-from handsearch.safe_load import check_model_header, load_torch
+from handsearch.safe_load import load_model_file
 
 __all__ = ["HMDN", "MDN", "SGN", "DensityNet", "HMDNParams", "MixtureParams", "SGNParams"]
 
@@ -274,9 +274,8 @@ class _DensityRegressor(Regressor):
     def load(cls, path: str | Path) -> _DensityRegressor:
         """Load a model written by :meth:`save`; refuses other kinds, versions and shapes."""
         path = Path(path)
-        blob = load_torch(path, "handsearch mdn file")  # weights_only; refusals name the file
-        meta = blob.get("meta") if isinstance(blob, dict) else None
-        check_model_header(meta, str(path), FORMAT, VERSION, cls.kind)
+        # weights_only; refusals name the file
+        blob, meta = load_model_file(path, "handsearch mdn file", FORMAT, VERSION, cls.kind)
         try:
             model = cls._from_meta(meta)
             net = model._build()

@@ -27,7 +27,7 @@ from handsearch.data.shards import atomic_write_bytes
 from handsearch.hand.skeleton import NUM_JOINTS
 from handsearch.regressors.weights import loaded_state, stored_state
 from handsearch.render.poses import render_poses
-from handsearch.safe_load import check_model_header, load_torch
+from handsearch.safe_load import load_model_file
 
 __all__ = [
     "DEFAULT_VERIFIER",
@@ -151,9 +151,7 @@ class Verifier:
     def load(cls, path: str | Path) -> Verifier:
         """A verifier written by :meth:`save`; refuses other formats, versions and shapes."""
         path = Path(path)
-        blob = load_torch(path, "handsearch verifier file")
-        meta = blob.get("meta") if isinstance(blob, dict) else None
-        check_model_header(meta, str(path), FORMAT, VERSION, KIND)
+        blob, meta = load_model_file(path, "handsearch verifier file", FORMAT, VERSION, KIND)
         try:
             model = cls(width=int(meta["width"]), seed=int(meta.get("seed", 0)))
             if int(meta.get("size", SIZE)) != SIZE:
