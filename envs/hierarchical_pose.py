@@ -527,6 +527,21 @@ class FrameCache:
         out[..., 2] = z
         return out
 
+    def to_crop(self, index: int | np.ndarray, xyz: np.ndarray) -> np.ndarray:
+        """Camera-frame mm -> normalised crop uvd, the inverse of :meth:`to_xyz` (same shapes).
+
+        It puts the labels in the action's units: :meth:`HierarchicalPoseVectorEnv.
+        oracle_actions` answers with them.
+        """
+        k = self._xyz[index][..., None, :]
+        xyz = np.asarray(xyz, dtype=np.float64)
+        out = np.empty(xyz.shape)
+        z = xyz[..., 2]
+        out[..., 0] = (xyz[..., 0] / z - k[..., 2]) / k[..., 0]
+        out[..., 1] = (xyz[..., 1] / z - k[..., 3]) / k[..., 1]
+        out[..., 2] = (z - k[..., 5]) / k[..., 4]
+        return out
+
     def build(self, index: np.ndarray) -> None:
         """Build the records of the frames ``index`` not built yet."""
         for i in index.tolist():

@@ -40,7 +40,7 @@ from handsearch.hand.skeleton import NUM_JOINTS
 from handsearch.localize.centers import CenterSource
 from handsearch.names import DEFAULT_CENTER
 from handsearch.regressors.base import Regressor
-from handsearch.rl.actions import proposal_spread
+from handsearch.rl.actions import RESIDUAL_SIGMAS, proposal_spread
 
 __all__ = ["HierarchicalPoseVectorEnv"]
 
@@ -280,6 +280,41 @@ class HierarchicalPoseVectorEnv(VectorEnv):
             render_rgb(images[i], self._pose[i], self._fixed[i], self._proposals[i], int(layer))
             for i, layer in enumerate(self._layer)
         )
+
+    def oracle_actions(self) -> np.ndarray:
+        """The actions ``(num_envs, 18)`` that put each copy's current layer on its labels.
+
+        Privileged (it reads the labels): a teacher for imitation in simulation
+        (:func:`handsearch.rl.imitate.train_imitation`), never an answer at test time.
+        ``absolute``: the labels in normalised crop uvd, clipped to the box; ``residual``:
+        their offsets from the proposals' mean in units of ``RESIDUAL_SIGMAS`` × their
+        spread, clipped to [-1, 1] (a label more than 3σ away is answered at the bound).
+        Coordinates past the layer's joints, and copies whose episode has just ended,
+        are 0. The ``search`` form (a distribution, not a point) is refused, as is a copy
+        whose frame has no labels, by its frame index.
+        """
+        if not self._started:
+            raise RuntimeError("oracle_actions() called before reset()")
+        if self.action_form == "search":
+            raise ValueError("oracle_actions: the search form answers with a distribution, "
+                             "not a point; use action='absolute' or 'residual'")  # fmt: skip
+        out = np.zeros((self.num_envs, WIDTH), dtype=np.float32)
+        for layer in np.unique(self._layer[self._layer < len(_LAYER_IDS)]):
+            rows = np.flatnonzero(self._layer == layer)
+            ids = _LAYER_IDS[layer]
+            frames = self._index[rows]
+            truth = self._cache.truth[frames[:, None], ids]
+            missing = np.isnan(truth).any(axis=(1, 2))
+            if missing.any():
+                raise ValueError(f"oracle_actions needs labelled frames; frame "
+                                 f"{int(frames[missing][0])} has no joints")  # fmt: skip
+            uvd = self._cache.to_crop(frames, truth).reshape(len(rows), -1)
+            width = uvd.shape[1]
+            if self.action_form == "residual":
+                scale = RESIDUAL_SIGMAS * self._std[rows, :width]
+                uvd = (uvd - self._mean[rows, :width]) / scale
+            out[rows, :width] = np.clip(uvd, -1.0, 1.0)
+        return out
 
     # --- helpers ------------------------------------------------------------------------
     def _begin(self, mask: np.ndarray, frames: np.ndarray | None = None) -> None:

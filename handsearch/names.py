@@ -100,8 +100,9 @@ VARIANT_NAMES: tuple[str, ...] = (
 
 #: Environments ``handsearch train rl`` trains on.
 RL_ENVS: tuple[str, ...] = ("HierarchicalPose-v0", "PoseRefine-v0")
-#: Algorithms ``handsearch train rl --algo`` knows (:data:`handsearch.rl.train.ALGOS`).
-RL_ALGOS: tuple[str, ...] = ("ppo", "a2c", "sac")
+#: Algorithms ``handsearch train rl --algo`` knows (:data:`handsearch.rl.train.ALGOS`; bc:
+#: behaviour cloning of the oracle's actions, :mod:`handsearch.rl.imitate`).
+RL_ALGOS: tuple[str, ...] = ("ppo", "a2c", "sac", "bc")
 #: Action forms of HierarchicalPose-v0 (:data:`handsearch.rl.actions.ACTIONS`).
 RL_ACTIONS: tuple[str, ...] = ("absolute", "residual", "search")
 #: Action forms of PoseRefine-v0 (:data:`handsearch.rl.actions.REFINE_ACTIONS`).

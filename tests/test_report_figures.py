@@ -30,7 +30,7 @@ from handsearch.report.curves import plot_success_curves
 from handsearch.report.distributions import plot_dist_success
 from handsearch.report.frames import plot_frame, save_figure
 from handsearch.report.training import plot_validation
-from handsearch.rl.train import _plot_curve
+from handsearch.rl.train import plot_curve
 
 out = Path(tempfile.mkdtemp())
 frame = next(iter(generate_frames(1, SyntheticConfig(view="third"), seed=1)))
@@ -45,8 +45,9 @@ plot_validation([[10.0, 12, 14, 16], [8, 9, 11, 12]], out / "val.png", "val")
 from handsearch.rl.evaluate import Evaluation
 curve = type("Curve", (), {{"timesteps": [1, 2, 3], "returns": [-1.0, -0.5, -0.2],
                             "curve": [(0, -1.0, 20.0), (3, -0.2, 18.0)],
-                            "references": {{"mean": Evaluation(0.0, 19.0, 2)}}}})()
-_plot_curve(curve, out / "rl.png", {{"discrete": True, "env": "e", "regressor": "forest",
+                            "references": {{"mean": Evaluation(0.0, 19.0, 2)}},
+                            "losses": []}})()
+plot_curve(curve, out / "rl.png", {{"discrete": True, "env": "e", "regressor": "forest",
                                      "samples": 4, "reward": "error", "eval_frames": 2,
                                      "algo": "ppo"}})
 if {envs}:

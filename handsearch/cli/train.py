@@ -56,6 +56,8 @@ def _train_rl(args: argparse.Namespace) -> int:
     if args.discrete and args.algo == "sac":
         raise UsageError("handsearch train rl: --algo sac acts in continuous spaces; --discrete "
                          "needs ppo or a2c")  # fmt: skip
+    if args.algo == "bc":
+        return _train_bc(args, data, frames, reward)
     try:
         action, reward = check_env_options(args.env, args.action, reward, args.discrete)
     except (TypeError, ValueError) as exc:
@@ -75,6 +77,36 @@ def _train_rl(args: argparse.Namespace) -> int:
     print(f"wrote {args.out}, {curve} and its .csv; {len(result.returns)} episodes, mean return "
           f"of the last 50: {last:.3f}; held-out error {result.curve[0][2]:.1f} -> "
           f"{result.curve[-1][2]:.1f} mm ({refs})")  # fmt: skip
+    return 0
+
+
+def _train_bc(args: argparse.Namespace, data: str, frames: int, reward: object) -> int:
+    """``train rl --algo bc``: a residual policy fitted to the oracle's actions."""
+    from handsearch.rl.imitate import train_imitation
+
+    for given, why in ((args.env != "HierarchicalPose-v0", f"--env {args.env}"),
+                       (args.discrete, "--discrete"),
+                       (args.action not in (None, "residual"), f"--action {args.action}"),
+                       (reward not in (None, "error"), f"--reward {args.reward}")):  # fmt: skip
+        if given:
+            raise UsageError(f"handsearch train rl --algo bc: imitates the oracle's residual "
+                             f"actions on HierarchicalPose-v0; {why} is not that")  # fmt: skip
+    try:
+        result = train_imitation(
+            args.out, regressor=args.proposals, samples=args.samples, data=data, frames=frames,
+            steps=args.timesteps, epochs=args.epochs, n_envs=args.envs, seed=args.seed,
+            log_std=args.log_std, eval_frames=args.eval_frames, progress=not args.quiet,
+            **({} if args.learning_rate is None else {"learning_rate": args.learning_rate}),
+        )  # fmt: skip
+    except ValueError as exc:
+        raise UsageError(f"handsearch train rl --algo bc: {exc}") from None
+    curve = Path(args.out).with_suffix(".curve.png")
+    refs = ", ".join(f"{k} {v.error_mm:.1f}" for k, v in result.references.items())
+    meta = result.policy.meta
+    print(f"wrote {args.out}, {curve} and its .csv; {meta['timesteps']} oracle steps on "
+          f"{frames - meta['skipped_frames']} frames ({meta['skipped_frames']} without a hand "
+          f"found), final loss {result.losses[-1][1]:.4f}; held-out error "
+          f"{result.curve[0][2]:.1f} -> {result.curve[-1][2]:.1f} mm ({refs})")  # fmt: skip
     return 0
 
 

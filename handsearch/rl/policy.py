@@ -52,8 +52,9 @@ HIERARCHICAL = "HierarchicalPose-v0"
 #: The environment of a PoseRefine-v0 policy (its observation and action differ).
 REFINE = "PoseRefine-v0"
 
-#: The SB3 algorithms whose policies a policy file holds, and the file kind of each.
-ALGO_KINDS = {"ppo": "ppo", "a2c": "ppo", "sac": "sac"}
+#: The algorithms whose policies a policy file holds, and the file kind of each (``bc``,
+#: behaviour cloning, fits the same actor-critic network as PPO and A2C).
+ALGO_KINDS = {"ppo": "ppo", "a2c": "ppo", "sac": "sac", "bc": "ppo"}
 
 
 def policy_class(form: str, algo: str = "ppo"):

@@ -62,7 +62,15 @@ from handsearch.rl.policy import (
 )
 from handsearch.rl.vec_env import NativeVecEnv, RefineVecEnv
 
-__all__ = ["ALGOS", "ENVS", "TrainedPolicy", "check_env_options", "train_ppo"]
+__all__ = [
+    "ALGOS",
+    "ENVS",
+    "TrainedPolicy",
+    "check_env_options",
+    "plot_curve",
+    "train_ppo",
+    "write_curve",
+]
 
 ENVS = (HIERARCHICAL, REFINE)
 #: Each environment's action forms, default first, and its default reward.
@@ -70,7 +78,8 @@ ENV_ACTIONS = {HIERARCHICAL: ACTIONS, REFINE: REFINE_ACTIONS}
 DEFAULT_REWARDS = {HIERARCHICAL: "silver", REFINE: "golden"}
 #: Candidate steps per step of the PoseRefine-v0 reference search (least golden energy).
 SEARCH_CANDIDATES = 64
-#: The SB3 algorithms a policy file can hold (:data:`handsearch.rl.policy.ALGO_KINDS`).
+#: The algorithms a policy file can hold (:data:`handsearch.rl.policy.ALGO_KINDS`; all
+#: SB3's but ``bc``, which :mod:`handsearch.rl.imitate` trains).
 ALGOS = tuple(ALGO_KINDS)
 
 
@@ -81,7 +90,8 @@ class TrainedPolicy:
     ``timesteps``/``returns``: one (step, episode return) pair per training episode;
     ``curve``: ``(step, held-out mean return, held-out mean error mm)`` rows, the first
     at step 0 (the untrained policy); ``references``: the same evaluation of the
-    proposals' mean and of naive sampling.
+    proposals' mean and of naive sampling; ``losses``: (steps fitted, mean loss) per
+    epoch of an imitated policy (:mod:`handsearch.rl.imitate`; it has no returns).
     """
 
     policy: PolicyFile
@@ -89,6 +99,7 @@ class TrainedPolicy:
     returns: list[float] = field(default_factory=list)
     curve: list[tuple[int, float, float]] = field(default_factory=list)
     references: dict[str, Evaluation] = field(default_factory=dict)
+    losses: list[tuple[int, float]] = field(default_factory=list)
 
 
 def _require_sb3():
@@ -175,6 +186,9 @@ def train_ppo(
     action, reward = check_env_options(env, action, reward, discrete)
     if algo not in ALGOS:
         raise ValueError(f"unknown algorithm {algo!r}; known: {', '.join(ALGOS)}")
+    if algo == "bc":
+        raise ValueError("bc imitates the oracle's actions instead of learning from rewards: "
+                         "handsearch.rl.imitate.train_imitation trains it")  # fmt: skip
     if discrete and action != "absolute":
         raise ValueError("a pick-a-proposal (discrete) policy has no residual form")
     if discrete and algo == "sac":
@@ -304,12 +318,12 @@ def train_ppo(
     references = {k: round(v.error_mm, 2) for k, v in trained.references.items()}
     trained.policy.meta["reference_error_mm"] = references
     trained.policy.save(out)
-    _write_curve(trained, out.with_suffix(".curve.csv"))
-    _plot_curve(trained, out.with_suffix(".curve.png"), meta)
+    write_curve(trained, out.with_suffix(".curve.csv"))
+    plot_curve(trained, out.with_suffix(".curve.png"), meta)
     return trained
 
 
-def _write_curve(trained: TrainedPolicy, path: Path) -> None:
+def write_curve(trained: TrainedPolicy, path: Path) -> None:
     text = io.StringIO()
     writer = csv.writer(text)
     writer.writerow(["timesteps", "eval_return", "eval_error_mm"])
@@ -319,7 +333,7 @@ def _write_curve(trained: TrainedPolicy, path: Path) -> None:
     atomic_write_bytes(path, text.getvalue().encode())
 
 
-def _plot_curve(trained: TrainedPolicy, path: Path, meta: dict[str, Any]) -> None:
+def plot_curve(trained: TrainedPolicy, path: Path, meta: dict[str, Any]) -> None:
     fig = new_figure(figsize=(10, 4), layout="constrained")
     left, right = fig.subplots(1, 2)
     if trained.returns:
@@ -328,8 +342,13 @@ def _plot_curve(trained: TrainedPolicy, path: Path, meta: dict[str, Any]) -> Non
         smooth = np.convolve(ret, np.ones(window) / window, mode="valid")
         left.plot(trained.timesteps, ret, ".", ms=2, alpha=0.2, label="episode return")
         left.plot(trained.timesteps[window - 1 :], smooth, lw=2, label=f"mean of {window}")
-    left.set_xlabel("timesteps")
-    left.set_ylabel(f"training return ({meta.get('reward', 'silver')} reward)")
+    if trained.losses:  # imitation: the fit's loss per epoch instead of returns
+        seen, loss = zip(*trained.losses)
+        left.plot(seen, loss, "o-", label="mean squared error to the oracle's action")
+    xlabel = "labelled steps fitted (epochs × steps)" if trained.losses else "timesteps"
+    left.set_xlabel(xlabel)
+    left.set_ylabel("imitation loss" if trained.losses
+                    else f"training return ({meta.get('reward', 'silver')} reward)")  # fmt: skip
     left.grid(alpha=0.3)
     left.legend(fontsize=8)
     if trained.curve:
@@ -343,7 +362,7 @@ def _plot_curve(trained: TrainedPolicy, path: Path, meta: dict[str, Any]) -> Non
     for name, ref in trained.references.items():
         style, label = styles[name]
         right.axhline(ref.error_mm, ls=style, c="grey", label=f"{label}: {ref.error_mm:.1f}")
-    right.set_xlabel("timesteps")
+    right.set_xlabel(xlabel)
     right.set_ylabel(f"mean joint error on {meta.get('eval_frames', '?')} held-out frames (mm)")
     right.grid(alpha=0.3)
     right.legend(fontsize=8)

@@ -91,7 +91,8 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
         f"verifier (with --data: all of it, up to that)",
     )
     add_int(train, "--epochs", default=30, high=10_000,
-            help="CNN, SGN, MDN, HMDN, localizer and verifier epochs at most")  # fmt: skip
+            help="CNN, SGN, MDN, HMDN, localizer and verifier epochs at most; rl --algo "
+                 "bc: passes over the collected steps")  # fmt: skip
     add_int(train, "--components", default=20, high=1000,
             help="mdn, hmdn: C, Gaussians of the occluded mixture")  # fmt: skip
     train.add_argument("--loss", choices=["soft", "hard"], default="soft",
@@ -151,11 +152,14 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
                           "write both to --out")  # fmt: skip
     rl = train.add_argument_group("rl (PPO, A2C or SAC on an environment; needs the rl extra)")
     rl.add_argument("--algo", default="ppo", choices=RL_ALGOS,
-                    help="SB3 algorithm (sac: continuous actions only)")  # fmt: skip
+                    help="SB3 algorithm (sac: continuous actions only), or bc: behaviour "
+                         "cloning of the oracle's residual actions (privileged: the labels "
+                         "teach, only in training; HierarchicalPose-v0)")  # fmt: skip
     rl.add_argument("--env", default="HierarchicalPose-v0", choices=RL_ENVS,
                     help="environment to train on: HSO's layers, or PoseRefine-v0 (10 "
                          "steps on the regressor's full-pose estimate)")  # fmt: skip
-    add_int(rl, "--timesteps", default=20000, high=10**9, help="environment steps")
+    add_int(rl, "--timesteps", default=20000, high=10**9,
+            help="environment steps (bc: oracle-labelled steps collected)")  # fmt: skip
     rl.add_argument("--proposals", choices=sorted(REGRESSOR_NAMES), default="forest",
                     help="regressor whose proposals the environment observes")  # fmt: skip
     add_int(rl, "--samples", default=16, high=10_000,
