@@ -37,7 +37,7 @@ from handsearch.hand.skeleton import LAYERS
 from handsearch.localize.blob import NoHandError
 from handsearch.rl.evaluate import evaluate_answers, mean_answers, naive_answers
 from handsearch.rl.policy import HIERARCHICAL, PolicyFile, build_policy
-from handsearch.rl.train import TrainedPolicy, plot_curve, write_curve
+from handsearch.rl.train import TrainedPolicy, save_trained
 from handsearch.rl.vec_env import NativeVecEnv
 
 __all__ = ["EXPLORE", "collect_oracle_steps", "train_imitation"]
@@ -205,11 +205,5 @@ def train_imitation(
         trained.losses.append(((epoch + 1) * count, total / count))
         evaluate((epoch + 1) * count)
         bar.set_postfix(loss=f"{total / count:.4f}", err=f"{trained.curve[-1][2]:.1f}mm")
-    out = Path(out)
-    trained.policy.meta["eval_error_mm"] = round(trained.curve[-1][2], 2)
-    references = {k: round(v.error_mm, 2) for k, v in trained.references.items()}
-    trained.policy.meta["reference_error_mm"] = references
-    trained.policy.save(out)
-    write_curve(trained, out.with_suffix(".curve.csv"))
-    plot_curve(trained, out.with_suffix(".curve.png"), meta)
+    save_trained(trained, out, meta)
     return trained

@@ -68,6 +68,7 @@ __all__ = [
     "TrainedPolicy",
     "check_env_options",
     "plot_curve",
+    "save_trained",
     "train_ppo",
     "write_curve",
 ]
@@ -313,6 +314,13 @@ def train_ppo(
     if trained.curve[-1][0] != model.num_timesteps:
         evaluate(int(model.num_timesteps))
     venv.close()
+    save_trained(trained, out, meta)
+    return trained
+
+
+def save_trained(trained: TrainedPolicy, out: str | Path, meta: dict[str, Any]) -> None:
+    """Write the policy file ``out`` (its last held-out error and the references' in its
+    header), ``<out>.curve.csv`` and ``<out>.curve.png``."""
     out = Path(out)
     trained.policy.meta["eval_error_mm"] = round(trained.curve[-1][2], 2)
     references = {k: round(v.error_mm, 2) for k, v in trained.references.items()}
@@ -320,7 +328,6 @@ def train_ppo(
     trained.policy.save(out)
     write_curve(trained, out.with_suffix(".curve.csv"))
     plot_curve(trained, out.with_suffix(".curve.png"), meta)
-    return trained
 
 
 def write_curve(trained: TrainedPolicy, path: Path) -> None:
