@@ -29,6 +29,7 @@ from handsearch.envs._checks import (
     resolve_regressor,
 )
 from handsearch.hand.skeleton import FINGERS, LAYERS, NUM_JOINTS
+from handsearch.localize.blob import NoHandError
 from handsearch.localize.centers import CenterSource, DepthCenters
 from handsearch.names import DEFAULT_CENTER
 from handsearch.regressors.base import Context, Regressor
@@ -209,7 +210,7 @@ class HierarchicalPoseEnv(gym.Env):
         super().reset(seed=seed)
         index = check_frame(check_reset_options(options, ("frame",)), self.count)
         if index is None:
-            index = int(self.np_random.integers(self.count))
+            index = int(self._cache.draw_usable(self.np_random, 1)[0])
         self._index = index
         self._record = record = self._cache[index]
         self._batch = record.batch
@@ -477,6 +478,8 @@ class FrameCache:
         self.truth = np.full((count, NUM_JOINTS, 3), np.nan)  # mm; NaN without labels
         self._xyz = np.zeros((count, 6))  # a_u, a_v, b_u, b_v, s, c of each crop
         self._records: list[FrameRecord | None] = [None] * count
+        #: Frames set aside by :meth:`draw_usable`: no hand found at their centre.
+        self.skipped: set[int] = set()
 
     def __getitem__(self, index: int) -> FrameRecord:
         record = self._records[index]
@@ -541,6 +544,36 @@ class FrameCache:
         out[..., 1] = (xyz[..., 1] / z - k[..., 3]) / k[..., 1]
         out[..., 2] = (z - k[..., 5]) / k[..., 4]
         return out
+
+    def draw_usable(self, rng: np.random.Generator, n: int) -> np.ndarray:
+        """``n`` frame indices drawn uniformly from those with a hand the crop finds.
+
+        A drawn frame on which the hand centre finds no hand (:class:`NoHandError`: a
+        wall, an empty image) is set aside, counted in :attr:`skipped`, and drawn again,
+        so that an episode never starts on it; the first draw is the one a set without
+        such frames gets, so seeded runs on such sets are unchanged. Frames named by a
+        reset's ``frame`` option are not drawn and are still refused by name.
+        """
+        out = rng.integers(self.count, size=n)
+        for k in range(n):
+            while not self.usable(int(out[k])):
+                if len(self.skipped) >= self.count:
+                    raise NoHandError(f"none of the {self.count} frames has a hand the "
+                                      "crop finds")  # fmt: skip
+                out[k] = rng.integers(self.count)
+        return out
+
+    def usable(self, index: int) -> bool:
+        """Whether frame ``index`` has a hand the crop finds (its record built, or it is
+        set aside in :attr:`skipped`)."""
+        if index in self.skipped:
+            return False
+        try:
+            self[index]
+        except NoHandError:
+            self.skipped.add(index)
+            return False
+        return True
 
     def build(self, index: np.ndarray) -> None:
         """Build the records of the frames ``index`` not built yet."""

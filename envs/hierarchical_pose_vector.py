@@ -322,7 +322,7 @@ class HierarchicalPoseVectorEnv(VectorEnv):
         clear, propose layer 0."""
         rows = np.flatnonzero(mask)
         if frames is None:
-            frames = self.np_random.integers(self.count, size=len(rows))
+            frames = self._cache.draw_usable(self.np_random, len(rows))
         self._index[rows] = frames
         self._pose[rows] = 0.0
         self._xyz[rows] = 0.0

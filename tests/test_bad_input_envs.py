@@ -307,3 +307,38 @@ def test_a_model_file_of_a_kind_the_header_does_not_name_is_refused(tmp_path):
     path.write_bytes(buffer.getvalue())
     with raises(ValueError, str(path), "'oak'"):
         make(HIER, False, regressor=str(path))
+
+
+def _without_hands(env, bad):
+    """Make the frames ``bad`` of ``env``'s cache fail as a frame without a hand does."""
+    from handsearch.localize.blob import NoHandError
+
+    cache = env.unwrapped._cache
+    build = cache._build
+
+    def failing(index):
+        if index in bad:
+            raise NoHandError(f"frame {index}: no hand-sized blob near the centre")
+        return build(index)
+
+    cache._build = failing
+    return cache
+
+
+@pytest.mark.parametrize("vector", [False, True])
+def test_episodes_never_start_on_a_frame_without_a_hand(vector):
+    from handsearch.localize.blob import NoHandError
+
+    env = make(HIER, vector, frames=6)
+    cache = _without_hands(env, {1, 3, 4})
+    drawn = set()
+    for seed in range(12):
+        _, info = env.reset(seed=seed)
+        drawn.update(np.atleast_1d(info["frame"]).tolist())
+    assert drawn <= {0, 2, 5} and len(drawn) > 1
+    assert cache.skipped and cache.skipped <= {1, 3, 4}
+    with pytest.raises(NoHandError, match="frame 3"):  # a frame asked for by name is refused
+        env.reset(options={"frame": np.array([3, 3]) if vector else 3})
+    cache.skipped.update(range(6))  # now every frame is set aside
+    with pytest.raises(NoHandError, match="none of the 6 frames"):
+        env.reset(seed=99)

@@ -34,7 +34,6 @@ import numpy as np
 
 import handsearch.envs  # noqa: F401  (registers the environments)
 from handsearch.hand.skeleton import LAYERS
-from handsearch.localize.blob import NoHandError
 from handsearch.rl.evaluate import evaluate_answers, mean_answers, naive_answers
 from handsearch.rl.policy import HIERARCHICAL, PolicyFile, build_policy
 from handsearch.rl.train import TrainedPolicy, save_trained
@@ -59,13 +58,8 @@ def _usable_frames(env: Any, progress: bool) -> tuple[np.ndarray, int]:
     from tqdm import tqdm
 
     cache = env._cache
-    good = []
-    for i in tqdm(range(cache.count), desc="frames", unit="frame", disable=not progress):
-        try:
-            cache.build(np.array([i]))
-        except NoHandError:
-            continue
-        good.append(i)
+    frames = tqdm(range(cache.count), desc="frames", unit="frame", disable=not progress)
+    good = [i for i in frames if cache.usable(i)]
     return np.asarray(good, dtype=np.int64), cache.count - len(good)
 
 
