@@ -5,7 +5,8 @@ deterministic baselines (no sampling: each layer's proposal mean, one chain);
 ``HS_FO_N`` / ``HS_FO_P`` / ``HS_CO_N`` / ``HS_CO_P`` are HSO with the forest (F) or
 CNN (C) regressor and naive (N) or PSO (P) search; ``HS_FO_C`` / ``HS_CO_C`` use CMA-ES
 (``cma``, natively batched) and ``HS_FO_R`` / ``HS_CO_R`` the ``rl`` optimizer (the
-shipped residual PPO policies ``rl`` and ``rl-cnn``, one per regressor);
+shipped residual policies ``rl``, imitating the oracle, and ``rl-cnn``, PPO's; one per
+regressor);
 ``HS_MO_N`` / ``HS_MO_P`` take the occlusion-aware proposals of the HMDN (Chapter 6).
 ``Hybr_Hier_SA`` is Chapter 4's method: the CNN hierarchy with partial PSO in the
 bone-rotation space under kinematic constraints (one chain); ``HS_CO_PK`` is the same

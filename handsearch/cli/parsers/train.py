@@ -1,4 +1,4 @@
-"""Parser of ``handsearch train`` (regressors, and ``rl``: a PPO policy)."""
+"""Parser of ``handsearch train`` (regressors, and ``rl``: a policy for the rl optimizer)."""
 
 from __future__ import annotations
 
@@ -71,7 +71,7 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
     train.add_argument("regressor",
                        choices=[*sorted(REGRESSOR_NAMES), "localizer", "verifier", "rl"],
                        help="a regressor, localizer: the hand-centre refiner, verifier: a "
-                            "network that ranks full-pose hypotheses, or rl: a PPO policy for "
+                            "network that ranks full-pose hypotheses, or rl: a policy for "
                             "the rl optimizer")  # fmt: skip
     train.add_argument(
         "--data",
@@ -150,7 +150,9 @@ def add_parsers(jobs: argparse._SubParsersAction, fmt: type[argparse.HelpFormatt
                      help="localizer: train a fine stage (starts a few mm off, a 160 mm "
                           "cube, 2 steps within 30 mm) on top of the refiner in FILE and "
                           "write both to --out")  # fmt: skip
-    rl = train.add_argument_group("rl (PPO, A2C or SAC on an environment; needs the rl extra)")
+    rl = train.add_argument_group(
+        "rl (PPO, A2C, SAC or imitation on an environment; needs the rl extra)"
+    )
     rl.add_argument("--algo", default="ppo", choices=RL_ALGOS,
                     help="SB3 algorithm (sac: continuous actions only), or bc: behaviour "
                          "cloning of the oracle's residual actions (privileged: the labels "
