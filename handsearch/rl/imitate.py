@@ -29,14 +29,13 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-import gymnasium as gym
 import numpy as np
 
 import handsearch.envs  # noqa: F401  (registers the environments)
 from handsearch.hand.skeleton import LAYERS
-from handsearch.rl.evaluate import evaluate_answers, mean_answers, naive_answers
+from handsearch.rl.evaluate import evaluate_answers
 from handsearch.rl.policy import HIERARCHICAL, PolicyFile, build_policy
-from handsearch.rl.train import TrainedPolicy, save_trained
+from handsearch.rl.train import TrainedPolicy, joint_references, save_trained, vector_env
 from handsearch.rl.vec_env import NativeVecEnv
 
 __all__ = ["EXPLORE", "collect_oracle_steps", "train_imitation"]
@@ -47,20 +46,14 @@ EXPLORE = 0.135
 BATCH = 256
 
 
-def _env(n: int, data: str, frames: int, regressor: str, samples: int, action: str) -> Any:
-    return gym.make_vec("handsearch/HierarchicalPose-v0", num_envs=n, data=data, frames=frames,
-                        regressor=regressor, samples=samples, reward="error",
-                        action=action)  # fmt: skip
-
-
-def _usable_frames(env: Any, progress: bool) -> tuple[np.ndarray, int]:
-    """Indices of the frames whose records build (a hand found), and how many did not."""
+def _usable_frames(env: Any, progress: bool) -> np.ndarray:
+    """Indices of the frames whose records build (a hand found); the others end up in
+    the cache's ``skipped``."""
     from tqdm import tqdm
 
     cache = env._cache
     frames = tqdm(range(cache.count), desc="frames", unit="frame", disable=not progress)
-    good = [i for i in frames if cache.usable(i)]
-    return np.asarray(good, dtype=np.int64), cache.count - len(good)
+    return np.asarray([i for i in frames if cache.usable(i)], dtype=np.int64)
 
 
 def collect_oracle_steps(
@@ -85,13 +78,13 @@ def collect_oracle_steps(
                 break
             obs, _ = env.reset(seed=seed + rep * len(order) + start,
                                options={"frame": order[start : start + n]})  # fmt: skip
-            for _ in range(layers):
+            for layer in range(layers):  # every copy starts together, so all are at `layer`
                 encoded = native.encode(obs)
                 depth.append(encoded["depth"])
                 state.append(encoded["state"])
                 target.append(env.oracle_actions())
-                width = np.array([3 * len(LAYERS[int(layer)]) for layer in obs["layer"]])
-                mask.append(np.arange(target[-1].shape[1])[None] < width[:, None])
+                coords = np.arange(target[-1].shape[1]) < 3 * len(LAYERS[layer])
+                mask.append(np.broadcast_to(coords, target[-1].shape))
                 jitter = explore * rng.standard_normal(target[-1].shape)
                 obs, *_ = env.step(np.clip(jitter, -1.0, 1.0).astype(np.float32))
             seen += n * layers
@@ -144,9 +137,9 @@ def train_imitation(
 
     torch.manual_seed(seed)
     rng = np.random.default_rng(seed)
-    env = _env(n_envs, data, frames, regressor, samples, "residual")
+    env = vector_env(n_envs, data, frames, regressor, samples, "error", "residual")
     native = NativeVecEnv(env, "image", spread=True)
-    usable, skipped = _usable_frames(env, progress)
+    usable = _usable_frames(env, progress)
     if len(usable) < n_envs:
         raise ValueError(f"{len(usable)} of {frames} frames of {data} have a hand the "
                          f"environment finds; {n_envs} copies need at least as many")  # fmt: skip
@@ -154,22 +147,21 @@ def train_imitation(
     meta = {"form": "image", "samples": samples, "discrete": False, "net_arch": [64, 64],
             "log_std_init": float(log_std), "features_dim": 128, "env": HIERARCHICAL,
             "regressor": regressor, "timesteps": len(batch["action"]), "seed": seed,
-            "data": data, "frames": frames, "skipped_frames": int(skipped), "algo": "bc",
+            "data": data, "frames": frames, "skipped_frames": len(env._cache.skipped), "algo": "bc",
             "action": "residual", "spread": True, "reward": "error", "teacher": "oracle_actions",
             "epochs": epochs, "explore": float(explore), "eval_data": eval_data,
             "eval_frames": eval_frames, "share_features": True,
             "learning_rate": float(learning_rate)}  # fmt: skip
     policy = build_policy(meta)
     trained = TrainedPolicy(PolicyFile(policy, meta))
-    eval_env = _env(min(eval_frames, 25), eval_data, eval_frames, regressor, samples, "residual")
-    eval_native = NativeVecEnv(eval_env, "image", spread=True)
-    ref_env = _env(min(eval_frames, 25), eval_data, eval_frames, regressor, samples, "absolute")
-    trained.references["mean"] = evaluate_answers(ref_env, mean_answers(ref_env), eval_frames, seed)
-    trained.references["naive"] = evaluate_answers(ref_env, naive_answers(ref_env), eval_frames,
-                                                   seed)  # fmt: skip
+    eval_env = vector_env(min(eval_frames, 25), eval_data, eval_frames, regressor, samples,
+                           "error", "residual")  # fmt: skip
+    references = joint_references(eval_env, eval_data, eval_frames, regressor, samples, "error")
+    for name, (ref_env, ref_answers) in references.items():
+        trained.references[name] = evaluate_answers(ref_env, ref_answers, eval_frames, seed=seed)
 
     def answers(obs: dict[str, np.ndarray]) -> np.ndarray:
-        picks = trained.policy.candidates(eval_native.encode(obs), 1, np.random.default_rng(0))
+        picks = trained.policy.candidates(native.encode(obs), 1, np.random.default_rng(0))
         return picks[:, 0].astype(np.float32)
 
     def evaluate(step: int) -> None:

@@ -67,9 +67,11 @@ __all__ = [
     "ENVS",
     "TrainedPolicy",
     "check_env_options",
+    "joint_references",
     "plot_curve",
     "save_trained",
     "train_ppo",
+    "vector_env",
     "write_curve",
 ]
 
@@ -113,11 +115,27 @@ def _require_sb3():
     return stable_baselines3
 
 
-def _vector_env(n: int, data: str, frames: int, regressor: str, samples: int, reward: Any,
-                action: str, search_samples: int = 16) -> Any:  # fmt: skip
+def vector_env(n: int, data: str, frames: int, regressor: str, samples: int, reward: Any,
+               action: str, search_samples: int = 16) -> Any:  # fmt: skip
+    """``n`` copies of HierarchicalPose-v0 (its native vector env) on the first ``frames``
+    frames of ``data``."""
     return gym.make_vec("handsearch/HierarchicalPose-v0", num_envs=n, data=data, frames=frames,
                         regressor=regressor, samples=samples, reward=reward, action=action,
                         search_samples=search_samples)  # fmt: skip
+
+
+def joint_references(eval_env: Any, eval_data: str, eval_frames: int, regressor: str,
+                     samples: int, reward: Any) -> dict[str, tuple[Any, Answers]]:  # fmt: skip
+    """HierarchicalPose-v0's references, the proposals' mean and naive sampling, each with
+    the environment it answers in: ``eval_env`` if it takes joints, else an absolute copy
+    (the references answer with joints, whatever the policy's form)."""
+    ref_env = (
+        eval_env
+        if eval_env.action_form == "absolute"
+        else vector_env(min(eval_frames, 25), eval_data, eval_frames, regressor, samples, reward,
+                         "absolute")
+    )  # fmt: skip
+    return {"mean": (ref_env, mean_answers(ref_env)), "naive": (ref_env, naive_answers(ref_env))}
 
 
 def _refine_env(n: int, data: str, frames: int, regressor: str, reward: Any, action: str,
@@ -229,22 +247,13 @@ def train_ppo(
         if action == "parts":  # what a policy that has learnt nothing does
             references["random part"] = (eval_env, random_answers(eval_env, seed))
     else:
-        train_env = _vector_env(n_envs, data, frames, regressor, samples, reward, action,
+        train_env = vector_env(n_envs, data, frames, regressor, samples, reward, action,
                                 search_samples)  # fmt: skip
         native = NativeVecEnv(train_env, form, spread, discrete)
-        eval_env = _vector_env(min(eval_frames, 25), eval_data, eval_frames, regressor, samples,
+        eval_env = vector_env(min(eval_frames, 25), eval_data, eval_frames, regressor, samples,
                                reward, action, search_samples)  # fmt: skip
-        # the references answer with joints, whatever the policy's form
-        ref_env = (
-            eval_env
-            if action == "absolute"
-            else _vector_env(
-                min(eval_frames, 25), eval_data, eval_frames, regressor, samples, reward,
-                "absolute",
-            )
-        )  # fmt: skip
-        references["mean"] = (ref_env, mean_answers(ref_env))
-        references["naive"] = (ref_env, naive_answers(ref_env))
+        references.update(joint_references(eval_env, eval_data, eval_frames, regressor, samples,
+                                           reward))  # fmt: skip
     venv = VecMonitor(native)
     venv.seed(seed)
     # exploration starts local (σ = e^-2 ≈ 0.14 of the action range), not over the whole box
